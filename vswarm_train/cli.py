@@ -1,0 +1,384 @@
+"""The ``vswarm`` command line: parses options into configs and calls one library function each.
+
+Nothing here holds logic a user could not reach from Python: every command's body is a call into
+``vswarm_train`` with plain arguments, plus progress bars and tables around it.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.table import Table
+from typer.core import TyperGroup
+
+from .formats import FormatError
+from .label.autolabel import (
+    DatasetError,
+    calibrate,
+    label_dataset,
+    run_labeller,
+    summary_rows,
+)
+from .label.boxes import REASONS, LabelConfig, SizeMap
+from .label.compare import compare_labels, load_labels
+from .label.sources import SourceError, open_source
+from .synth import FlightConfig, write_dataset, write_flight
+
+console = Console()
+err_console = Console(stderr=True)
+_L = LabelConfig()
+_F = FlightConfig()
+
+
+class DefaultCommandGroup(TyperGroup):
+    """A group that runs its ``run`` command when the first word is not a command name.
+
+    So ``vswarm label video.mp4 --out ds`` works beside ``vswarm label calibrate ...``.
+    """
+
+    def parse_args(self, ctx, args: list[str]) -> list[str]:
+        if args and args[0] not in self.commands and args[0] not in ("--help", "-h"):
+            args = ["run", *args]
+        return super().parse_args(ctx, args)
+
+
+app = typer.Typer(
+    help="vswarm-train: autolabel tripod drone footage, train, evaluate and export a detector.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+label_app = typer.Typer(
+    cls=DefaultCommandGroup,
+    help="Autolabel tripod footage into a YOLO dataset: `vswarm label SOURCE... --out DATASET` "
+    "(options: `vswarm label run --help`), or fit a size map with `vswarm label calibrate`.",
+    no_args_is_help=True,
+)
+dataset_app = typer.Typer(help="Inspect and compare label sets.", no_args_is_help=True)
+app.add_typer(label_app, name="label")
+app.add_typer(dataset_app, name="dataset")
+
+
+def fail(message: str) -> typer.Exit:
+    """Print a one-line error and return the exit to raise."""
+    err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    return typer.Exit(code=1)
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """'720x540' -> (720, 540)."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise typer.BadParameter(f"{text!r} is not WIDTHxHEIGHT, e.g. 720x540") from None
+    if w <= 0 or h <= 0:
+        raise typer.BadParameter(f"{text!r}: width and height must be positive")
+    return w, h
+
+
+def _progress() -> Progress:
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[rate]}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=err_console,
+        transient=False,
+    )
+
+
+class _Bars:
+    """One rich progress task per flight, fed by the library's (name, done, total) callback."""
+
+    def __init__(self, progress: Progress, unit: str = "frames"):
+        self.progress = progress
+        self.unit = unit
+        self.tasks: dict[str, int] = {}
+
+    def __call__(self, name: str, done: int, total: int) -> None:
+        if name not in self.tasks:
+            self.tasks[name] = self.progress.add_task(name, total=total or None, rate="")
+        task_id = self.tasks[name]
+        task = self.progress.tasks[task_id]
+        speed = task.speed
+        rate = f"{speed:6.1f} {self.unit}/s" if speed else ""
+        self.progress.update(task_id, completed=done, rate=rate)
+
+
+# ---------------------------------------------------------------------------------------------
+# synth
+
+
+@app.command()
+def synth(
+    out: Annotated[Path, typer.Argument(help="Output folder (one sub-folder per flight).")],
+    flights: Annotated[int, typer.Option(help="Number of flights.")] = 1,
+    frames: Annotated[int, typer.Option(help="Frames per flight.")] = _F.frames,
+    seed: Annotated[int, typer.Option(help="Random seed; flight k uses seed + k.")] = 0,
+    size: Annotated[str, typer.Option(help="Frame size WIDTHxHEIGHT in px.")] = "720x540",
+    fps: Annotated[float, typer.Option(help="Frames per second.")] = _F.fps,
+    drone_size: Annotated[
+        float, typer.Option(help="Side of the cube holding the drone, metres.")
+    ] = _F.drone_size,
+    distractors: Annotated[
+        bool, typer.Option(help="Add a distant walker and a tree swaying in the wind.")
+    ] = False,
+    dataset: Annotated[
+        bool, typer.Option(help="Write a YOLO dataset straight from truth instead of flights.")
+    ] = False,
+    images: Annotated[int, typer.Option(help="Images in --dataset mode.")] = 200,
+    overwrite: Annotated[bool, typer.Option(help="Replace existing flights.")] = False,
+) -> None:
+    """Synthesise tripod flights (video, camera.yaml, truth.json) or a YOLO dataset."""
+    w, h = parse_size(size)
+    cfg = FlightConfig(
+        frames=frames, fps=fps, width=w, height=h, drone_size=drone_size, distractors=distractors
+    )
+    with _progress() as progress:
+        bars = _Bars(progress, "images" if dataset else "frames")
+        if dataset:
+            if (out / "data.yaml").exists() and not overwrite:
+                raise fail(f"{out}: a dataset exists already (pass --overwrite to replace it)")
+            done = iter(range(1, images + 1))
+            write_dataset(
+                out, images, seed, cfg, progress=lambda: bars("dataset", next(done), images)
+            )
+            console.print(f"dataset: {out / 'data.yaml'}")
+            return
+        for k in range(flights):
+            folder = out / f"flight_{k:03d}"
+            if (folder / "truth.json").exists() and not overwrite:
+                raise fail(f"{folder}: flight exists already (pass --overwrite to replace it)")
+            done = iter(range(1, frames + 1))
+            video = write_flight(
+                folder,
+                cfg,
+                seed + k,
+                progress=lambda n=folder.name, d=done: bars(n, next(d), frames),
+            )
+            console.print(f"flight: {video}")
+
+
+# ---------------------------------------------------------------------------------------------
+# label
+
+
+HistoryOpt = Annotated[int, typer.Option(help="KNN background history, frames (paper: 10).")]
+Dist2Opt = Annotated[float, typer.Option(help="KNN squared-distance threshold (paper: 500).")]
+DilateOpt = Annotated[int, typer.Option(help="3x3 dilations joining arms and rotors (paper: 20).")]
+
+
+@label_app.command("run")
+def label_run(
+    sources: Annotated[
+        list[Path], typer.Argument(help="Videos, image folders or ROS1/ROS2 bags; one flight each.")
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Dataset folder to write or extend.")],
+    val_flights: Annotated[
+        str, typer.Option(help="Comma-separated flight names for the val split.")
+    ] = "",
+    val_fraction: Annotated[
+        float, typer.Option(help="Share of flights for val when --val-flights is not given.")
+    ] = 0.0,
+    name: Annotated[
+        list[str] | None, typer.Option(help="Flight name per source (default: file name).")
+    ] = None,
+    topic: Annotated[str | None, typer.Option(help="Image topic of a ROS bag.")] = None,
+    fps: Annotated[float | None, typer.Option(help="Frame rate of an image folder, Hz.")] = None,
+    history: HistoryOpt = _L.history,
+    history_seconds: Annotated[
+        float | None, typer.Option(help="Background history in seconds (overrides --history).")
+    ] = None,
+    dist2_threshold: Dist2Opt = _L.dist2_threshold,
+    dilate_iterations: DilateOpt = _L.dilate_iterations,
+    min_area: Annotated[
+        float, typer.Option(help="Smallest dilated blob, fraction of frame.")
+    ] = _L.min_area,
+    max_area: Annotated[
+        float, typer.Option(help="Largest dilated blob, fraction of frame.")
+    ] = _L.max_area,
+    min_foreground_px: Annotated[
+        int, typer.Option(help="Fewest undilated foreground pixels of a drone blob.")
+    ] = _L.min_foreground_px,
+    warmup_frames: Annotated[
+        int | None, typer.Option(help="Frames skipped while the model fills (default: history).")
+    ] = None,
+    every: Annotated[int, typer.Option(help="Label every n-th frame.")] = _L.every,
+    max_frames: Annotated[int | None, typer.Option(help="Stop after this many frames.")] = None,
+    border_margin: Annotated[
+        int, typer.Option(help="Skip boxes this close to the border, px.")
+    ] = _L.border_margin,
+    ambiguity_ratio: Annotated[
+        float, typer.Option(help="Skip when the 2nd blob is this fraction of the largest.")
+    ] = _L.ambiguity_ratio,
+    max_jump: Annotated[
+        float, typer.Option(help="Largest centre move from the last box, in box diagonals.")
+    ] = _L.max_jump,
+    max_size_change: Annotated[
+        float, typer.Option(help="Largest width/height ratio to the last box.")
+    ] = _L.max_size_change,
+    max_foreground: Annotated[
+        float, typer.Option(help="Foreground fraction of a frame that counts as a flood.")
+    ] = _L.max_foreground,
+    clutter_seconds: Annotated[
+        float, typer.Option(help="Time constant of the clutter map, s.")
+    ] = _L.clutter_seconds,
+    clutter_threshold: Annotated[
+        float, typer.Option(help="Foreground share of time above which a pixel is clutter.")
+    ] = _L.clutter_threshold,
+    size_map: Annotated[
+        Path | None, typer.Option(help="Size map YAML from `vswarm label calibrate`.")
+    ] = None,
+    overwrite: Annotated[bool, typer.Option(help="Replace flights that exist already.")] = False,
+) -> None:
+    """Label tripod footage by background subtraction into a YOLO dataset."""
+    cfg = LabelConfig(
+        history=history,
+        history_seconds=history_seconds,
+        dist2_threshold=dist2_threshold,
+        dilate_iterations=dilate_iterations,
+        min_area=min_area,
+        max_area=max_area,
+        min_foreground_px=min_foreground_px,
+        warmup_frames=warmup_frames,
+        every=every,
+        max_frames=max_frames,
+        border_margin=border_margin,
+        ambiguity_ratio=ambiguity_ratio,
+        max_jump=max_jump,
+        max_size_change=max_size_change,
+        max_foreground=max_foreground,
+        clutter_seconds=clutter_seconds,
+        clutter_threshold=clutter_threshold,
+    )
+    try:
+        smap = SizeMap.load(size_map) if size_map else None
+        with _progress() as progress:
+            results = label_dataset(
+                sources,
+                out,
+                cfg,
+                size_map=smap,
+                names=name or (),
+                topic=topic,
+                fps=fps,
+                val_flights=[v for v in val_flights.split(",") if v],
+                val_fraction=val_fraction,
+                overwrite=overwrite,
+                on_progress=_Bars(progress),
+                on_warning=lambda m: err_console.print(f"[yellow]warning:[/] {m}", highlight=False),
+            )
+    except (SourceError, FormatError, DatasetError, ValueError) as e:
+        raise fail(str(e)) from None
+    _print_summary(results)
+    console.print(f"dataset: {out / 'data.yaml'}   contact sheets: {out / 'report'}/<flight>.png")
+    if sum(r.labelled for r in results) == 0:
+        raise fail("no frame was labelled")
+
+
+def _print_summary(results) -> None:
+    rows = summary_rows(results)
+    table = Table(title="vswarm label")
+    columns = ["flight", "read", "labelled", *REASONS, "corrupt"]
+    shown = [c for c in columns if c in ("flight", "read", "labelled") or any(r[c] for r in rows)]
+    for c in shown:
+        table.add_column(c, justify="left" if c == "flight" else "right")
+    for r in rows:
+        table.add_row(*(str(r[c]) for c in shown))
+    console.print(table)
+
+
+@label_app.command("calibrate")
+def label_calibrate(
+    sources: Annotated[list[Path], typer.Argument(help="Footage, as for `vswarm label`.")],
+    reference: Annotated[
+        list[Path],
+        typer.Option(help="YOLO or LabelMe folder of hand boxes, one per source (repeat)."),
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Size map YAML to write.")],
+    topic: Annotated[str | None, typer.Option(help="Image topic of a ROS bag.")] = None,
+    history: HistoryOpt = _L.history,
+    dist2_threshold: Dist2Opt = _L.dist2_threshold,
+    dilate_iterations: DilateOpt = _L.dilate_iterations,
+) -> None:
+    """Fit a linear size map (w = a*raw + b, h likewise) from hand-corrected frames."""
+    if len(reference) not in (1, len(sources)):
+        raise fail(f"{len(reference)} --reference for {len(sources)} sources: give 1 or one each")
+    cfg = LabelConfig(
+        history=history, dist2_threshold=dist2_threshold, dilate_iterations=dilate_iterations
+    )
+    try:
+        opened = [open_source(p, topic=topic) for p in sources]
+        refs = [load_labels(reference[i if len(reference) > 1 else 0]) for i in range(len(opened))]
+        with _progress() as progress:
+            bars = _Bars(progress)
+            results = [
+                run_labeller(s, cfg, progress=lambda d, s=s: bars(s.name, d, len(s)))
+                for s in opened
+            ]
+        sizes = [_first_frame_size(s) for s in opened]
+        fit = calibrate(results, refs, sizes)
+    except (SourceError, FormatError, ValueError) as e:
+        raise fail(str(e)) from None
+    fit.size_map.save(out, fit.pairs, fit.iou_before, fit.iou_after)
+    m = fit.size_map
+    console.print(
+        f"size map from {fit.pairs} pairs: w = {m.w_scale:.3f} raw + {m.w_offset:.1f} px, "
+        f"h = {m.h_scale:.3f} raw + {m.h_offset:.1f} px\n"
+        f"mean IoU against the reference: {fit.iou_before:.3f} before, {fit.iou_after:.3f} after\n"
+        f"written: {out}"
+    )
+
+
+def _first_frame_size(source) -> tuple[int, int]:
+    frame = next(iter(source.frames()))
+    h, w = frame.image.shape
+    return w, h
+
+
+# ---------------------------------------------------------------------------------------------
+# dataset compare
+
+
+@dataset_app.command("compare")
+def dataset_compare(
+    pred: Annotated[Path, typer.Argument(help="Labels to judge: YOLO or LabelMe folder.")],
+    ref: Annotated[Path, typer.Argument(help="Reference: YOLO/LabelMe folder or truth.json.")],
+    iou: Annotated[float, typer.Option(help="IoU at which a label matches.")] = 0.5,
+    worst: Annotated[int, typer.Option(help="How many of the worst frames to list.")] = 10,
+    in_view_only: Annotated[
+        bool, typer.Option(help="truth.json: leave out frames where the drone is cut off.")
+    ] = False,
+) -> None:
+    """Recall, precision and mean IoU of one label set against another."""
+    try:
+        c = compare_labels(load_labels(pred), load_labels(ref, in_view_only), iou, worst)
+    except FormatError as e:
+        raise fail(str(e)) from None
+    table = Table(title=f"{pred} vs {ref}")
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    for key, value in c.as_dict().items():
+        text = f"{value:.3f}" if isinstance(value, float) and not math.isnan(value) else str(value)
+        table.add_row(key, text)
+    console.print(table)
+    if c.worst:
+        console.print("worst labels (frame, IoU): " + ", ".join(f"{s} {v:.2f}" for s, v in c.worst))
+
+
+def main() -> None:
+    app()

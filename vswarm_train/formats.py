@@ -1,0 +1,347 @@
+"""File formats other tools open: YOLO txt, LabelMe JSON, COCO JSON, dataset YAML, ``truth.json``.
+
+Boxes cross every boundary here, so the format is always named:
+
+- ``BoxXYXY``: pixel corners ``(x1, y1, x2, y2)``, 0-based, x2/y2 exclusive edges (a box covering
+  pixel columns 10..19 has x1 = 10, x2 = 20). Used inside the package.
+- YOLO txt: normalised ``cx cy w h`` in [0, 1] (``to_yolo`` / ``from_yolo``).
+- COCO: pixel ``[x, y, w, h]`` of the top-left corner.
+- LabelMe: pixel ``[[x1, y1], [x2, y2]]``.
+
+Every writer is atomic (temporary file in the same folder, then rename), so an interrupted run
+never leaves a half-written file behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import tempfile
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+DEFAULT_NAMES = {0: "drone"}
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+
+
+class FormatError(ValueError):
+    """A file that does not hold what its format promises; the message names the file."""
+
+
+@dataclass(frozen=True)
+class BoxXYXY:
+    """Axis-aligned box in pixel corners (x1, y1, x2, y2); see the module docstring."""
+
+    x1: float
+    y1: float
+    x2: float
+    y2: float
+
+    @property
+    def width(self) -> float:
+        return self.x2 - self.x1
+
+    @property
+    def height(self) -> float:
+        return self.y2 - self.y1
+
+    @property
+    def area(self) -> float:
+        return max(0.0, self.width) * max(0.0, self.height)
+
+    @property
+    def center(self) -> tuple[float, float]:
+        return (self.x1 + self.x2) / 2, (self.y1 + self.y2) / 2
+
+    def to_yolo(self, image_w: int, image_h: int) -> tuple[float, float, float, float]:
+        """Normalised (cx, cy, w, h), clipped to the image first."""
+        c = self.clip(image_w, image_h)
+        cx, cy = c.center
+        return cx / image_w, cy / image_h, c.width / image_w, c.height / image_h
+
+    @classmethod
+    def from_yolo(cls, cx: float, cy: float, w: float, h: float, image_w: int, image_h: int):
+        """From normalised (cx, cy, w, h) to pixel corners."""
+        return cls(
+            (cx - w / 2) * image_w,
+            (cy - h / 2) * image_h,
+            (cx + w / 2) * image_w,
+            (cy + h / 2) * image_h,
+        )
+
+    @classmethod
+    def from_center_size(cls, cx: float, cy: float, w: float, h: float) -> BoxXYXY:
+        return cls(cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2)
+
+    def to_coco(self) -> list[float]:
+        """COCO pixel [x, y, w, h]."""
+        return [self.x1, self.y1, self.width, self.height]
+
+    def clip(self, image_w: int, image_h: int) -> BoxXYXY:
+        return BoxXYXY(
+            min(max(self.x1, 0.0), image_w),
+            min(max(self.y1, 0.0), image_h),
+            min(max(self.x2, 0.0), image_w),
+            min(max(self.y2, 0.0), image_h),
+        )
+
+    def iou(self, other: BoxXYXY) -> float:
+        iw = min(self.x2, other.x2) - max(self.x1, other.x1)
+        ih = min(self.y2, other.y2) - max(self.y1, other.y1)
+        inter = max(0.0, iw) * max(0.0, ih)
+        union = self.area + other.area - inter
+        return inter / union if union > 0 else 0.0
+
+    def as_list(self) -> list[float]:
+        return [self.x1, self.y1, self.x2, self.y2]
+
+
+# ---------------------------------------------------------------------------------------------
+# Atomic writes
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def write_json(path: Path, obj: Any) -> None:
+    atomic_write_text(path, json.dumps(obj, indent=2) + "\n")
+
+
+def read_json(path: Path) -> Any:
+    try:
+        return json.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise FormatError(f"{path}: file not found") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise FormatError(f"{path}: not valid JSON ({e})") from e
+
+
+def read_yaml(path: Path) -> Any:
+    """Parse a YAML file with ``yaml.safe_load`` (files from elsewhere are data, never code)."""
+    try:
+        return yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise FormatError(f"{path}: file not found") from None
+    except yaml.YAMLError as e:
+        raise FormatError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from e
+
+
+def write_yaml(path: Path, obj: Any) -> None:
+    atomic_write_text(path, yaml.safe_dump(obj, sort_keys=False))
+
+
+# ---------------------------------------------------------------------------------------------
+# YOLO txt
+
+
+@dataclass(frozen=True)
+class YoloLabel:
+    """One line of a YOLO txt file: class id and normalised (cx, cy, w, h)."""
+
+    class_id: int
+    cx: float
+    cy: float
+    w: float
+    h: float
+
+    def to_box(self, image_w: int, image_h: int) -> BoxXYXY:
+        return BoxXYXY.from_yolo(self.cx, self.cy, self.w, self.h, image_w, image_h)
+
+
+def format_yolo_line(class_id: int, box: BoxXYXY, image_w: int, image_h: int) -> str:
+    cx, cy, w, h = box.to_yolo(image_w, image_h)
+    return f"{class_id} {cx:.6f} {cy:.6f} {w:.6f} {h:.6f}"
+
+
+def write_yolo(path: Path, boxes: Iterable[BoxXYXY], image_w: int, image_h: int, class_id=0):
+    """Write pixel boxes as a YOLO txt (an empty file for a background image)."""
+    lines = [format_yolo_line(class_id, b, image_w, image_h) for b in boxes]
+    atomic_write_text(path, "".join(line + "\n" for line in lines))
+
+
+def read_yolo(path: Path) -> list[YoloLabel]:
+    """Read a YOLO txt; a missing or empty file is a background image (no labels).
+
+    Raises FormatError naming the file and line for a malformed line or a box outside [0, 1].
+    """
+    path = Path(path)
+    if not path.exists():
+        return []
+    labels = []
+    for lineno, raw in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+        line = raw.strip()
+        if not line:
+            continue
+        parts = line.split()
+        if len(parts) < 5:
+            raise FormatError(f"{path}:{lineno}: expected 'class cx cy w h', got {line!r}")
+        try:
+            class_id = int(float(parts[0]))
+            cx, cy, w, h = (float(p) for p in parts[1:5])
+        except ValueError:
+            raise FormatError(f"{path}:{lineno}: not numbers: {line!r}") from None
+        values = (cx, cy, w, h)
+        if not all(math.isfinite(v) for v in values) or class_id < 0:
+            raise FormatError(f"{path}:{lineno}: invalid values: {line!r}")
+        tol = 1e-6
+        if not all(-tol <= v <= 1 + tol for v in values) or w <= 0 or h <= 0:
+            raise FormatError(f"{path}:{lineno}: box outside [0, 1]: {line!r}")
+        labels.append(YoloLabel(class_id, cx, cy, w, h))
+    return labels
+
+
+# ---------------------------------------------------------------------------------------------
+# LabelMe JSON
+
+
+def labelme_document(
+    image_relpath: str, image_w: int, image_h: int, boxes: Sequence[BoxXYXY], label="drone"
+) -> dict:
+    """A LabelMe document with one rectangle per box; ``imagePath`` relative to the JSON."""
+    return {
+        "version": "5.5.0",
+        "flags": {},
+        "shapes": [
+            {
+                "label": label,
+                "points": [[b.x1, b.y1], [b.x2, b.y2]],
+                "group_id": None,
+                "description": "",
+                "shape_type": "rectangle",
+                "flags": {},
+                "mask": None,
+            }
+            for b in boxes
+        ],
+        "imagePath": image_relpath,
+        "imageData": None,
+        "imageHeight": image_h,
+        "imageWidth": image_w,
+    }
+
+
+def read_labelme(path: Path) -> tuple[list[BoxXYXY], int, int]:
+    """Rectangles of a LabelMe JSON as pixel boxes, with the image width and height."""
+    doc = read_json(path)
+    try:
+        boxes = []
+        for shape in doc.get("shapes", []):
+            if shape.get("shape_type", "rectangle") != "rectangle":
+                continue
+            (xa, ya), (xb, yb) = shape["points"][:2]
+            boxes.append(BoxXYXY(min(xa, xb), min(ya, yb), max(xa, xb), max(ya, yb)))
+        return boxes, int(doc["imageWidth"]), int(doc["imageHeight"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise FormatError(f"{path}: not a LabelMe rectangle file ({e!r})") from e
+
+
+# ---------------------------------------------------------------------------------------------
+# COCO JSON
+
+
+def coco_document(
+    images: Sequence[tuple[str, int, int, Sequence[BoxXYXY]]], names=DEFAULT_NAMES
+) -> dict:
+    """COCO detection JSON from (file_name, width, height, boxes) tuples; ids start at 1."""
+    doc: dict[str, Any] = {
+        "info": {"description": "vswarm-train"},
+        "images": [],
+        "annotations": [],
+        "categories": [
+            {"id": int(k), "name": v, "supercategory": "object"} for k, v in names.items()
+        ],
+    }
+    ann_id = 1
+    for image_id, (file_name, w, h, boxes) in enumerate(images, start=1):
+        doc["images"].append({"id": image_id, "file_name": file_name, "width": w, "height": h})
+        for b in boxes:
+            doc["annotations"].append(
+                {
+                    "id": ann_id,
+                    "image_id": image_id,
+                    "category_id": 0,
+                    "bbox": b.to_coco(),
+                    "area": b.area,
+                    "iscrowd": 0,
+                }
+            )
+            ann_id += 1
+    return doc
+
+
+# ---------------------------------------------------------------------------------------------
+# Dataset YAML (Ultralytics layout: path, train, val, optional test, names)
+
+
+def write_data_yaml(
+    path: Path, root: Path | str, train: list[str], val: list[str], names=DEFAULT_NAMES
+) -> None:
+    doc = {
+        "path": str(root),
+        "train": train,
+        "val": val,
+        "names": {int(k): v for k, v in names.items()},
+    }
+    atomic_write_text(path, yaml.safe_dump(doc, sort_keys=False))
+
+
+def read_data_yaml(path: Path) -> dict:
+    """Read a dataset YAML; ``train``/``val``/``test`` come back as lists of folders."""
+    doc = read_yaml(path)
+    if not isinstance(doc, dict) or "train" not in doc:
+        raise FormatError(f"{path}: not a dataset YAML (needs at least 'train')")
+    for key in ("train", "val", "test"):
+        value = doc.get(key)
+        if value is None:
+            doc[key] = []
+        elif isinstance(value, str):
+            doc[key] = [value]
+    return doc
+
+
+def resolve_inside(root: Path, relative: str, source: Path) -> Path:
+    """Join ``relative`` to ``root``; refuse a result outside ``root`` (error names ``source``)."""
+    root = Path(root).resolve()
+    target = (root / relative).resolve()
+    if root != target and root not in target.parents:
+        raise FormatError(f"{source}: path {relative!r} escapes its dataset folder {root}")
+    return target
+
+
+# ---------------------------------------------------------------------------------------------
+# truth.json of a synthetic flight
+
+
+def read_truth(path: Path) -> dict[int, BoxXYXY | None]:
+    """Per frame index, the drone's visible pixel box (None when the drone is out of view)."""
+    doc = read_json(path)
+    try:
+        out: dict[int, BoxXYXY | None] = {}
+        for fr in doc["frames"]:
+            box = fr.get("box_xyxy")
+            out[int(fr["index"])] = BoxXYXY(*box) if box else None
+        return out
+    except (KeyError, TypeError) as e:
+        raise FormatError(f"{path}: not a truth.json ({e!r})") from e

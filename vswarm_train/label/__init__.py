@@ -1,0 +1,1 @@
+"""`vswarm label`: frames from footage, background subtraction, boxes, a YOLO dataset."""

@@ -1,0 +1,464 @@
+"""The labelling run: one source in, one flight of a YOLO dataset out.
+
+Layout written under the dataset root (what Ultralytics, CVAT and FiftyOne read)::
+
+    images/<flight>/frame_<index:06d>.png      accepted frames only
+    labels/<flight>/frame_<index:06d>.txt      YOLO, normalised cx cy w h
+    labelme/<flight>/frame_<index:06d>.json    LabelMe, imagePath relative
+    annotations/<flight>.json                  COCO, with area and iscrowd
+    report/<flight>.csv                        every frame: index, status, reason, box
+    report/<flight>.png                        contact sheet
+    data.yaml                                  path/train/val/names, split by flight
+
+A flight is written to a hidden temporary folder and moved into place only when complete, so an
+interrupted run leaves no half flight; an existing flight is replaced only with ``overwrite``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import queue
+import shutil
+import threading
+from collections import Counter
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..formats import (
+    BoxXYXY,
+    atomic_write_text,
+    coco_document,
+    format_yolo_line,
+    labelme_document,
+    read_data_yaml,
+    write_data_yaml,
+    write_json,
+)
+from .boxes import REASONS, Decision, FrameLabeller, LabelConfig, SizeMap, fit_size_map
+from .sources import Frame, FrameSource, open_source
+
+LAYOUT_FOLDERS = ("images", "labels", "labelme")
+
+
+class DatasetError(RuntimeError):
+    """A dataset that cannot be written as asked (an existing flight without overwrite, ...)."""
+
+
+@dataclass
+class FlightResult:
+    """What happened to one flight: per-frame decisions and the counts of the end-of-run table."""
+
+    name: str
+    decisions: list[tuple[int, float, Decision]] = field(default_factory=list)
+    corrupt_frames: int = 0
+    frames_read: int = 0
+
+    @property
+    def labelled(self) -> int:
+        return sum(d.labelled for _, _, d in self.decisions)
+
+    def skipped_by_reason(self) -> Counter:
+        return Counter(d.reason for _, _, d in self.decisions if not d.labelled)
+
+
+def flight_paths(root: Path, name: str) -> list[Path]:
+    """Every path that belongs to flight ``name`` in a dataset."""
+    return [
+        *(root / folder / name for folder in LAYOUT_FOLDERS),
+        root / "annotations" / f"{name}.json",
+        root / "report" / f"{name}.csv",
+        root / "report" / f"{name}.png",
+    ]
+
+
+def flight_exists(root: Path, name: str) -> bool:
+    return any(p.exists() for p in flight_paths(root, name))
+
+
+def _prefetch(frames: Iterator[Frame], depth: int = 8) -> Iterator[Frame]:
+    """Decode in a background thread so decoding overlaps the (sequential) subtractor."""
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    done = object()
+    stop = threading.Event()
+
+    def work() -> None:
+        try:
+            for f in frames:
+                if stop.is_set():
+                    return
+                q.put(f)
+            q.put(done)
+        except BaseException as e:  # handed to the consumer, which re-raises it
+            q.put(e)
+
+    t = threading.Thread(target=work, daemon=True)
+    t.start()
+    try:
+        while True:
+            item = q.get()
+            if item is done:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        while t.is_alive():  # unblock a producer waiting on a full queue
+            try:
+                q.get_nowait()
+            except queue.Empty:
+                t.join(0.05)
+
+
+def _write_png(path: Path, image: np.ndarray) -> None:
+    ok, png = cv2.imencode(".png", image)
+    if not ok:
+        raise RuntimeError(f"{path}: PNG encoding failed")
+    path.write_bytes(png.tobytes())
+
+
+def label_flight(
+    source: FrameSource,
+    root: Path,
+    cfg: LabelConfig,
+    size_map: SizeMap | None = None,
+    overwrite: bool = False,
+    progress: Callable[[int], None] | None = None,
+    writer_threads: int = 2,
+) -> FlightResult:
+    """Label one source into flight ``source.name`` of the dataset at ``root``.
+
+    ``progress`` is called with the number of source frames handled so far.
+    """
+    root = Path(root)
+    name = source.name
+    if flight_exists(root, name) and not overwrite:
+        raise DatasetError(
+            f"{root}: flight {name!r} exists already (pass --overwrite to replace it)"
+        )
+    tmp = root / f".tmp-{name}-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    for folder in LAYOUT_FOLDERS:
+        (tmp / folder).mkdir(parents=True)
+    result = FlightResult(name)
+    coco_images: list[tuple[str, int, int, Sequence[BoxXYXY]]] = []
+    sheet = ContactSheet()
+    pending: list[Future] = []
+    try:
+        with ThreadPoolExecutor(max_workers=writer_threads) as pool:
+            for frame, decision in decide_frames(source, cfg, size_map, result, progress):
+                sheet.offer(frame, decision)
+                if not decision.labelled:
+                    continue
+                stem = f"frame_{frame.index:06d}"
+                h, w = frame.image.shape
+                box = decision.box
+                pending.append(pool.submit(_write_png, tmp / "images" / f"{stem}.png", frame.image))
+                (tmp / "labels" / f"{stem}.txt").write_text(format_yolo_line(0, box, w, h) + "\n")
+                rel_image = f"../../images/{name}/{stem}.png"
+                write_json(
+                    tmp / "labelme" / f"{stem}.json", labelme_document(rel_image, w, h, [box])
+                )
+                coco_images.append((f"images/{name}/{stem}.png", w, h, [box]))
+                if len(pending) > 64:
+                    for f in [f for f in pending if f.done()]:
+                        f.result()  # re-raise a failed write now, not at the end
+                    pending = [f for f in pending if not f.done()]
+            for f in pending:
+                f.result()
+        write_json(tmp / "annotations.json", coco_document(coco_images))
+        atomic_write_text(tmp / "report.csv", report_csv(result))
+        _write_png(tmp / "sheet.png", sheet.render())
+        _move_into_place(tmp, root, name)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return result
+
+
+def _move_into_place(tmp: Path, root: Path, name: str) -> None:
+    for path in flight_paths(root, name):
+        if path.is_dir():
+            shutil.rmtree(path)
+        elif path.exists():
+            path.unlink()
+    for folder in LAYOUT_FOLDERS:
+        (root / folder).mkdir(parents=True, exist_ok=True)
+        os.replace(tmp / folder, root / folder / name)
+    for src, dst in (
+        ("annotations.json", f"annotations/{name}.json"),
+        ("report.csv", f"report/{name}.csv"),
+        ("sheet.png", f"report/{name}.png"),
+    ):
+        (root / dst).parent.mkdir(parents=True, exist_ok=True)
+        os.replace(tmp / src, root / dst)
+
+
+def report_csv(result: FlightResult) -> str:
+    """Every decided frame: index, time, status, reason, label box and raw box (pixel xyxy)."""
+    out = io.StringIO()
+    w = csv.writer(out)
+    w.writerow(
+        [
+            "index",
+            "time_s",
+            "status",
+            "reason",
+            "x1",
+            "y1",
+            "x2",
+            "y2",
+            "raw_x1",
+            "raw_y1",
+            "raw_x2",
+            "raw_y2",
+        ]
+    )
+    for index, t, d in result.decisions:
+        box = [f"{v:.1f}" for v in d.box.as_list()] if d.box else [""] * 4
+        raw = [f"{v:.1f}" for v in d.raw_box.as_list()] if d.raw_box else [""] * 4
+        w.writerow([index, f"{t:.4f}", d.status, d.reason, *box, *raw])
+    return out.getvalue()
+
+
+class ContactSheet:
+    """A grid of evenly spread thumbnails: accepted boxes in green, skipped frames marked red.
+
+    Keeps at most ``2 * cells`` thumbnails while streaming and thins them to every other one when
+    full, so memory stays bounded for any flight length.
+    """
+
+    def __init__(self, cells: int = 48, thumb_width: int = 240):
+        self.cells = cells
+        self.thumb_width = thumb_width
+        self.stride = 1
+        self.seen = 0
+        self.thumbs: list[np.ndarray] = []
+
+    def offer(self, frame: Frame, decision: Decision) -> None:
+        self.seen += 1
+        if (self.seen - 1) % self.stride:
+            return
+        h, w = frame.image.shape
+        s = self.thumb_width / w
+        thumb = cv2.cvtColor(
+            cv2.resize(frame.image, (self.thumb_width, round(h * s))), cv2.COLOR_GRAY2BGR
+        )
+        if decision.labelled and decision.box is not None:
+            b = decision.box
+            p1, p2 = (round(b.x1 * s), round(b.y1 * s)), (round(b.x2 * s), round(b.y2 * s))
+            cv2.rectangle(thumb, p1, p2, (0, 220, 0), 1)
+            text, colour = f"{frame.index}", (0, 220, 0)
+        else:
+            cv2.line(thumb, (0, 0), (thumb.shape[1] - 1, thumb.shape[0] - 1), (0, 0, 255), 1)
+            text, colour = f"{frame.index} {decision.reason}", (0, 0, 255)
+        cv2.putText(thumb, text, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, colour, 1, cv2.LINE_AA)
+        self.thumbs.append(thumb)
+        if len(self.thumbs) >= 2 * self.cells:
+            self.thumbs = self.thumbs[::2]
+            self.stride *= 2
+
+    def render(self, columns: int = 8) -> np.ndarray:
+        thumbs = self.thumbs
+        if len(thumbs) > self.cells:
+            step = len(thumbs) / self.cells
+            thumbs = [thumbs[int(i * step)] for i in range(self.cells)]
+        if not thumbs:
+            return np.zeros((32, 32, 3), np.uint8)
+        th, tw = thumbs[0].shape[:2]
+        rows = (len(thumbs) + columns - 1) // columns
+        sheet = np.full((rows * (th + 4), min(columns, len(thumbs)) * (tw + 4), 3), 40, np.uint8)
+        for k, t in enumerate(thumbs):
+            r, c = divmod(k, columns)
+            sheet[r * (th + 4) : r * (th + 4) + th, c * (tw + 4) : c * (tw + 4) + tw] = t
+        return sheet
+
+
+# ---------------------------------------------------------------------------------------------
+# The dataset YAML, split by flight
+
+
+def update_data_yaml(
+    root: Path, flights: Sequence[str], val_flights: Sequence[str] = (), val_fraction: float = 0.0
+) -> dict:
+    """Merge ``flights`` into ``root/data.yaml`` and rewrite it; returns the new document.
+
+    A flight keeps its split if the YAML had it, goes to val if named in ``val_flights``, else to
+    val while the val share of flights is below ``val_fraction``. Splits are by flight, never by
+    frame: neighbouring frames are near duplicates.
+    """
+    path = root / "data.yaml"
+    train: list[str] = []
+    val: list[str] = []
+    if path.exists():
+        doc = read_data_yaml(path)
+        train, val = list(doc["train"]), list(doc["val"])
+    for flight in flights:
+        entry = f"images/{flight}"
+        if flight in val_flights:
+            train = [t for t in train if t != entry]
+            if entry not in val:
+                val.append(entry)
+            continue
+        if entry in train or entry in val:
+            continue
+        total = len(train) + len(val) + 1
+        if val_fraction > 0 and (len(val) + 1) / total <= val_fraction + 1e-9:
+            val.append(entry)
+        else:
+            train.append(entry)
+    write_data_yaml(path, root.resolve(), train, val)
+    return read_data_yaml(path)
+
+
+def summary_rows(results: Sequence[FlightResult]) -> list[dict]:
+    """One row per flight for the end-of-run table: read, labelled, skipped per reason, corrupt."""
+    rows = []
+    for r in results:
+        skipped = r.skipped_by_reason()
+        row = {"flight": r.name, "read": r.frames_read, "labelled": r.labelled}
+        row.update({reason: skipped.get(reason, 0) for reason in REASONS})
+        row["corrupt"] = r.corrupt_frames
+        rows.append(row)
+    return rows
+
+
+def decide_frames(
+    source: FrameSource,
+    cfg: LabelConfig,
+    size_map: SizeMap | None,
+    result: FlightResult,
+    progress: Callable[[int], None] | None = None,
+) -> Iterator[tuple[Frame, Decision]]:
+    """Run the labeller over ``source``; yield each decided frame, recording it in ``result``."""
+    labeller = FrameLabeller(cfg, source.fps, size_map)
+    for frame in _prefetch(source.frames()):
+        if cfg.max_frames is not None and frame.index >= cfg.max_frames:
+            break
+        result.frames_read += 1
+        decision = labeller.step(frame.index, frame.image, frame.index % cfg.every == 0)
+        if progress:
+            progress(result.frames_read)
+        if decision is not None:
+            result.decisions.append((frame.index, frame.time, decision))
+            yield frame, decision
+    result.corrupt_frames = source.corrupt_frames
+
+
+def run_labeller(
+    source: FrameSource,
+    cfg: LabelConfig,
+    size_map: SizeMap | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> FlightResult:
+    """Decide every frame of ``source`` without writing anything (calibration, benchmarks)."""
+    result = FlightResult(source.name)
+    for _ in decide_frames(source, cfg, size_map, result, progress):
+        pass
+    return result
+
+
+@dataclass
+class Calibration:
+    """A fitted size map with the pairs it was fitted on and the mean IoU before and after."""
+
+    size_map: SizeMap
+    pairs: int
+    iou_before: float
+    iou_after: float
+
+
+def calibrate(
+    results: Sequence[FlightResult],
+    references: Sequence[dict[str, list[BoxXYXY]]],
+    image_sizes: Sequence[tuple[int, int]],
+) -> Calibration:
+    """Fit a size map pairing each flight's raw boxes with its reference boxes (same frame).
+
+    ``references`` are normalised xyxy per frame stem (``compare.load_labels``), one per result;
+    ``image_sizes`` are (width, height) per flight. A pair is used only when the raw box's centre
+    lies inside the reference box, so a frame where the labeller boxed something else does not
+    bend the fit.
+    """
+    raw, ref = [], []
+    for result, labels, (w, h) in zip(results, references, image_sizes, strict=True):
+        for index, _, decision in result.decisions:
+            boxes = labels.get(f"frame_{index:06d}")
+            if not decision.labelled or not boxes or decision.raw_box is None:
+                continue
+            cx, cy = decision.raw_box.center
+            for b in boxes:
+                pixel = BoxXYXY(b.x1 * w, b.y1 * h, b.x2 * w, b.y2 * h)
+                if pixel.x1 <= cx <= pixel.x2 and pixel.y1 <= cy <= pixel.y2:
+                    raw.append(decision.raw_box)
+                    ref.append(pixel)
+                    break
+    if len(raw) < 2:
+        raise ValueError(
+            f"only {len(raw)} labelled frames overlap the reference boxes: nothing to fit"
+        )
+    size_map = fit_size_map(raw, ref)
+    before = float(np.mean([r.iou(f) for r, f in zip(raw, ref, strict=True)]))
+    after = float(np.mean([size_map.apply(r).iou(f) for r, f in zip(raw, ref, strict=True)]))
+    return Calibration(size_map, len(raw), before, after)
+
+
+ProgressFn = Callable[[str, int, int], None]  # (flight, frames done, frames expected or 0)
+
+
+def label_dataset(
+    sources: Sequence[Path],
+    out: Path,
+    cfg: LabelConfig,
+    size_map: SizeMap | None = None,
+    names: Sequence[str] = (),
+    topic: str | None = None,
+    fps: float | None = None,
+    val_flights: Sequence[str] = (),
+    val_fraction: float = 0.0,
+    overwrite: bool = False,
+    on_progress: ProgressFn | None = None,
+    on_warning: Callable[[str], None] | None = None,
+) -> list[FlightResult]:
+    """Label each source as one flight of the dataset at ``out`` and merge ``data.yaml``.
+
+    Every source is opened, and every flight name checked, before anything is written, so a bad
+    input fails the run without touching the dataset.
+    """
+    if names and len(names) != len(sources):
+        raise ValueError(f"{len(names)} --name for {len(sources)} sources: give one per source")
+    opened = [
+        open_source(p, topic=topic, name=names[i] if names else None, fps=fps)
+        for i, p in enumerate(sources)
+    ]
+    seen: dict[str, Path] = {}
+    for s in opened:
+        if s.name in seen:
+            raise DatasetError(f"{s.path}: flight name {s.name!r} also used by {seen[s.name]}")
+        seen[s.name] = s.path
+        if flight_exists(out, s.name) and not overwrite:
+            raise DatasetError(
+                f"{out}: flight {s.name!r} exists already (pass --overwrite to replace it)"
+            )
+    unknown = set(val_flights) - set(seen)
+    if unknown and not (out / "data.yaml").exists():
+        raise ValueError(f"--val-flights names no source: {', '.join(sorted(unknown))}")
+    results = []
+    for s in opened:
+        if on_warning:
+            s.on_warning = on_warning
+        total = len(s)
+
+        def report(done: int, name=s.name, total=total) -> None:
+            if on_progress:
+                on_progress(name, done, total)
+
+        results.append(label_flight(s, out, cfg, size_map, overwrite=overwrite, progress=report))
+    update_data_yaml(out, [r.name for r in results if r.labelled], val_flights, val_fraction)
+    return results

@@ -1,0 +1,304 @@
+"""From a foreground mask to one precise drone box, or a recorded reason to skip the frame.
+
+The method of reference §1 (paper §II-A-1): keep the mask's 255 pixels (127 is shadow), dilate
+them so that arms and rotors join into one blob, keep the largest external blob, reject it unless
+its area lies in the limits. The box is the extent of the *undilated* foreground inside that blob
+(the dilation only groups fragments), optionally passed through a linear size map.
+
+Precision first: a frame is skipped, with its reason, when the blob touches the border, a second
+blob is comparable in size, the box jumps or changes size implausibly, or foreground floods the
+frame. Motion that persists in place (trees in the wind, compression shimmer) is learnt in a
+*clutter map*, an exponential average of the foreground; pixels that are foreground much of the
+time are removed before blobs are formed, so swaying foliage cannot win "largest blob" while a
+drone, which moves on, passes through.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..formats import BoxXYXY, FormatError, read_yaml, write_yaml
+
+# Reasons a frame is skipped, in the order they are checked.
+WARMUP = "warmup"
+FLOOD = "foreground_flood"
+NO_BLOB = "no_blob"
+TOO_SMALL = "too_small"
+TOO_LARGE = "too_large"
+AMBIGUOUS = "ambiguous"
+BORDER = "border"
+JUMP = "jump"
+SIZE_CHANGE = "size_change"
+REASONS = (WARMUP, FLOOD, NO_BLOB, TOO_SMALL, TOO_LARGE, AMBIGUOUS, BORDER, JUMP, SIZE_CHANGE)
+
+
+@dataclass
+class LabelConfig:
+    """Every parameter of the labeller; defaults follow the paper where it gives one."""
+
+    history: int = 10  # frames in the KNN background model (paper: 10)
+    history_seconds: float | None = None  # alternative to `history`, converted with the fps
+    dist2_threshold: float = 500.0  # KNN squared-distance threshold (paper: 500)
+    dilate_iterations: int = 20  # 3x3 ellipse dilations joining arms and rotors (paper: 20)
+    min_area: float = 0.001  # smallest dilated blob, fraction of the frame (paper: 0.1 %)
+    max_area: float = 0.9  # largest dilated blob, fraction of the frame (paper: 90 %)
+    min_foreground_px: int = 6  # fewer undilated foreground pixels is noise, not a drone
+    warmup_frames: int | None = None  # frames skipped while the model fills; None: = history
+    every: int = 1  # label every n-th frame (the subtractor still sees every frame)
+    max_frames: int | None = None  # stop after this many source frames
+    border_margin: int = 2  # px; a box this close to the image edge may be cut off
+    ambiguity_ratio: float = 0.5  # a second blob at least this fraction of the largest: skip
+    max_jump: float = 1.5  # centre move from the last accepted box, in its diagonals (+10 px)
+    max_size_change: float = 1.8  # width or height ratio to the last accepted box
+    track_gap_frames: int = 15  # after this many frames without a label the last box is stale
+    max_foreground: float = 0.05  # foreground fraction of the frame above which it is a flood
+    clutter_seconds: float = 3.0  # time constant of the clutter map
+    clutter_threshold: float = 0.2  # pixels foreground this fraction of the time are clutter
+
+    def resolved_history(self, fps: float | None) -> int:
+        if self.history_seconds is not None:
+            return max(1, round(self.history_seconds * (fps or 30.0)))
+        return self.history
+
+    def resolved_warmup(self, fps: float | None) -> int:
+        return self.resolved_history(fps) if self.warmup_frames is None else self.warmup_frames
+
+
+@dataclass(frozen=True)
+class Blob:
+    """One dilated foreground blob: its dilated area (px) and the undilated pixels' extent."""
+
+    dilated_area: float
+    foreground_px: int
+    box: BoxXYXY  # pixel xyxy of the undilated foreground inside the blob
+    dilated_box: BoxXYXY  # pixel xyxy of the dilated blob
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What the labeller did with one frame."""
+
+    status: str  # "labelled" or "skipped"
+    reason: str  # "" when labelled, else one of REASONS
+    box: BoxXYXY | None  # the label (after the size map), pixel xyxy
+    raw_box: BoxXYXY | None = None  # the undilated extent before the size map
+
+    @property
+    def labelled(self) -> bool:
+        return self.status == "labelled"
+
+
+def find_blobs(foreground: np.ndarray, dilate_iterations: int) -> list[Blob]:
+    """Blobs of a binary foreground mask (uint8 0/255), largest dilated area first."""
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
+    dilated = cv2.dilate(foreground, kernel, iterations=dilate_iterations)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(dilated, connectivity=8)
+    if n <= 1:
+        return []
+    ys, xs = np.nonzero(foreground)
+    owner = labels[ys, xs]
+    x_min = np.full(n, np.inf)
+    y_min = np.full(n, np.inf)
+    x_max = np.full(n, -np.inf)
+    y_max = np.full(n, -np.inf)
+    np.minimum.at(x_min, owner, xs)
+    np.minimum.at(y_min, owner, ys)
+    np.maximum.at(x_max, owner, xs)
+    np.maximum.at(y_max, owner, ys)
+    count = np.bincount(owner, minlength=n)
+    blobs = []
+    for k in range(1, n):
+        if count[k] == 0:
+            continue
+        x, y, w, h, area = stats[k]
+        blobs.append(
+            Blob(
+                dilated_area=float(area),
+                foreground_px=int(count[k]),
+                box=BoxXYXY(
+                    float(x_min[k]), float(y_min[k]), float(x_max[k] + 1), float(y_max[k] + 1)
+                ),
+                dilated_box=BoxXYXY(float(x), float(y), float(x + w), float(y + h)),
+            )
+        )
+    blobs.sort(key=lambda b: b.dilated_area, reverse=True)
+    return blobs
+
+
+def choose_blob(
+    blobs: Sequence[Blob],
+    image_w: int,
+    image_h: int,
+    cfg: LabelConfig,
+    last_box: BoxXYXY | None,
+) -> tuple[Blob | None, str]:
+    """The largest plausible blob, or None and the reason the frame is skipped.
+
+    ``last_box`` is the last accepted raw box if it is recent, for the jump and size checks.
+    """
+    blobs = [b for b in blobs if b.foreground_px >= cfg.min_foreground_px]
+    if not blobs:
+        return None, NO_BLOB
+    frame_area = image_w * image_h
+    best = blobs[0]
+    if best.dilated_area < cfg.min_area * frame_area:
+        return None, TOO_SMALL
+    if best.dilated_area > cfg.max_area * frame_area:
+        return None, TOO_LARGE
+    if len(blobs) > 1 and blobs[1].dilated_area >= cfg.ambiguity_ratio * best.dilated_area:
+        return None, AMBIGUOUS
+    b = best.box
+    m = cfg.border_margin
+    if b.x1 < m or b.y1 < m or b.x2 > image_w - m or b.y2 > image_h - m:
+        return None, BORDER
+    if last_box is not None:
+        (cx, cy), (lx, ly) = b.center, last_box.center
+        diagonal = math.hypot(last_box.width, last_box.height)
+        if math.hypot(cx - lx, cy - ly) > cfg.max_jump * diagonal + 10:
+            return None, JUMP
+        ratio_w = max(b.width, 1) / max(last_box.width, 1)
+        ratio_h = max(b.height, 1) / max(last_box.height, 1)
+        limit = cfg.max_size_change
+        if not (1 / limit <= ratio_w <= limit and 1 / limit <= ratio_h <= limit):
+            return None, SIZE_CHANGE
+    return best, ""
+
+
+class FrameLabeller:
+    """Feeds frames to OpenCV's KNN subtractor and decides per frame; keeps the tracking state.
+
+    One instance per flight: the background model, clutter map and last accepted box belong to it.
+    """
+
+    def __init__(self, cfg: LabelConfig, fps: float | None, size_map: SizeMap | None = None):
+        self.cfg = cfg
+        self.fps = fps or 30.0
+        history = cfg.resolved_history(fps)
+        self.warmup = cfg.resolved_warmup(fps)
+        self.subtractor = cv2.createBackgroundSubtractorKNN(
+            history=history, dist2Threshold=cfg.dist2_threshold, detectShadows=True
+        )
+        self.size_map = size_map
+        self.clutter: np.ndarray | None = None
+        self.clutter_rate = 1.0 / max(1.0, cfg.clutter_seconds * self.fps)
+        self.frames_seen = 0
+        self.last_box: BoxXYXY | None = None
+        self.last_index = -(10**9)
+
+    def foreground(self, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Update the background model and clutter map.
+
+        Returns (candidate, foreground), both uint8 0/255: all foreground pixels, and those
+        outside the clutter map, from which the drone's blob is taken.
+        """
+        mask = self.subtractor.apply(gray)
+        fg = np.where(mask == 255, np.uint8(255), np.uint8(0))
+        if self.clutter is None:
+            self.clutter = np.zeros(gray.shape, np.float32)
+        candidate = fg.copy()
+        candidate[self.clutter > self.cfg.clutter_threshold] = 0
+        # clutter <- (1 - r) clutter + r fg, in place
+        cv2.addWeighted(
+            self.clutter,
+            1 - self.clutter_rate,
+            fg.astype(np.float32),
+            self.clutter_rate / 255,
+            0,
+            dst=self.clutter,
+        )
+        return candidate, fg
+
+    def step(self, index: int, gray: np.ndarray, decide: bool = True) -> Decision | None:
+        """Process one frame; returns the decision, or None when ``decide`` is False."""
+        candidate, fg = self.foreground(gray)
+        self.frames_seen += 1
+        if not decide:
+            return None
+        if self.frames_seen <= self.warmup:
+            return Decision("skipped", WARMUP, None)
+        h, w = gray.shape
+        if cv2.countNonZero(fg) > self.cfg.max_foreground * w * h:
+            return Decision("skipped", FLOOD, None)
+        blobs = find_blobs(candidate, self.cfg.dilate_iterations)
+        recent = index - self.last_index <= self.cfg.track_gap_frames
+        blob, reason = choose_blob(blobs, w, h, self.cfg, self.last_box if recent else None)
+        if blob is None:
+            return Decision("skipped", reason, None)
+        self.last_box, self.last_index = blob.box, index
+        box = self.size_map.apply(blob.box) if self.size_map else blob.box
+        return Decision("labelled", "", box.clip(w, h), blob.box)
+
+
+# ---------------------------------------------------------------------------------------------
+# Linear size map: width and height each a * raw + b, centre kept
+
+
+@dataclass(frozen=True)
+class SizeMap:
+    """``w = w_scale * raw_w + w_offset`` (px), likewise for height; the centre is kept."""
+
+    w_scale: float = 1.0
+    w_offset: float = 0.0
+    h_scale: float = 1.0
+    h_offset: float = 0.0
+
+    def apply(self, box: BoxXYXY) -> BoxXYXY:
+        cx, cy = box.center
+        w = max(1.0, self.w_scale * box.width + self.w_offset)
+        h = max(1.0, self.h_scale * box.height + self.h_offset)
+        return BoxXYXY.from_center_size(cx, cy, w, h)
+
+    def save(self, path, pairs: int | None = None, iou_before=None, iou_after=None) -> None:
+        doc = {
+            "size_map": {
+                "w_scale": self.w_scale,
+                "w_offset_px": self.w_offset,
+                "h_scale": self.h_scale,
+                "h_offset_px": self.h_offset,
+            },
+            "formula": "width = w_scale * raw_width + w_offset_px (same for height); centre kept",
+        }
+        if pairs is not None:
+            doc["fit"] = {
+                "pairs": pairs,
+                "mean_iou_before": iou_before,
+                "mean_iou_after": iou_after,
+            }
+        write_yaml(path, doc)
+
+    @classmethod
+    def load(cls, path) -> SizeMap:
+        doc = read_yaml(path)
+        try:
+            m = doc["size_map"]
+            return cls(
+                float(m["w_scale"]),
+                float(m["w_offset_px"]),
+                float(m["h_scale"]),
+                float(m["h_offset_px"]),
+            )
+        except (KeyError, TypeError, ValueError) as e:
+            raise FormatError(f"{path}: not a size map ({e!r})") from e
+
+
+def fit_size_map(raw: Sequence[BoxXYXY], reference: Sequence[BoxXYXY]) -> SizeMap:
+    """Least-squares fit of reference width/height as a * raw + b, over paired boxes."""
+    if len(raw) != len(reference) or len(raw) < 2:
+        raise ValueError(f"need at least 2 paired boxes to fit a size map, got {len(raw)}")
+    rw = np.array([b.width for b in raw])
+    rh = np.array([b.height for b in raw])
+    fw = np.array([b.width for b in reference])
+    fh = np.array([b.height for b in reference])
+
+    def line(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+        if np.ptp(x) < 1e-9:  # all raw sizes equal: the best map is a constant offset
+            return 1.0, float(np.mean(y - x))
+        a, b = np.polyfit(x, y, 1)
+        return float(a), float(b)
+
+    return SizeMap(*line(rw, fw), *line(rh, fh))
