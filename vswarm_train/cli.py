@@ -238,7 +238,7 @@ def label_run(
         float, typer.Option(help="Time constant of the clutter map, s.")
     ] = _L.clutter_seconds,
     clutter_threshold: Annotated[
-        float, typer.Option(help="Foreground share of time above which a pixel is clutter.")
+        float, typer.Option(help="Share of time a 16 px cell is busy before it is clutter.")
     ] = _L.clutter_threshold,
     size_map: Annotated[
         Path | None, typer.Option(help="Size map YAML from `vswarm label calibrate`.")

@@ -82,7 +82,9 @@ class Scene:
         img = self.background.copy()
         if self.sway_tree is not None:
             x, base_y, height, seed = self.sway_tree
-            dx = round(3 * math.sin(2 * math.pi * 0.4 * t) + 2 * math.sin(2 * math.pi * 1.1 * t))
+            dx = round(
+                1.2 * math.sin(2 * math.pi * 0.4 * t) + 0.8 * math.sin(2 * math.pi * 1.1 * t)
+            )
             _draw_tree(img, np.random.default_rng(seed), x, base_y, height, dx)
         if self.walker is not None:
             x0, y, speed, hpx = self.walker

@@ -34,6 +34,7 @@ AMBIGUOUS = "ambiguous"
 BORDER = "border"
 JUMP = "jump"
 SIZE_CHANGE = "size_change"
+CLUTTER_CELL = 16  # px, side of a clutter-map cell
 REASONS = (WARMUP, FLOOD, NO_BLOB, TOO_SMALL, TOO_LARGE, AMBIGUOUS, BORDER, JUMP, SIZE_CHANGE)
 
 
@@ -53,12 +54,12 @@ class LabelConfig:
     max_frames: int | None = None  # stop after this many source frames
     border_margin: int = 2  # px; a box this close to the image edge may be cut off
     ambiguity_ratio: float = 0.5  # a second blob at least this fraction of the largest: skip
-    max_jump: float = 1.5  # centre move from the last accepted box, in its diagonals (+10 px)
-    max_size_change: float = 1.8  # width or height ratio to the last accepted box
-    track_gap_frames: int = 15  # after this many frames without a label the last box is stale
+    max_jump: float = 1.5  # centre move from the previous frame's blob, in its diagonals (+10 px)
+    max_size_change: float = 1.8  # width or height ratio to the previous frame's blob
+    track_gap_frames: int = 3  # frames after which the previous blob is too old to compare with
     max_foreground: float = 0.05  # foreground fraction of the frame above which it is a flood
-    clutter_seconds: float = 3.0  # time constant of the clutter map
-    clutter_threshold: float = 0.2  # pixels foreground this fraction of the time are clutter
+    clutter_seconds: float = 10.0  # time constant of the clutter map
+    clutter_threshold: float = 0.15  # cells busy this share of the time are clutter
 
     def resolved_history(self, fps: float | None) -> int:
         if self.history_seconds is not None:
@@ -93,14 +94,22 @@ class Decision:
         return self.status == "labelled"
 
 
-def find_blobs(foreground: np.ndarray, dilate_iterations: int) -> list[Blob]:
-    """Blobs of a binary foreground mask (uint8 0/255), largest dilated area first."""
+def find_blobs(
+    foreground: np.ndarray, dilate_iterations: int, extent: np.ndarray | None = None
+) -> list[Blob]:
+    """Blobs of a binary foreground mask (uint8 0/255), largest dilated area first.
+
+    Blobs are formed from ``foreground`` alone; each blob's box is the extent of the ``extent``
+    pixels inside it (default: ``foreground``). Passing foreground-or-shadow as ``extent`` keeps
+    a dark drone's translucent rotor discs, which KNN calls shadow, in the box without letting
+    shadows form blobs of their own.
+    """
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
     dilated = cv2.dilate(foreground, kernel, iterations=dilate_iterations)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(dilated, connectivity=8)
     if n <= 1:
         return []
-    ys, xs = np.nonzero(foreground)
+    ys, xs = np.nonzero(foreground if extent is None else extent)
     owner = labels[ys, xs]
     x_min = np.full(n, np.inf)
     y_min = np.full(n, np.inf)
@@ -110,7 +119,7 @@ def find_blobs(foreground: np.ndarray, dilate_iterations: int) -> list[Blob]:
     np.minimum.at(y_min, owner, ys)
     np.maximum.at(x_max, owner, xs)
     np.maximum.at(y_max, owner, ys)
-    count = np.bincount(owner, minlength=n)
+    count = np.bincount(labels[foreground > 0], minlength=n)
     blobs = []
     for k in range(1, n):
         if count[k] == 0:
@@ -190,46 +199,64 @@ class FrameLabeller:
         self.last_box: BoxXYXY | None = None
         self.last_index = -(10**9)
 
-    def foreground(self, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Update the background model and clutter map.
-
-        Returns (candidate, foreground), both uint8 0/255: all foreground pixels, and those
-        outside the clutter map, from which the drone's blob is taken.
-        """
-        mask = self.subtractor.apply(gray)
-        fg = np.where(mask == 255, np.uint8(255), np.uint8(0))
+    def _outside_clutter(self, fg: np.ndarray) -> np.ndarray:
+        """``fg`` with the pixels of busy clutter cells (and their neighbours) cleared."""
         if self.clutter is None:
-            self.clutter = np.zeros(gray.shape, np.float32)
+            return fg
+        busy = (self.clutter > self.cfg.clutter_threshold).astype(np.uint8)
+        if not busy.any():
+            return fg
+        busy = cv2.dilate(busy, np.ones((3, 3), np.uint8))
+        h, w = fg.shape
         candidate = fg.copy()
-        candidate[self.clutter > self.cfg.clutter_threshold] = 0
-        # clutter <- (1 - r) clutter + r fg, in place
-        cv2.addWeighted(
-            self.clutter,
-            1 - self.clutter_rate,
-            fg.astype(np.float32),
-            self.clutter_rate / 255,
-            0,
-            dst=self.clutter,
-        )
-        return candidate, fg
+        candidate[cv2.resize(busy, (w, h), interpolation=cv2.INTER_NEAREST) > 0] = 0
+        return candidate
+
+    def _learn_clutter(self, fg: np.ndarray, drone: BoxXYXY | None) -> None:
+        """Update the share of recent frames in which each ``CLUTTER_CELL`` cell held foreground.
+
+        The cells under the frame's accepted blob are left out, so a drone that is being
+        labelled does not teach the map, however slowly it flies; foliage keeps its cells busy
+        frame after frame.
+        """
+        h, w = fg.shape
+        cells = (max(1, w // CLUTTER_CELL), max(1, h // CLUTTER_CELL))
+        active = (cv2.resize(fg, cells, interpolation=cv2.INTER_AREA) > 0).astype(np.float32)
+        if self.clutter is None:
+            self.clutter = np.zeros_like(active)
+        keep = np.ones_like(active, dtype=bool)
+        if drone is not None:
+            sx, sy = cells[0] / w, cells[1] / h
+            keep[int(drone.y1 * sy) : int(np.ceil(drone.y2 * sy)),
+                 int(drone.x1 * sx) : int(np.ceil(drone.x2 * sx))] = False  # fmt: skip
+        self.clutter[keep] += self.clutter_rate * (active[keep] - self.clutter[keep])
 
     def step(self, index: int, gray: np.ndarray, decide: bool = True) -> Decision | None:
-        """Process one frame; returns the decision, or None when ``decide`` is False."""
-        candidate, fg = self.foreground(gray)
+        """Process one frame; returns the decision, or None when ``decide`` is False.
+
+        Every frame updates the background model and the clutter map, decided or not.
+        """
+        mask = self.subtractor.apply(gray)  # 255 foreground, 127 shadow, 0 background
+        fg = np.where(mask == 255, np.uint8(255), np.uint8(0))
         self.frames_seen += 1
+        h, w = gray.shape
+        if cv2.countNonZero(fg) > self.cfg.max_foreground * w * h:
+            # A lighting change or camera bump: nothing to learn, nothing to label.
+            return Decision("skipped", FLOOD, None) if decide else None
+        blobs = find_blobs(self._outside_clutter(fg), self.cfg.dilate_iterations, mask)
+        plausible = [b for b in blobs if b.foreground_px >= self.cfg.min_foreground_px]
+        # Jump and size checks compare with the previous frame's best blob, accepted or not: a
+        # wrong first label then cannot lock the track onto clutter.
+        previous = self.last_box if index - self.last_index <= self.cfg.track_gap_frames else None
+        self.last_box, self.last_index = (plausible[0].box, index) if plausible else (None, index)
+        blob, reason = choose_blob(blobs, w, h, self.cfg, previous)
+        self._learn_clutter(fg, blob.dilated_box if blob is not None else None)
         if not decide:
             return None
         if self.frames_seen <= self.warmup:
             return Decision("skipped", WARMUP, None)
-        h, w = gray.shape
-        if cv2.countNonZero(fg) > self.cfg.max_foreground * w * h:
-            return Decision("skipped", FLOOD, None)
-        blobs = find_blobs(candidate, self.cfg.dilate_iterations)
-        recent = index - self.last_index <= self.cfg.track_gap_frames
-        blob, reason = choose_blob(blobs, w, h, self.cfg, self.last_box if recent else None)
         if blob is None:
             return Decision("skipped", reason, None)
-        self.last_box, self.last_index = blob.box, index
         box = self.size_map.apply(blob.box) if self.size_map else blob.box
         return Decision("labelled", "", box.clip(w, h), blob.box)
 

@@ -1,0 +1,151 @@
+"""Label quality: synthetic flights against their truth, and the real Halmstad clips against
+their hand-drawn boxes (with a size map calibrated on them, and on half of them).
+
+    .venv/bin/python bench/label_quality.py [--synthetic-only | --real-only] [--flights 3]
+
+Targets (issue 2): synthetic, of frames where the drone is fully in view, >= 97 % labelled with
+IoU >= 0.5, >= 99 % of written labels IoU >= 0.5, mean IoU >= 0.85; real, per clip and on average,
+precision@0.5 of written labels >= 0.95 with recall >= 0.6.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from vswarm_train.formats import BoxXYXY, read_json
+from vswarm_train.label.autolabel import calibrate, run_labeller
+from vswarm_train.label.boxes import LabelConfig, SizeMap
+from vswarm_train.label.compare import load_labels
+from vswarm_train.label.sources import open_source
+from vswarm_train.synth import FlightConfig, write_flight
+
+REAL = Path(__file__).resolve().parents[2] / "shared" / "real" / "halmstad-dev"
+
+
+def score(result, truth: dict, size: tuple[int, int], size_map: SizeMap | None = None):
+    """(frames with truth, matched, labels, good labels, IoUs) for one flight.
+
+    ``truth`` maps frame stem to normalised boxes (empty: no drone to find).
+    """
+    w, h = size
+    labels = {i: d for i, _, d in result.decisions if d.labelled}
+    frames = matched = good = 0
+    ious = []
+    for stem, boxes in truth.items():
+        index = int(stem.split("_")[1])
+        ref = [BoxXYXY(b.x1 * w, b.y1 * h, b.x2 * w, b.y2 * h) for b in boxes]
+        d = labels.get(index)
+        box = None if d is None else (size_map.apply(d.raw_box).clip(w, h) if size_map else d.box)
+        if ref:
+            frames += 1
+        if box is None:
+            continue
+        iou = max((box.iou(r) for r in ref), default=0.0)
+        ious.append(iou)
+        good += iou >= 0.5
+        matched += bool(ref) and iou >= 0.5
+    return frames, matched, len(ious), good, ious
+
+
+def synthetic(n_flights: int, frames: int) -> bool:
+    cfg = LabelConfig()
+    tot = np.zeros(4)
+    all_ious: list[float] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in range(n_flights):
+            folder = Path(tmp) / f"flight_{k}"
+            write_flight(folder, FlightConfig(frames=frames, distractors=True), seed=100 + k)
+            result = run_labeller(open_source(next(folder.glob("flight.*"))), cfg)
+            truth_doc = read_json(folder / "truth.json")
+            warm = cfg.resolved_warmup(truth_doc["fps"])
+            in_view = load_labels(folder / "truth.json", in_view_only=True)
+            # frames where the drone is cut by the border count against precision, not recall
+            everything = load_labels(folder / "truth.json")
+            judged = {s: b for s, b in in_view.items() if int(s.split("_")[1]) >= warm}
+            f, m, _, _, _ = score(result, judged, (truth_doc["width"], truth_doc["height"]))
+            _, _, n, g, ious = score(result, everything, (truth_doc["width"], truth_doc["height"]))
+            tot += [f, m, n, g]
+            all_ious += ious
+            print(
+                f"  flight {k}: in view {f}, labelled IoU>=0.5 {m} ({m / max(f, 1):.3f}); "
+                f"labels {n}, good {g} ({g / max(n, 1):.3f}), mean IoU {np.mean(ious):.3f}"
+            )
+    f, m, n, g = tot
+    recall, precision, miou = m / f, g / n, float(np.mean(all_ious))
+    print(
+        f"synthetic ({n_flights} flights x {frames} frames, distractors, past the {warm}-frame "
+        f"warm-up): in-view labelled@0.5 {recall:.3f} (>= 0.97), labels@0.5 {precision:.3f} "
+        f"(>= 0.99), mean IoU {miou:.3f} (>= 0.85)"
+    )
+    return recall >= 0.97 and precision >= 0.99 and miou >= 0.85
+
+
+def real() -> bool:
+    clips = sorted(REAL.glob("videos/*.mp4"))
+    cfg = LabelConfig()
+    runs = {}
+    for clip in clips:
+        source = open_source(clip)
+        truth = load_labels(REAL / "yolo" / clip.stem)
+        runs[clip.stem] = (run_labeller(source, cfg), truth, (640, 512))
+    names = sorted(runs)
+
+    def fit(subset):
+        cal = calibrate(
+            [runs[n][0] for n in subset], [runs[n][1] for n in subset], [runs[n][2] for n in subset]
+        )
+        return cal.size_map
+
+    def table(title, size_map, scored):
+        print(title)
+        ps, rs = [], []
+        for n in scored:
+            result, truth, size = runs[n]
+            f, m, labels, good, _ = score(result, truth, size, size_map)
+            p = good / labels if labels else float("nan")
+            r = m / f
+            ps.append(p)
+            rs.append(r)
+            print(f"  {n}: labels {labels:4d}  precision {p:.3f}  recall {r:.3f}")
+        print(
+            f"  mean precision {np.nanmean(ps):.3f}  mean recall {np.mean(rs):.3f}  "
+            f"(clips with no label: {sum(np.isnan(ps))})"
+        )
+        return ps, rs
+
+    all_map = fit(names)
+    print(f"size map (all clips): {all_map}")
+    ps, rs = table("real clips, size map calibrated on all 12:", all_map, names)
+    half_a, half_b = names[0::2], names[1::2]
+    table(
+        f"real clips, size map calibrated on {half_a}, scored on the others:", fit(half_a), half_b
+    )
+    table(
+        f"real clips, size map calibrated on {half_b}, scored on the others:", fit(half_b), half_a
+    )
+    return all(p >= 0.95 and r >= 0.6 for p, r in zip(ps, rs, strict=True))
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--synthetic-only", action="store_true")
+    parser.add_argument("--real-only", action="store_true")
+    parser.add_argument("--flights", type=int, default=3)
+    parser.add_argument("--frames", type=int, default=200)
+    args = parser.parse_args()
+    ok = True
+    if not args.real_only:
+        ok &= synthetic(args.flights, args.frames)
+    if not args.synthetic_only:
+        ok &= real()
+    print("targets met" if ok else "targets NOT met")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

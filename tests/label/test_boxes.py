@@ -1,0 +1,149 @@
+"""Mask-to-box logic on crafted masks, the skip reasons, the clutter map and the size map."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vswarm_train.formats import BoxXYXY
+from vswarm_train.label import boxes as B
+from vswarm_train.label.boxes import FrameLabeller, LabelConfig, SizeMap, choose_blob, find_blobs
+
+
+def _mask(h=200, w=300, rects=()):
+    m = np.zeros((h, w), np.uint8)
+    for x1, y1, x2, y2 in rects:
+        m[y1:y2, x1:x2] = 255
+    return m
+
+
+def test_box_is_undilated_extent_of_fragments():
+    """Two fragments 6 px apart (a drone's arms) join under dilation into one blob; the box is
+    the extent of the undilated pixels: x 100..129, y 50..59 -> (100, 50, 130, 60)."""
+    blobs = find_blobs(_mask(rects=[(100, 50, 112, 60), (118, 52, 130, 58)]), dilate_iterations=5)
+    assert len(blobs) == 1
+    assert blobs[0].box == BoxXYXY(100, 50, 130, 60)
+    assert blobs[0].foreground_px == 12 * 10 + 12 * 6
+    assert blobs[0].dilated_box.width > 30  # the dilated blob overestimates by ~iterations px
+
+
+def test_extent_mask_adds_shadow_pixels_inside_the_blob():
+    fg = _mask(rects=[(100, 50, 110, 60)])
+    extent = fg.copy()
+    extent[50:60, 95:100] = 127  # a translucent rotor KNN calls shadow, beside the body
+    extent[150:160, 10:20] = 127  # a shadow elsewhere forms no blob
+    (blob,) = find_blobs(fg, 5, extent)
+    assert blob.box == BoxXYXY(95, 50, 110, 60)
+
+
+@pytest.mark.parametrize(
+    ("rects", "reason"),
+    [
+        ([], B.NO_BLOB),
+        ([(100, 50, 102, 52)], B.NO_BLOB),  # 4 px < min_foreground_px: noise
+        ([(0, 50, 20, 60)], B.BORDER),
+        ([(100, 50, 120, 60), (200, 120, 219, 130)], B.AMBIGUOUS),
+        ([(100, 50, 120, 60), (200, 120, 204, 124)], ""),  # the second blob is much smaller
+    ],
+)
+def test_choose_blob_reasons(rects, reason):
+    cfg = LabelConfig(dilate_iterations=3)
+    blob, why = choose_blob(find_blobs(_mask(rects=rects), 3), 300, 200, cfg, None)
+    assert why == reason
+    assert (blob is None) == bool(reason)
+
+
+def test_area_limits():
+    cfg = LabelConfig(dilate_iterations=0, min_area=0.01, max_area=0.5)
+    small = find_blobs(_mask(rects=[(100, 50, 110, 60)]), 0)  # 100 px < 1 % of 60,000
+    assert choose_blob(small, 300, 200, cfg, None)[1] == B.TOO_SMALL
+    large = find_blobs(_mask(rects=[(5, 5, 295, 195)]), 0)
+    assert choose_blob(large, 300, 200, cfg, None)[1] == B.TOO_LARGE
+
+
+def test_jump_and_size_change_against_previous_box():
+    """Previous box 20x10 at centre (110, 55): diagonal 22.4 px, so a jump of more than
+    1.5 * 22.4 + 10 = 43.5 px is implausible; a box 2x wider exceeds the 1.8 size ratio."""
+    cfg = LabelConfig(dilate_iterations=2)
+    last = BoxXYXY(100, 50, 120, 60)
+    near = find_blobs(_mask(rects=[(130, 50, 150, 60)]), 2)  # 30 px away
+    far = find_blobs(_mask(rects=[(150, 50, 170, 60)]), 2)  # 50 px away
+    wide = find_blobs(_mask(rects=[(90, 50, 130, 60)]), 2)
+    assert choose_blob(near, 300, 200, cfg, last)[1] == ""
+    assert choose_blob(far, 300, 200, cfg, last)[1] == B.JUMP
+    assert choose_blob(wide, 300, 200, cfg, last)[1] == B.SIZE_CHANGE
+
+
+def _frames(n, flicker: bool, rng):
+    """Noisy gray frames: a dark square flying left to right; optionally a patch, larger than the
+    square, whose texture changes at random in place (rustling foliage)."""
+    for i in range(n):
+        img = np.full((240, 320), 180, np.uint8) + rng.integers(0, 3, (240, 320), dtype=np.uint8)
+        x = 40 + 3 * i
+        img[100:112, x : x + 12] = 40
+        if flicker:
+            img[180:215, 250:290] = rng.integers(60, 200, (35, 40), dtype=np.uint8)
+        yield i, img, BoxXYXY(x, 100, x + 12, 112)
+
+
+def test_flying_square_is_labelled_exactly():
+    rng = np.random.default_rng(0)
+    lab = FrameLabeller(LabelConfig(dilate_iterations=4, min_area=0.0), fps=10)
+    results = [(lab.step(i, img), truth) for i, img, truth in _frames(60, False, rng)]
+    labelled = [(d, t) for d, t in results if d.labelled]
+    assert len(labelled) >= 40
+    assert all(d.box.iou(t) >= 0.5 for d, t in labelled)
+
+
+def test_flicker_in_place_does_not_win_largest_blob():
+    """Without the clutter map the flickering patch (larger than the drone) would be labelled on
+    every other frame; with it, after the map has learnt, every label sits on the drone."""
+    rng = np.random.default_rng(1)
+    cfg = LabelConfig(dilate_iterations=4, min_area=0.0, clutter_seconds=3.0)
+    lab = FrameLabeller(cfg, fps=30)
+    results = [(i, lab.step(i, img), t) for i, img, t in _frames(80, True, rng)]
+    late = [(d, t) for i, d, t in results if i >= 40 and d.labelled]
+    assert len(late) >= 30
+    assert all(d.box.iou(t) >= 0.5 for d, t in late)
+    no_map = FrameLabeller(
+        LabelConfig(dilate_iterations=4, min_area=0.0, clutter_threshold=2.0), 30
+    )
+    rng = np.random.default_rng(1)
+    wrong = [d for i, img, t in _frames(80, True, rng) if (d := no_map.step(i, img)).labelled
+             and d.box.iou(t) < 0.5]  # fmt: skip
+    assert wrong, "the test scene must fool the plain largest-blob rule"
+
+
+def test_flood_and_warmup():
+    lab = FrameLabeller(LabelConfig(history=5), fps=10)
+    img = np.full((100, 100), 100, np.uint8)
+    reasons = [lab.step(i, img).reason for i in range(5)]
+    # KNN calls everything foreground until it holds enough samples; then the warm-up runs on
+    assert reasons[0] == B.FLOOD and reasons[-1] == B.WARMUP
+    assert lab.step(5, np.full((100, 100), 250, np.uint8)).reason == B.FLOOD
+
+
+def test_history_seconds_follows_fps():
+    assert LabelConfig(history_seconds=1.0).resolved_history(30) == 30
+    assert LabelConfig(history_seconds=1.0).resolved_history(10) == 10
+    assert LabelConfig(history=10).resolved_history(30) == 10
+
+
+def test_size_map_fit_recovers_a_linear_map():
+    """Reference sizes made exactly as w = 0.8 raw - 4, h = 0.9 raw + 2: the fit returns them."""
+    raw = [BoxXYXY(0, 0, w, h) for w, h in [(20, 10), (40, 30), (60, 35), (100, 80)]]
+    ref = [BoxXYXY.from_center_size(*b.center, 0.8 * b.width - 4, 0.9 * b.height + 2) for b in raw]
+    m = B.fit_size_map(raw, ref)
+    assert (m.w_scale, m.w_offset, m.h_scale, m.h_offset) == pytest.approx((0.8, -4, 0.9, 2))
+    out = m.apply(BoxXYXY(10, 10, 60, 40))
+    assert (
+        out.center == (35, 25)
+        and out.width == pytest.approx(36)
+        and out.height == pytest.approx(29)
+    )
+
+
+def test_size_map_yaml_round_trip(tmp_path):
+    m = SizeMap(1.1, 18.0, 0.7, 20.0)
+    m.save(tmp_path / "map.yaml", pairs=10, iou_before=0.4, iou_after=0.7)
+    assert SizeMap.load(tmp_path / "map.yaml") == m
