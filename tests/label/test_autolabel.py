@@ -1,0 +1,106 @@
+"""The labelling run end to end: every output read back by its consumer, overwrite and merge,
+a synthetic flight scored against its truth, and a real clip scored against hand boxes."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import cv2
+import pytest
+from pycocotools.coco import COCO
+
+from tests.conftest import require_real, video_of
+from vswarm_train.formats import read_data_yaml, read_yolo
+from vswarm_train.label.autolabel import (
+    DatasetError,
+    calibrate,
+    label_dataset,
+    run_labeller,
+    update_data_yaml,
+)
+from vswarm_train.label.boxes import LabelConfig
+from vswarm_train.label.compare import compare_labels, load_labels
+from vswarm_train.label.sources import open_source
+
+
+@pytest.fixture(scope="module")
+def labelled(synthetic_flight, tmp_path_factory):
+    out = tmp_path_factory.mktemp("ds") / "dataset"
+    results = label_dataset([video_of(synthetic_flight)], out, LabelConfig(), names=["f0"])
+    return out, results[0], synthetic_flight
+
+
+def test_outputs_read_back_by_their_consumers(labelled):
+    out, result, _ = labelled
+    assert result.labelled > 20
+    pngs = sorted((out / "images" / "f0").glob("*.png"))
+    txts = sorted((out / "labels" / "f0").glob("*.txt"))
+    assert len(pngs) == len(txts) == result.labelled
+    assert [p.stem for p in pngs] == [t.stem for t in txts]
+    assert cv2.imread(str(pngs[0]), cv2.IMREAD_UNCHANGED).shape == (540, 720)
+    assert all(len(read_yolo(t)) == 1 for t in txts)
+    coco = COCO(str(out / "annotations" / "f0.json"))
+    assert len(coco.getImgIds()) == result.labelled == len(coco.getAnnIds())
+    first = coco.loadImgs(coco.getImgIds()[0])[0]
+    assert (out / first["file_name"]).exists()
+    doc = json.loads((out / "labelme" / "f0" / f"{pngs[0].stem}.json").read_text())
+    assert doc["shapes"][0]["shape_type"] == "rectangle" and doc["imageData"] is None
+    image = (out / "labelme" / "f0" / doc["imagePath"]).resolve()
+    assert image == pngs[0].resolve()
+    rows = list(csv.DictReader((out / "report" / "f0.csv").open()))
+    assert len(rows) == 90 and {r["status"] for r in rows} == {"labelled", "skipped"}
+    assert all(r["reason"] for r in rows if r["status"] == "skipped")
+    assert cv2.imread(str(out / "report" / "f0.png")) is not None
+    assert read_data_yaml(out / "data.yaml")["train"] == ["images/f0"]
+    assert not list(out.glob(".tmp-*"))
+
+
+def test_labels_match_truth(labelled):
+    """Labels on the drone: precision and mean IoU against the synthetic truth."""
+    out, _, flight = labelled
+    c = compare_labels(load_labels(out / "labels" / "f0"), load_labels(flight / "truth.json"))
+    assert c.pred_boxes > 20
+    assert c.precision >= 0.6 and c.mean_iou >= 0.6
+
+
+def test_existing_flight_needs_overwrite(labelled):
+    out, _, flight = labelled
+    before = sorted(p.name for p in (out / "labels" / "f0").iterdir())
+    with pytest.raises(DatasetError, match="exists already"):
+        label_dataset([video_of(flight)], out, LabelConfig(), names=["f0"])
+    assert sorted(p.name for p in (out / "labels" / "f0").iterdir()) == before
+
+
+def test_merge_and_overwrite(synthetic_flight, tmp_path):
+    out = tmp_path / "ds"
+    cfg = LabelConfig(max_frames=40)
+    label_dataset([video_of(synthetic_flight)], out, cfg, names=["a"])
+    label_dataset([video_of(synthetic_flight)], out, cfg, names=["b"], val_flights=["b"])
+    doc = read_data_yaml(out / "data.yaml")
+    assert doc["train"] == ["images/a"] and doc["val"] == ["images/b"]
+    (out / "labels" / "a" / "stray.txt").write_text("")
+    label_dataset([video_of(synthetic_flight)], out, cfg, names=["a"], overwrite=True)
+    assert not (out / "labels" / "a" / "stray.txt").exists()
+    assert read_data_yaml(out / "data.yaml")["train"] == ["images/a"]
+
+
+def test_val_fraction_splits_by_flight(tmp_path):
+    doc = update_data_yaml(tmp_path, ["a", "b", "c", "d"], val_fraction=0.25)
+    assert len(doc["val"]) == 1 and len(doc["train"]) == 3
+
+
+def test_real_clip_labelled_and_scored():
+    """V_DRONE_001 (a close F450): with a size map fitted on its hand boxes, most labels match."""
+    real = require_real()
+    src = open_source(real / "videos" / "V_DRONE_001.mp4")
+    truth = load_labels(real / "yolo" / "V_DRONE_001")
+    result = run_labeller(src, LabelConfig())
+    fit = calibrate([result], [truth], [(640, 512)])
+    assert fit.iou_after > fit.iou_before
+    labels = {f"frame_{i:06d}": [fit.size_map.apply(d.raw_box)] for i, _, d in result.decisions
+              if d.labelled}  # fmt: skip
+    norm = {k: [b.__class__(b.x1 / 640, b.y1 / 512, b.x2 / 640, b.y2 / 512) for b in v]
+            for k, v in labels.items()}  # fmt: skip
+    c = compare_labels(norm, truth)
+    assert c.precision >= 0.95 and c.recall >= 0.6

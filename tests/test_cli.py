@@ -1,0 +1,69 @@
+"""The thin CLI: what the library functions receive, help texts, one-line errors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from typer.testing import CliRunner
+
+from vswarm_train import cli
+from vswarm_train.label.autolabel import FlightResult
+from vswarm_train.label.boxes import Decision, LabelConfig
+
+runner = CliRunner()
+
+
+def test_help_lists_every_command():
+    result = runner.invoke(cli.app, ["--help"])
+    assert result.exit_code == 0
+    for command in ("synth", "label", "dataset"):
+        assert command in result.output
+    run_help = runner.invoke(cli.app, ["label", "run", "--help"])
+    assert run_help.exit_code == 0 and "--history-seconds" in run_help.output
+    assert "--dist2-threshold" in run_help.output and "500.0" in run_help.output  # default shown
+
+
+def test_label_passes_config_to_the_library(monkeypatch, tmp_path):
+    seen = {}
+
+    def fake_label_dataset(sources, out, cfg, **kwargs):
+        seen.update(sources=sources, out=out, cfg=cfg, **kwargs)
+        result = FlightResult("clip")
+        result.decisions.append((3, 0.1, Decision("labelled", "", None)))
+        result.frames_read = 4
+        return [result]
+
+    monkeypatch.setattr(cli, "label_dataset", fake_label_dataset)
+    args = ["label", "a.mp4", "b.bag", "--out", str(tmp_path / "ds"), "--history", "25",
+            "--dist2-threshold", "300", "--every", "2", "--val-flights", "b", "--topic", "/cam",
+            "--overwrite"]  # fmt: skip
+    result = runner.invoke(cli.app, args)
+    assert result.exit_code == 0, result.output
+    assert seen["sources"] == [Path("a.mp4"), Path("b.bag")]
+    assert seen["cfg"] == LabelConfig(history=25, dist2_threshold=300.0, every=2)
+    assert seen["val_flights"] == ["b"] and seen["topic"] == "/cam" and seen["overwrite"] is True
+
+
+def test_missing_source_is_a_one_line_error(tmp_path):
+    result = runner.invoke(cli.app, ["label", str(tmp_path / "nope.mp4"), "--out", str(tmp_path)])
+    assert result.exit_code == 1
+    assert "nope.mp4: no such file or folder" in result.output
+
+
+def test_nothing_labelled_exits_non_zero(monkeypatch, tmp_path):
+    monkeypatch.setattr(cli, "label_dataset", lambda *a, **k: [FlightResult("x")])
+    result = runner.invoke(cli.app, ["label", "x.mp4", "--out", str(tmp_path)])
+    assert result.exit_code == 1 and "no frame was labelled" in result.output
+
+
+def test_synth_then_compare(tmp_path):
+    out = tmp_path / "flights"
+    assert (
+        runner.invoke(cli.app, ["synth", str(out), "--frames", "5", "--size", "320x240"]).exit_code
+        == 0
+    )
+    truth = out / "flight_000" / "truth.json"
+    again = runner.invoke(cli.app, ["synth", str(out), "--frames", "5"])
+    assert again.exit_code == 1 and "exists already" in again.output
+    result = runner.invoke(cli.app, ["dataset", "compare", str(tmp_path / "none"), str(truth)])
+    assert result.exit_code == 1 and "no such file" in result.output
