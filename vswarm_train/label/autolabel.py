@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import os
 import queue
 import shutil
@@ -117,11 +118,29 @@ def _prefetch(frames: Iterator[Frame], depth: int = 8) -> Iterator[Frame]:
                 t.join(0.05)
 
 
+# zlib level 1, the "up" filter and run-length strategy: on 720x540 gray frames about half the
+# time of OpenCV's default PNG settings and smaller files (bench/label_speed.py).
+PNG_PARAMS = [
+    cv2.IMWRITE_PNG_COMPRESSION, 1,
+    cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP,
+    cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE,
+]  # fmt: skip
+
+
 def _write_png(path: Path, image: np.ndarray) -> None:
-    ok, png = cv2.imencode(".png", image)
+    ok, png = cv2.imencode(".png", image, PNG_PARAMS)
     if not ok:
         raise RuntimeError(f"{path}: PNG encoding failed")
     path.write_bytes(png.tobytes())
+
+
+def _write_frame(tmp: Path, flight: str, stem: str, image: np.ndarray, box: BoxXYXY) -> None:
+    """PNG, YOLO txt and LabelMe JSON of one accepted frame (run in the writer pool)."""
+    h, w = image.shape
+    _write_png(tmp / "images" / f"{stem}.png", image)
+    (tmp / "labels" / f"{stem}.txt").write_text(format_yolo_line(0, box, w, h) + "\n")
+    doc = labelme_document(f"../../images/{flight}/{stem}.png", w, h, [box])
+    (tmp / "labelme" / f"{stem}.json").write_text(json.dumps(doc, indent=2) + "\n")
 
 
 def label_flight(
@@ -131,7 +150,7 @@ def label_flight(
     size_map: SizeMap | None = None,
     overwrite: bool = False,
     progress: Callable[[int], None] | None = None,
-    writer_threads: int = 2,
+    writer_threads: int = 1,
 ) -> FlightResult:
     """Label one source into flight ``source.name`` of the dataset at ``root``.
 
@@ -160,12 +179,7 @@ def label_flight(
                 stem = f"frame_{frame.index:06d}"
                 h, w = frame.image.shape
                 box = decision.box
-                pending.append(pool.submit(_write_png, tmp / "images" / f"{stem}.png", frame.image))
-                (tmp / "labels" / f"{stem}.txt").write_text(format_yolo_line(0, box, w, h) + "\n")
-                rel_image = f"../../images/{name}/{stem}.png"
-                write_json(
-                    tmp / "labelme" / f"{stem}.json", labelme_document(rel_image, w, h, [box])
-                )
+                pending.append(pool.submit(_write_frame, tmp, name, stem, frame.image, box))
                 coco_images.append((f"images/{name}/{stem}.png", w, h, [box]))
                 if len(pending) > 64:
                     for f in [f for f in pending if f.done()]:

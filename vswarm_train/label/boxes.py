@@ -104,12 +104,22 @@ def find_blobs(
     a dark drone's translucent rotor discs, which KNN calls shadow, in the box without letting
     shadows form blobs of their own.
     """
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
-    dilated = cv2.dilate(foreground, kernel, iterations=dilate_iterations)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(dilated, connectivity=8)
-    if n <= 1:
+    points = cv2.findNonZero(foreground)
+    if points is None:
         return []
-    ys, xs = np.nonzero(foreground if extent is None else extent)
+    # Work inside the bounding rectangle of the foreground, padded by the dilation: the same
+    # result as on the whole frame, at a fraction of the cost when the foreground is sparse.
+    x, y, w, h = cv2.boundingRect(points)
+    pad = dilate_iterations + 1
+    fh, fw = foreground.shape
+    x0, y0 = max(0, x - pad), max(0, y - pad)
+    x1, y1 = min(fw, x + w + pad), min(fh, y + h + pad)
+    fg = foreground[y0:y1, x0:x1]
+    ext = fg if extent is None else extent[y0:y1, x0:x1]
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
+    dilated = cv2.dilate(fg, kernel, iterations=dilate_iterations)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(dilated, connectivity=8)
+    ys, xs = np.nonzero(ext)
     owner = labels[ys, xs]
     x_min = np.full(n, np.inf)
     y_min = np.full(n, np.inf)
@@ -119,22 +129,22 @@ def find_blobs(
     np.minimum.at(y_min, owner, ys)
     np.maximum.at(x_max, owner, xs)
     np.maximum.at(y_max, owner, ys)
-    count = np.bincount(labels[foreground > 0], minlength=n)
+    count = np.bincount(labels[fg > 0], minlength=n)
     blobs = []
     for k in range(1, n):
         if count[k] == 0:
             continue
-        x, y, w, h, area = stats[k]
+        bx, by, bw, bh, area = stats[k]
         blobs.append(
             Blob(
                 dilated_area=float(area),
                 foreground_px=int(count[k]),
-                box=BoxXYXY(
-                    float(x_min[k]), float(y_min[k]), float(x_max[k] + 1), float(y_max[k] + 1)
-                ),
-                dilated_box=BoxXYXY(float(x), float(y), float(x + w), float(y + h)),
+                box=BoxXYXY(float(x_min[k] + x0), float(y_min[k] + y0),
+                            float(x_max[k] + 1 + x0), float(y_max[k] + 1 + y0)),
+                dilated_box=BoxXYXY(float(bx + x0), float(by + y0),
+                                    float(bx + bw + x0), float(by + bh + y0)),
             )
-        )
+        )  # fmt: skip
     blobs.sort(key=lambda b: b.dilated_area, reverse=True)
     return blobs
 

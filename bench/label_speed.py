@@ -1,0 +1,61 @@
+"""Labelling speed: end-to-end `label_flight` frames/s on a 720x540 video against OpenCV KNN
+`apply` alone on the same decoded frames, in the same run.
+
+    .venv/bin/python bench/label_speed.py [--frames 300]
+
+Target (issue 2): end to end >= 0.8 of KNN alone (decoding, morphology, PNG encoding and writing
+overlap the sequential subtractor).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+
+from vswarm_train.label.autolabel import label_flight
+from vswarm_train.label.boxes import LabelConfig
+from vswarm_train.label.sources import open_source
+from vswarm_train.synth import FlightConfig, write_flight
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=300)
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    cfg = LabelConfig()
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp) / "flight"
+        write_flight(folder, FlightConfig(frames=args.frames, distractors=True), seed=5)
+        video = next(folder.glob("flight.*"))
+        frames = [f.image for f in open_source(video).frames()]
+        knn_times, e2e_times = [], []
+        for r in range(args.repeats):
+            knn = cv2.createBackgroundSubtractorKNN(history=cfg.history,
+                                                    dist2Threshold=cfg.dist2_threshold,
+                                                    detectShadows=True)  # fmt: skip
+            t0 = time.perf_counter()
+            for f in frames:
+                knn.apply(f)
+            knn_times.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            result = label_flight(open_source(video), Path(tmp) / f"ds{r}", cfg)
+            e2e_times.append(time.perf_counter() - t0)
+    n = len(frames)
+    knn_fps, e2e_fps = n / min(knn_times), n / min(e2e_times)
+    ratio = e2e_fps / knn_fps
+    print(f"{n} frames 720x540, {result.labelled} labelled (PNG written), best of {args.repeats}")
+    print(
+        f"KNN apply alone: {knn_fps:.1f} frames/s; end to end: {e2e_fps:.1f} frames/s; "
+        f"ratio {ratio:.2f} (target >= 0.8)"
+    )
+    return 0 if ratio >= 0.8 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
