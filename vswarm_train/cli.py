@@ -369,7 +369,7 @@ def dataset_compare(
         c = compare_labels(load_labels(pred), load_labels(ref, in_view_only), iou, worst)
     except FormatError as e:
         raise fail(str(e)) from None
-    table = Table(title=f"{pred} vs {ref}")
+    table = Table(title=f"{pred.name} vs {ref.name}")
     table.add_column("metric")
     table.add_column("value", justify="right")
     for key, value in c.as_dict().items():

@@ -328,20 +328,3 @@ def resolve_inside(root: Path, relative: str, source: Path) -> Path:
     if root != target and root not in target.parents:
         raise FormatError(f"{source}: path {relative!r} escapes its dataset folder {root}")
     return target
-
-
-# ---------------------------------------------------------------------------------------------
-# truth.json of a synthetic flight
-
-
-def read_truth(path: Path) -> dict[int, BoxXYXY | None]:
-    """Per frame index, the drone's visible pixel box (None when the drone is out of view)."""
-    doc = read_json(path)
-    try:
-        out: dict[int, BoxXYXY | None] = {}
-        for fr in doc["frames"]:
-            box = fr.get("box_xyxy")
-            out[int(fr["index"])] = BoxXYXY(*box) if box else None
-        return out
-    except (KeyError, TypeError) as e:
-        raise FormatError(f"{path}: not a truth.json ({e!r})") from e

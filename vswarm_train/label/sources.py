@@ -55,6 +55,15 @@ def _to_uint8(image: np.ndarray) -> np.ndarray:
     return np.clip(image, 0, 255).astype(np.uint8)
 
 
+def check_size(gray: np.ndarray, shape: tuple | None, what: str, earlier: str) -> tuple:
+    """Raise SourceError when ``gray`` differs in size from earlier frames; returns its shape."""
+    if shape is not None and gray.shape != shape:
+        raise SourceError(
+            f"{what} is {gray.shape[1]}x{gray.shape[0]}, {earlier} {shape[1]}x{shape[0]}"
+        )
+    return gray.shape
+
+
 class FrameSource:
     """Base: ``name`` (the flight), ``path``, ``fps`` (None if unknown), ``frames()``."""
 
@@ -115,12 +124,7 @@ class VideoSource(FrameSource):
                     continue
                 failures = 0
                 gray = to_gray(image)
-                if shape is not None and gray.shape != shape:
-                    raise SourceError(
-                        f"{self.path}: frame {index} is {gray.shape[1]}x{gray.shape[0]}, "
-                        f"earlier frames {shape[1]}x{shape[0]}"
-                    )
-                shape = gray.shape
+                shape = check_size(gray, shape, f"{self.path}: frame {index}", "earlier frames")
                 yield Frame(index, index / fps, gray)
                 index += 1
         finally:
@@ -151,12 +155,7 @@ class FolderSource(FrameSource):
                 self._corrupt(file.name)
                 continue
             gray = to_gray(image)
-            if shape is not None and gray.shape != shape:
-                raise SourceError(
-                    f"{file}: image is {gray.shape[1]}x{gray.shape[0]}, "
-                    f"earlier images {shape[1]}x{shape[0]}"
-                )
-            shape = gray.shape
+            shape = check_size(gray, shape, f"{file}: image", "earlier images")
             yield Frame(index, index / fps, gray)
 
 
@@ -246,12 +245,7 @@ class BagSource(FrameSource):
                     else timestamp * 1e-9
                 )
                 t0 = t if t0 is None else t0
-                if shape is not None and gray.shape != shape:
-                    raise SourceError(
-                        f"{self.path}: message {index} is {gray.shape[1]}x{gray.shape[0]}, "
-                        f"earlier ones {shape[1]}x{shape[0]}"
-                    )
-                shape = gray.shape
+                shape = check_size(gray, shape, f"{self.path}: message {index}", "earlier ones")
                 yield Frame(index, t - t0, gray)
 
 
