@@ -52,8 +52,7 @@ def score(result, truth: dict, size: tuple[int, int], size_map: SizeMap | None =
     return frames, matched, len(ious), good, ious
 
 
-def synthetic(n_flights: int, frames: int) -> bool:
-    cfg = LabelConfig()
+def synthetic(n_flights: int, frames: int, cfg: LabelConfig) -> bool:
     tot = np.zeros(4)
     all_ious: list[float] = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -85,9 +84,8 @@ def synthetic(n_flights: int, frames: int) -> bool:
     return recall >= 0.97 and precision >= 0.99 and miou >= 0.85
 
 
-def real() -> bool:
+def real(cfg: LabelConfig) -> bool:
     clips = sorted(REAL.glob("videos/*.mp4"))
-    cfg = LabelConfig()
     runs = {}
     for clip in clips:
         source = open_source(clip)
@@ -137,12 +135,25 @@ def main() -> int:
     parser.add_argument("--real-only", action="store_true")
     parser.add_argument("--flights", type=int, default=3)
     parser.add_argument("--frames", type=int, default=200)
+    parser.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="LabelConfig overrides, e.g. dist2_threshold=300",
+    )
     args = parser.parse_args()
+    overrides = {}
+    for item in args.set:
+        key, value = item.split("=", 1)
+        overrides[key] = type(getattr(LabelConfig(), key) or 0.0)(value)
+    cfg = LabelConfig(**overrides)
+    print(f"labeller settings: {overrides or 'defaults'}")
     ok = True
     if not args.real_only:
-        ok &= synthetic(args.flights, args.frames)
+        ok &= synthetic(args.flights, args.frames, cfg)
     if not args.synthetic_only:
-        ok &= real()
+        ok &= real(cfg)
     print("targets met" if ok else "targets NOT met")
     return 0 if ok else 1
 

@@ -34,12 +34,13 @@ def main() -> int:
         write_flight(folder, FlightConfig(frames=args.frames, distractors=True), seed=5)
         video = next(folder.glob("flight.*"))
         frames = [f.image for f in open_source(video).frames()]
-        knn_times, e2e_times = [], []
+        knn_times, decode_knn_times, e2e_times = [], [], []
         for r in range(args.repeats):
-            knn = cv2.createBackgroundSubtractorKNN(history=cfg.history,
-                                                    dist2Threshold=cfg.dist2_threshold,
-                                                    detectShadows=True)  # fmt: skip
-            t0 = time.perf_counter()
+            knn, t0 = new_knn(cfg), time.perf_counter()
+            for f in open_source(video).frames():
+                knn.apply(f.image)
+            decode_knn_times.append(time.perf_counter() - t0)
+            knn, t0 = new_knn(cfg), time.perf_counter()
             for f in frames:
                 knn.apply(f)
             knn_times.append(time.perf_counter() - t0)
@@ -47,14 +48,28 @@ def main() -> int:
             result = label_flight(open_source(video), Path(tmp) / f"ds{r}", cfg)
             e2e_times.append(time.perf_counter() - t0)
     n = len(frames)
-    knn_fps, e2e_fps = n / min(knn_times), n / min(e2e_times)
+    knn_fps, decode_knn_fps, e2e_fps = (
+        n / min(t) for t in (knn_times, decode_knn_times, e2e_times)
+    )
     ratio = e2e_fps / knn_fps
-    print(f"{n} frames 720x540, {result.labelled} labelled (PNG written), best of {args.repeats}")
     print(
-        f"KNN apply alone: {knn_fps:.1f} frames/s; end to end: {e2e_fps:.1f} frames/s; "
-        f"ratio {ratio:.2f} (target >= 0.8)"
+        f"{n} frames 720x540, {result.labelled} labelled (PNG written), best of {args.repeats}, "
+        f"OpenCV threads {cv2.getNumThreads()}"
+    )
+    print(f"KNN apply alone (decoded frames): {knn_fps:.1f} frames/s")
+    print(f"decode + KNN apply, one after the other: {decode_knn_fps:.1f} frames/s")
+    print(f"vswarm label end to end: {e2e_fps:.1f} frames/s")
+    print(
+        f"ratio to KNN alone {ratio:.2f} (target >= 0.8); to decode + KNN "
+        f"{e2e_fps / decode_knn_fps:.2f}"
     )
     return 0 if ratio >= 0.8 else 1
+
+
+def new_knn(cfg: LabelConfig):
+    return cv2.createBackgroundSubtractorKNN(
+        history=cfg.history, dist2Threshold=cfg.dist2_threshold, detectShadows=True
+    )
 
 
 if __name__ == "__main__":

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import cv2
+import numpy as np
 import pytest
 from pycocotools.coco import COCO
 
@@ -11,6 +13,7 @@ from vswarm_train.formats import (
     BoxXYXY,
     FormatError,
     coco_document,
+    encode_png_gray,
     labelme_document,
     read_data_yaml,
     read_labelme,
@@ -121,3 +124,15 @@ def test_read_json_error_names_file(tmp_path):
     with pytest.raises(FormatError, match=r"x\.json"):
         read_labelme(tmp_path / "x.json")
     assert json.loads('{"a": 1}') == {"a": 1}
+
+
+def test_png_writer_reads_back_exactly(tmp_path):
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 256, (37, 53), dtype=np.uint8)
+    image[10:20] = 7  # runs and noise
+    data = encode_png_gray(image)
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    decoded = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    assert decoded.dtype == np.uint8 and np.array_equal(decoded, image)
+    with pytest.raises(ValueError, match="uint8"):
+        encode_png_gray(image.astype(np.float32))

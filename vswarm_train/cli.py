@@ -214,6 +214,10 @@ def label_run(
     min_foreground_px: Annotated[
         int, typer.Option(help="Fewest undilated foreground pixels of a drone blob.")
     ] = _L.min_foreground_px,
+    min_fill: Annotated[
+        float,
+        typer.Option(help="Fewest foreground pixels per pixel of the box (scattered specks)."),
+    ] = _L.min_fill,
     warmup_frames: Annotated[
         int | None, typer.Option(help="Frames skipped while the model fills (default: history).")
     ] = None,
@@ -235,11 +239,14 @@ def label_run(
         float, typer.Option(help="Foreground fraction of a frame that counts as a flood.")
     ] = _L.max_foreground,
     clutter_seconds: Annotated[
-        float, typer.Option(help="Time constant of the clutter map, s.")
+        float, typer.Option(help="Clutter window centred on each frame, s.")
     ] = _L.clutter_seconds,
-    clutter_threshold: Annotated[
-        float, typer.Option(help="Share of time a 16 px cell is busy before it is clutter.")
-    ] = _L.clutter_threshold,
+    clutter_onsets: Annotated[
+        float, typer.Option(help="Times per window a 16 px cell turns busy before it is clutter.")
+    ] = _L.clutter_onsets,
+    clutter_share: Annotated[
+        float, typer.Option(help="Share of the window a cell may be busy before it is clutter.")
+    ] = _L.clutter_share,
     size_map: Annotated[
         Path | None, typer.Option(help="Size map YAML from `vswarm label calibrate`.")
     ] = None,
@@ -254,6 +261,7 @@ def label_run(
         min_area=min_area,
         max_area=max_area,
         min_foreground_px=min_foreground_px,
+        min_fill=min_fill,
         warmup_frames=warmup_frames,
         every=every,
         max_frames=max_frames,
@@ -263,7 +271,8 @@ def label_run(
         max_size_change=max_size_change,
         max_foreground=max_foreground,
         clutter_seconds=clutter_seconds,
-        clutter_threshold=clutter_threshold,
+        clutter_onsets=clutter_onsets,
+        clutter_share=clutter_share,
     )
     try:
         smap = SizeMap.load(size_map) if size_map else None

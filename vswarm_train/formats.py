@@ -18,13 +18,17 @@ import contextlib
 import json
 import math
 import os
+import struct
 import tempfile
+import zlib
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
+from isal import isal_zlib
 
 DEFAULT_NAMES = {0: "drone"}
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
@@ -150,6 +154,39 @@ def read_yaml(path: Path) -> Any:
 
 def write_yaml(path: Path, obj: Any) -> None:
     atomic_write_text(path, yaml.safe_dump(obj, sort_keys=False))
+
+
+# ---------------------------------------------------------------------------------------------
+# PNG
+
+
+def _png_chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+
+def encode_png_gray(image: np.ndarray) -> bytes:
+    """An 8-bit grayscale PNG of ``image`` (H x W uint8), for the labeller's hot path.
+
+    Every row uses PNG's "Up" filter and the stream is deflated by ISA-L at level 1: on 720x540
+    frames about a third of the time of OpenCV's PNG writer at equal size (bench/label_speed.py).
+    Any PNG reader opens it; the pixels read back exactly.
+    """
+    if image.dtype != np.uint8 or image.ndim != 2:
+        raise ValueError(f"expected an H x W uint8 image, got {image.dtype} {image.shape}")
+    h, w = image.shape
+    rows = np.empty((h, w + 1), np.uint8)
+    rows[:, 0] = 2  # filter type Up: each byte minus the byte above, mod 256
+    rows[0, 1:] = image[0]
+    np.subtract(image[1:], image[:-1], out=rows[1:, 1:])
+    header = struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0)  # 8 bit, gray, deflate, no interlace
+    return b"".join(
+        (
+            b"\x89PNG\r\n\x1a\n",
+            _png_chunk(b"IHDR", header),
+            _png_chunk(b"IDAT", isal_zlib.compress(rows.tobytes(), 1)),
+            _png_chunk(b"IEND", b""),
+        )
+    )
 
 
 # ---------------------------------------------------------------------------------------------

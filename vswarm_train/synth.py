@@ -7,8 +7,9 @@ projected through the camera model, so its size follows its range, and is motion
 speed during the exposure. Frames get sensor noise and a slow illumination drift; ``distractors``
 adds a walker in the distance and a tree swaying in the wind.
 
-The truth box of a frame is the extent of every drone pixel whose opacity exceeds ``TRUTH_ALPHA``
-(rotor discs included), over the whole exposure, in pixel xyxy.
+The truth box of a frame is the extent of every *visible* drone pixel (rotor discs included), over
+the whole exposure, in pixel xyxy: opacity above ``TRUTH_ALPHA`` and a difference from the scene
+behind it of at least ``VISIBLE_CONTRAST`` gray levels.
 """
 
 from __future__ import annotations
@@ -25,7 +26,8 @@ import numpy as np
 from .camera import Camera
 from .formats import BoxXYXY, atomic_write_bytes, write_data_yaml, write_json, write_yolo
 
-TRUTH_ALPHA = 0.15  # opacity above which a drone pixel counts as visible in the truth box
+TRUTH_ALPHA = 0.15  # opacity above which a drone pixel can count as visible in the truth box
+VISIBLE_CONTRAST = 8.0  # gray levels (4 sigma of sensor noise) a visible pixel differs by
 SUBPIXEL_SHIFT = 4  # cv2 drawing with 1/16 px precision
 
 
@@ -287,8 +289,11 @@ def composite_drone(
     n = len(masks)
     alpha = alpha_sum / n
     colour = np.divide(colour_sum, alpha_sum, out=np.zeros_like(img), where=alpha_sum > 0)
+    before = img.copy()
     img[:] = img * (1 - alpha) + colour * alpha
-    ys, xs = np.nonzero(alpha > TRUTH_ALPHA)
+    # Visible: drawn with some opacity *and* differing from what lies behind it by more than
+    # noise; a rotor disc over a dark tree, as dark as the tree, is not part of the box.
+    ys, xs = np.nonzero((alpha > TRUTH_ALPHA) & (np.abs(img - before) >= VISIBLE_CONTRAST))
     if len(xs) == 0:
         return None
     return BoxXYXY(float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1))

@@ -86,41 +86,49 @@ def _frames(n, flicker: bool, rng):
         yield i, img, BoxXYXY(x, 100, x + 12, 112)
 
 
+def label_all(labeller: FrameLabeller, frames) -> list:
+    """[(index, decision, truth)] for (index, image, truth) frames, in order."""
+    out = []
+    for i, img, truth in frames:
+        out += [(j, d, t) for (j, t), d in labeller.push(i, img, (i, truth))]
+    return out + [(j, d, t) for (j, t), d in labeller.flush()]
+
+
 def test_flying_square_is_labelled_exactly():
     rng = np.random.default_rng(0)
     lab = FrameLabeller(LabelConfig(dilate_iterations=4, min_area=0.0), fps=10)
-    results = [(lab.step(i, img), truth) for i, img, truth in _frames(60, False, rng)]
-    labelled = [(d, t) for d, t in results if d.labelled]
+    results = label_all(lab, _frames(60, False, rng))
+    assert [i for i, _, _ in results] == list(range(60))
+    labelled = [(d, t) for _, d, t in results if d.labelled]
     assert len(labelled) >= 40
     assert all(d.box.iou(t) >= 0.5 for d, t in labelled)
 
 
 def test_flicker_in_place_does_not_win_largest_blob():
-    """Without the clutter map the flickering patch (larger than the drone) would be labelled on
-    every other frame; with it, after the map has learnt, every label sits on the drone."""
+    """Without the clutter map the flickering patch (larger than the drone) wins largest blob;
+    with it, every label sits on the drone from the first frame after warm-up on (the window is
+    centred, so the map knows the patch before the first decision)."""
     rng = np.random.default_rng(1)
     cfg = LabelConfig(dilate_iterations=4, min_area=0.0, clutter_seconds=3.0)
-    lab = FrameLabeller(cfg, fps=30)
-    results = [(i, lab.step(i, img), t) for i, img, t in _frames(80, True, rng)]
-    late = [(d, t) for i, d, t in results if i >= 40 and d.labelled]
-    assert len(late) >= 30
-    assert all(d.box.iou(t) >= 0.5 for d, t in late)
-    no_map = FrameLabeller(
-        LabelConfig(dilate_iterations=4, min_area=0.0, clutter_threshold=2.0), 30
-    )
+    results = label_all(FrameLabeller(cfg, fps=30), _frames(80, True, rng))
+    labelled = [(d, t) for _, d, t in results if d.labelled]
+    assert len(labelled) >= 60
+    assert all(d.box.iou(t) >= 0.5 for d, t in labelled)
+    no_map = LabelConfig(dilate_iterations=4, min_area=0.0, clutter_onsets=1e9, clutter_share=2.0)
     rng = np.random.default_rng(1)
-    wrong = [d for i, img, t in _frames(80, True, rng) if (d := no_map.step(i, img)).labelled
-             and d.box.iou(t) < 0.5]  # fmt: skip
+    plain = label_all(FrameLabeller(no_map, fps=30), _frames(80, True, rng))
+    wrong = [d for _, d, t in plain if d.labelled and d.box.iou(t) < 0.5]
     assert wrong, "the test scene must fool the plain largest-blob rule"
 
 
 def test_flood_and_warmup():
-    lab = FrameLabeller(LabelConfig(history=5), fps=10)
+    lab = FrameLabeller(LabelConfig(history=5, clutter_seconds=0), fps=10)
     img = np.full((100, 100), 100, np.uint8)
-    reasons = [lab.step(i, img).reason for i in range(5)]
+    reasons = [d.reason for i in range(5) for _, d in lab.push(i, img)]
     # KNN calls everything foreground until it holds enough samples; then the warm-up runs on
     assert reasons[0] == B.FLOOD and reasons[-1] == B.WARMUP
-    assert lab.step(5, np.full((100, 100), 250, np.uint8)).reason == B.FLOOD
+    ((_, flood),) = lab.push(5, np.full((100, 100), 250, np.uint8))
+    assert flood.reason == B.FLOOD
 
 
 def test_history_seconds_follows_fps():

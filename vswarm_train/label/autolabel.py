@@ -36,6 +36,7 @@ from ..formats import (
     BoxXYXY,
     atomic_write_text,
     coco_document,
+    encode_png_gray,
     format_yolo_line,
     labelme_document,
     read_data_yaml,
@@ -118,20 +119,15 @@ def _prefetch(frames: Iterator[Frame], depth: int = 8) -> Iterator[Frame]:
                 t.join(0.05)
 
 
-# zlib level 1, the "up" filter and run-length strategy: on 720x540 gray frames about half the
-# time of OpenCV's default PNG settings and smaller files (bench/label_speed.py).
-PNG_PARAMS = [
-    cv2.IMWRITE_PNG_COMPRESSION, 1,
-    cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP,
-    cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE,
-]  # fmt: skip
-
-
 def _write_png(path: Path, image: np.ndarray) -> None:
-    ok, png = cv2.imencode(".png", image, PNG_PARAMS)
+    path.write_bytes(encode_png_gray(image) if image.ndim == 2 else _encode_cv(path, image))
+
+
+def _encode_cv(path: Path, image: np.ndarray) -> bytes:
+    ok, png = cv2.imencode(".png", image)
     if not ok:
         raise RuntimeError(f"{path}: PNG encoding failed")
-    path.write_bytes(png.tobytes())
+    return png.tobytes()
 
 
 def _write_frame(tmp: Path, flight: str, stem: str, image: np.ndarray, box: BoxXYXY) -> None:
@@ -352,16 +348,21 @@ def decide_frames(
 ) -> Iterator[tuple[Frame, Decision]]:
     """Run the labeller over ``source``; yield each decided frame, recording it in ``result``."""
     labeller = FrameLabeller(cfg, source.fps, size_map)
+
+    def record(ready: list[tuple[Frame, Decision]]) -> Iterator[tuple[Frame, Decision]]:
+        for frame, decision in ready:
+            result.decisions.append((frame.index, frame.time, decision))
+            yield frame, decision
+
     for frame in _prefetch(source.frames()):
         if cfg.max_frames is not None and frame.index >= cfg.max_frames:
             break
         result.frames_read += 1
-        decision = labeller.step(frame.index, frame.image, frame.index % cfg.every == 0)
+        decide = frame.index % cfg.every == 0
+        yield from record(labeller.push(frame.index, frame.image, frame, decide))
         if progress:
             progress(result.frames_read)
-        if decision is not None:
-            result.decisions.append((frame.index, frame.time, decision))
-            yield frame, decision
+    yield from record(labeller.flush())
     result.corrupt_frames = source.corrupt_frames
 
 

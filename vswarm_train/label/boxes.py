@@ -16,8 +16,10 @@ drone, which moves on, passes through.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -31,11 +33,14 @@ NO_BLOB = "no_blob"
 TOO_SMALL = "too_small"
 TOO_LARGE = "too_large"
 AMBIGUOUS = "ambiguous"
+SCATTERED = "scattered"
 BORDER = "border"
 JUMP = "jump"
 SIZE_CHANGE = "size_change"
 CLUTTER_CELL = 16  # px, side of a clutter-map cell
-REASONS = (WARMUP, FLOOD, NO_BLOB, TOO_SMALL, TOO_LARGE, AMBIGUOUS, BORDER, JUMP, SIZE_CHANGE)
+CLUTTER_BIN_SECONDS = 0.1  # time bins in which a cell's turning busy (onset) is counted
+REASONS = (WARMUP, FLOOD, NO_BLOB, TOO_SMALL, TOO_LARGE, AMBIGUOUS, SCATTERED, BORDER, JUMP,
+           SIZE_CHANGE)  # fmt: skip
 
 
 @dataclass
@@ -49,17 +54,23 @@ class LabelConfig:
     min_area: float = 0.001  # smallest dilated blob, fraction of the frame (paper: 0.1 %)
     max_area: float = 0.9  # largest dilated blob, fraction of the frame (paper: 90 %)
     min_foreground_px: int = 6  # fewer undilated foreground pixels is noise, not a drone
+    min_fill: float = 0.02  # foreground px per box px; specks joined by dilation are not a drone
     warmup_frames: int | None = None  # frames skipped while the model fills; None: = history
     every: int = 1  # label every n-th frame (the subtractor still sees every frame)
     max_frames: int | None = None  # stop after this many source frames
     border_margin: int = 2  # px; a box this close to the image edge may be cut off
-    ambiguity_ratio: float = 0.5  # a second blob at least this fraction of the largest: skip
+    ambiguity_ratio: float = (
+        0.5  # a second blob this fraction of the largest (area and pixels): skip
+    )
     max_jump: float = 1.5  # centre move from the previous frame's blob, in its diagonals (+10 px)
     max_size_change: float = 1.8  # width or height ratio to the previous frame's blob
     track_gap_frames: int = 3  # frames after which the previous blob is too old to compare with
     max_foreground: float = 0.05  # foreground fraction of the frame above which it is a flood
-    clutter_seconds: float = 10.0  # time constant of the clutter map
-    clutter_threshold: float = 0.15  # cells busy this share of the time are clutter
+    clutter_seconds: float = (
+        10.0  # clutter window, centred on each frame (delays decisions by half)
+    )
+    clutter_onsets: float = 7.0  # a cell turning busy this often per window is clutter (flicker)
+    clutter_share: float = 0.5  # so is a cell busy for more than this share of the window
 
     def resolved_history(self, fps: float | None) -> int:
         if self.history_seconds is not None:
@@ -95,14 +106,18 @@ class Decision:
 
 
 def find_blobs(
-    foreground: np.ndarray, dilate_iterations: int, extent: np.ndarray | None = None
+    foreground: np.ndarray,
+    dilate_iterations: int,
+    extent: np.ndarray | None = None,
+    offset: tuple[int, int] = (0, 0),
 ) -> list[Blob]:
     """Blobs of a binary foreground mask (uint8 0/255), largest dilated area first.
 
     Blobs are formed from ``foreground`` alone; each blob's box is the extent of the ``extent``
     pixels inside it (default: ``foreground``). Passing foreground-or-shadow as ``extent`` keeps
     a dark drone's translucent rotor discs, which KNN calls shadow, in the box without letting
-    shadows form blobs of their own.
+    shadows form blobs of their own. ``offset`` is the (x, y) of the masks' top-left pixel in the
+    frame, for masks cropped from it; boxes come back in frame pixels.
     """
     points = cv2.findNonZero(foreground)
     if points is None:
@@ -116,6 +131,10 @@ def find_blobs(
     x1, y1 = min(fw, x + w + pad), min(fh, y + h + pad)
     fg = foreground[y0:y1, x0:x1]
     ext = fg if extent is None else extent[y0:y1, x0:x1]
+    # Pad with zeros so that dilation near the crop's edge matches the full frame.
+    fg = cv2.copyMakeBorder(fg, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
+    ext = cv2.copyMakeBorder(ext, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
+    x0, y0 = x0 - pad + offset[0], y0 - pad + offset[1]
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
     dilated = cv2.dilate(fg, kernel, iterations=dilate_iterations)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(dilated, connectivity=8)
@@ -169,9 +188,16 @@ def choose_blob(
         return None, TOO_SMALL
     if best.dilated_area > cfg.max_area * frame_area:
         return None, TOO_LARGE
-    if len(blobs) > 1 and blobs[1].dilated_area >= cfg.ambiguity_ratio * best.dilated_area:
-        return None, AMBIGUOUS
+    if len(blobs) > 1:
+        # Comparable in dilated area *and* in foreground pixels: dilation inflates a speck of
+        # noise to a blob of 2 * iterations^2 px, so dilated areas alone call specks rivals.
+        second, r = blobs[1], cfg.ambiguity_ratio
+        if (second.dilated_area >= r * best.dilated_area
+                and second.foreground_px >= r * best.foreground_px):  # fmt: skip
+            return None, AMBIGUOUS
     b = best.box
+    if best.foreground_px < cfg.min_fill * max(1.0, b.area):
+        return None, SCATTERED
     m = cfg.border_margin
     if b.x1 < m or b.y1 < m or b.x2 > image_w - m or b.y2 > image_h - m:
         return None, BORDER
@@ -188,87 +214,150 @@ def choose_blob(
     return best, ""
 
 
-class FrameLabeller:
-    """Feeds frames to OpenCV's KNN subtractor and decides per frame; keeps the tracking state.
+def _cell_grid(h: int, w: int) -> tuple[int, int]:
+    """(rows, columns) of the clutter grid; the last row/column takes the remainder."""
+    return max(1, h // CLUTTER_CELL), max(1, w // CLUTTER_CELL)
 
-    One instance per flight: the background model, clutter map and last accepted box belong to it.
+
+def _cells(pixels: np.ndarray, n: int) -> np.ndarray:
+    """Clutter-grid index of pixel coordinates along one axis."""
+    return np.minimum(pixels // CLUTTER_CELL, n - 1)
+
+
+@dataclass
+class _Pending:
+    """A frame waiting for the clutter window to fill on its far side."""
+
+    frame: Any  # the caller's frame object, handed back with the decision
+    index: int
+    decide: bool
+    flood: bool
+    seen: int  # 1-based count of frames the subtractor has seen, this one included
+    origin: tuple[int, int]  # top-left (x, y) of the mask crop in the frame
+    mask: np.ndarray  # KNN mask (255 foreground, 127 shadow) cropped to its non-zero extent
+    shape: tuple[int, int]  # frame (height, width)
+
+
+class FrameLabeller:
+    """Feeds frames to OpenCV's KNN subtractor and decides per frame.
+
+    One instance per flight: the background model, the clutter window and the previous blob
+    belong to it. Decisions come out ``lookahead`` frames after their frame went in: the clutter
+    map of a frame is the share of frames in a window *centred* on it in which each
+    ``CLUTTER_CELL`` cell held foreground, so clutter is known from the first frame on, and a
+    drone flying through a cell keeps it busy for only a small part of the window.
+
+    ``push(frame, gray)`` returns the (frame, decision) pairs that became ready; ``flush()``
+    the rest at the end of the source. ``frame`` is any object; it is handed back unchanged.
     """
 
     def __init__(self, cfg: LabelConfig, fps: float | None, size_map: SizeMap | None = None):
         self.cfg = cfg
         self.fps = fps or 30.0
-        history = cfg.resolved_history(fps)
         self.warmup = cfg.resolved_warmup(fps)
         self.subtractor = cv2.createBackgroundSubtractorKNN(
-            history=history, dist2Threshold=cfg.dist2_threshold, detectShadows=True
-        )
+            history=cfg.resolved_history(fps), dist2Threshold=cfg.dist2_threshold,
+            detectShadows=True,
+        )  # fmt: skip
         self.size_map = size_map
-        self.clutter: np.ndarray | None = None
-        self.clutter_rate = 1.0 / max(1.0, cfg.clutter_seconds * self.fps)
+        self.lookahead = max(0, round(cfg.clutter_seconds * self.fps / 2))
+        self.pending: deque[_Pending] = deque()
+        self.window: deque[tuple[int, np.ndarray]] = deque()  # (index, active cells) per frame
+        self.window_sum: np.ndarray | None = None
+        self.previous_active: np.ndarray | None = None  # busy cells of the last complete bin
+        self.bin_active: np.ndarray | None = None  # busy cells of the bin being filled
+        self.frames_per_bin = max(1, round(CLUTTER_BIN_SECONDS * self.fps))
         self.frames_seen = 0
-        self.last_box: BoxXYXY | None = None
-        self.last_index = -(10**9)
+        self.previous_box: BoxXYXY | None = None
+        self.previous_index = -(10**9)
 
-    def _outside_clutter(self, fg: np.ndarray) -> np.ndarray:
-        """``fg`` with the pixels of busy clutter cells (and their neighbours) cleared."""
-        if self.clutter is None:
-            return fg
-        busy = (self.clutter > self.cfg.clutter_threshold).astype(np.uint8)
-        if not busy.any():
-            return fg
-        busy = cv2.dilate(busy, np.ones((3, 3), np.uint8))
-        h, w = fg.shape
-        candidate = fg.copy()
-        candidate[cv2.resize(busy, (w, h), interpolation=cv2.INTER_NEAREST) > 0] = 0
-        return candidate
-
-    def _learn_clutter(self, fg: np.ndarray, drone: BoxXYXY | None) -> None:
-        """Update the share of recent frames in which each ``CLUTTER_CELL`` cell held foreground.
-
-        The cells under the frame's accepted blob are left out, so a drone that is being
-        labelled does not teach the map, however slowly it flies; foliage keeps its cells busy
-        frame after frame.
-        """
-        h, w = fg.shape
-        cells = (max(1, w // CLUTTER_CELL), max(1, h // CLUTTER_CELL))
-        active = (cv2.resize(fg, cells, interpolation=cv2.INTER_AREA) > 0).astype(np.float32)
-        if self.clutter is None:
-            self.clutter = np.zeros_like(active)
-        keep = np.ones_like(active, dtype=bool)
-        if drone is not None:
-            sx, sy = cells[0] / w, cells[1] / h
-            keep[int(drone.y1 * sy) : int(np.ceil(drone.y2 * sy)),
-                 int(drone.x1 * sx) : int(np.ceil(drone.x2 * sx))] = False  # fmt: skip
-        self.clutter[keep] += self.clutter_rate * (active[keep] - self.clutter[keep])
-
-    def step(self, index: int, gray: np.ndarray, decide: bool = True) -> Decision | None:
-        """Process one frame; returns the decision, or None when ``decide`` is False.
-
-        Every frame updates the background model and the clutter map, decided or not.
-        """
+    def push(self, index: int, gray: np.ndarray, frame: Any = None, decide: bool = True):
+        """Add frame ``index``; returns the [(frame, Decision)] that are now ready."""
         mask = self.subtractor.apply(gray)  # 255 foreground, 127 shadow, 0 background
-        fg = np.where(mask == 255, np.uint8(255), np.uint8(0))
         self.frames_seen += 1
         h, w = gray.shape
-        if cv2.countNonZero(fg) > self.cfg.max_foreground * w * h:
-            # A lighting change or camera bump: nothing to learn, nothing to label.
-            return Decision("skipped", FLOOD, None) if decide else None
-        blobs = find_blobs(self._outside_clutter(fg), self.cfg.dilate_iterations, mask)
+        # Everything below works on the crop around the non-zero mask: it is small on all but
+        # flooded frames, and the subtractor already takes both cores of a small machine.
+        points = cv2.findNonZero(mask)
+        x, y, cw, ch = cv2.boundingRect(points) if points is not None else (0, 0, 0, 0)
+        crop = mask[y : y + ch, x : x + cw]
+        fg_ys, fg_xs = np.nonzero(crop == 255)
+        flood = len(fg_xs) > self.cfg.max_foreground * w * h
+        active = np.zeros(_cell_grid(h, w), bool)
+        if flood:  # a lighting change or camera bump teaches the clutter map nothing
+            origin, crop = (0, 0), np.zeros((0, 0), np.uint8)
+        else:
+            origin, crop = (x, y), crop.copy()
+            active[_cells(fg_ys + y, active.shape[0]), _cells(fg_xs + x, active.shape[1])] = True
+        # Onsets are counted between bins of CLUTTER_BIN_SECONDS, whatever the frame rate, so
+        # a drone's mask flickering from frame to frame at 30 fps does not count as foliage.
+        self.bin_active = active if self.bin_active is None else self.bin_active | active
+        onsets = np.zeros_like(active)
+        if self.frames_seen % self.frames_per_bin == 0:
+            if self.previous_active is not None:
+                onsets = self.bin_active & ~self.previous_active
+            self.previous_active, self.bin_active = self.bin_active, None
+        counts = np.stack([onsets, active]).astype(np.float32)  # per cell: turned busy, is busy
+        self.window.append((index, counts))
+        self.window_sum = counts.copy() if self.window_sum is None else self.window_sum + counts
+        self.pending.append(_Pending(frame, index, decide, flood, self.frames_seen, origin, crop,
+                                     (h, w)))  # fmt: skip
+        ready = []
+        while self.pending and self.pending[0].index + self.lookahead <= index:
+            ready.append(self._decide(self.pending.popleft()))
+        return [r for r in ready if r is not None]
+
+    def flush(self):
+        """Decide the frames still waiting at the end of the source."""
+        ready = [self._decide(self.pending.popleft()) for _ in range(len(self.pending))]
+        return [r for r in ready if r is not None]
+
+    def _busy_cells(self, index: int) -> np.ndarray:
+        """Clutter cells of the window around ``index``: those that turned busy at least
+        ``clutter_onsets`` times (flicker), or were busy more than ``clutter_share`` of it.
+
+        Near the start and end of a flight the window is cut short; counts are scaled to a full
+        window, so clutter is caught there too.
+        """
+        while self.window and self.window[0][0] < index - self.lookahead:
+            self.window_sum -= self.window.popleft()[1]
+        n = len(self.window)
+        onsets = self.window_sum[0] * ((2 * self.lookahead + 1) / n)
+        share = self.window_sum[1] / n
+        clutter = (onsets >= self.cfg.clutter_onsets) | (share > self.cfg.clutter_share)
+        return clutter.astype(np.uint8)
+
+    def _decide(self, p: _Pending):
+        busy = self._busy_cells(p.index)
+        h, w = p.shape
+        if p.flood:
+            return (p.frame, Decision("skipped", FLOOD, None)) if p.decide else None
+        fg = np.where(p.mask == 255, np.uint8(255), np.uint8(0))
+        if busy.any() and fg.size:
+            # Clear foreground in busy cells and their neighbours before blobs are formed.
+            busy = cv2.dilate(busy, np.ones((3, 3), np.uint8))
+            ys, xs = np.nonzero(fg)
+            (x, y), (ny, nx) = p.origin, busy.shape
+            hit = busy[_cells(ys + y, ny), _cells(xs + x, nx)] > 0
+            fg[ys[hit], xs[hit]] = 0
+        blobs = (
+            find_blobs(fg, self.cfg.dilate_iterations, p.mask, offset=p.origin) if fg.size else []
+        )
         plausible = [b for b in blobs if b.foreground_px >= self.cfg.min_foreground_px]
         # Jump and size checks compare with the previous frame's best blob, accepted or not: a
         # wrong first label then cannot lock the track onto clutter.
-        previous = self.last_box if index - self.last_index <= self.cfg.track_gap_frames else None
-        self.last_box, self.last_index = (plausible[0].box, index) if plausible else (None, index)
-        blob, reason = choose_blob(blobs, w, h, self.cfg, previous)
-        self._learn_clutter(fg, blob.dilated_box if blob is not None else None)
-        if not decide:
+        recent = p.index - self.previous_index <= self.cfg.track_gap_frames
+        previous = self.previous_box if recent else None
+        self.previous_box, self.previous_index = (plausible[0].box if plausible else None), p.index
+        if not p.decide:
             return None
-        if self.frames_seen <= self.warmup:
-            return Decision("skipped", WARMUP, None)
+        if p.seen <= self.warmup:
+            return p.frame, Decision("skipped", WARMUP, None)
+        blob, reason = choose_blob(blobs, w, h, self.cfg, previous)
         if blob is None:
-            return Decision("skipped", reason, None)
+            return p.frame, Decision("skipped", reason, None)
         box = self.size_map.apply(blob.box) if self.size_map else blob.box
-        return Decision("labelled", "", box.clip(w, h), blob.box)
+        return p.frame, Decision("labelled", "", box.clip(w, h), blob.box)
 
 
 # ---------------------------------------------------------------------------------------------
