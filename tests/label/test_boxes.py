@@ -44,11 +44,21 @@ def test_extent_mask_adds_shadow_pixels_inside_the_blob():
         ([(0, 50, 20, 60)], B.BORDER),
         ([(100, 50, 120, 60), (200, 120, 219, 130)], B.AMBIGUOUS),
         ([(100, 50, 120, 60), (200, 120, 204, 124)], ""),  # the second blob is much smaller
+        # a speck next to the drone: comparable dilated area, a tenth of the pixels: not a rival
+        ([(100, 50, 120, 60), (200, 120, 202, 130)], ""),
+        # 2x2 specks 6 px apart on two rows 6 px apart, joined by dilation: 40 px, 56x8 box
+        (
+            [
+                (x, 50 + 6 * (k % 2), x + 2, 52 + 6 * (k % 2))
+                for k, x in enumerate(range(100, 160, 6))
+            ],
+            B.SCATTERED,
+        ),
     ],
 )
 def test_choose_blob_reasons(rects, reason):
-    cfg = LabelConfig(dilate_iterations=3)
-    blob, why = choose_blob(find_blobs(_mask(rects=rects), 3), 300, 200, cfg, None)
+    cfg = LabelConfig(dilate_iterations=6, min_fill=0.1)
+    blob, why = choose_blob(find_blobs(_mask(rects=rects), 6), 300, 200, cfg, None)
     assert why == reason
     assert (blob is None) == bool(reason)
 
