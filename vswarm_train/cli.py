@@ -214,6 +214,9 @@ def label_run(
     min_foreground_px: Annotated[
         int, typer.Option(help="Fewest undilated foreground pixels of a drone blob.")
     ] = _L.min_foreground_px,
+    min_box_px: Annotated[
+        float, typer.Option(help="Shortest longer side of a drone's box, px.")
+    ] = _L.min_box_px,
     min_fill: Annotated[
         float,
         typer.Option(help="Fewest foreground pixels per pixel of the box (scattered specks)."),

@@ -40,7 +40,8 @@ def test_extent_mask_adds_shadow_pixels_inside_the_blob():
     ("rects", "reason"),
     [
         ([], B.NO_BLOB),
-        ([(100, 50, 102, 52)], B.NO_BLOB),  # 4 px < min_foreground_px: noise
+        ([(100, 50, 101, 52)], B.NO_BLOB),  # 2 px < min_foreground_px: noise
+        ([(100, 50, 102, 52)], B.TOO_SMALL),  # a 2x2 speck is shorter than min_box_px
         ([(0, 50, 20, 60)], B.BORDER),
         ([(100, 50, 120, 60), (200, 120, 219, 130)], B.AMBIGUOUS),
         ([(100, 50, 120, 60), (200, 120, 204, 124)], ""),  # the second blob is much smaller
@@ -165,3 +166,27 @@ def test_size_map_yaml_round_trip(tmp_path):
     m = SizeMap(1.1, 18.0, 0.7, 20.0)
     m.save(tmp_path / "map.yaml", pairs=10, iou_before=0.4, iou_after=0.7)
     assert SizeMap.load(tmp_path / "map.yaml") == m
+
+
+def test_widen_to_contrast_follows_connected_faint_pixels():
+    """Raw box (10, 10)-(20, 20); faint pixels touch it on the right up to x = 24 and a separate
+    faint patch sits at x 40..44: the box grows to x2 = 25 only, within a reach of 8 px."""
+    contrast = np.zeros((40, 60), bool)
+    contrast[12:18, 20:25] = True  # touching the box: a rotor KNN missed
+    contrast[12:18, 40:45] = True  # not connected: scene texture
+    grown = B.widen_to_contrast(BoxXYXY(10, 10, 20, 20), (0, 0), contrast, reach=8)
+    assert grown == BoxXYXY(10, 10, 25, 20)
+    # the crop's origin is respected: the same scene cropped at (5, 3)
+    shifted = B.widen_to_contrast(BoxXYXY(10, 10, 20, 20), (5, 3), contrast[3:, 5:], reach=8)
+    assert shifted == grown
+
+
+def test_tie_between_rivals_goes_to_the_one_that_follows_the_track():
+    """Two comparable blobs; the previous box sits next to the first: it is chosen. Without a
+    previous box, the frame is ambiguous."""
+    cfg = LabelConfig(dilate_iterations=3)
+    blobs = find_blobs(_mask(rects=[(100, 50, 112, 58), (200, 120, 211, 128)]), 3)
+    assert choose_blob(blobs, 300, 200, cfg, None)[1] == B.AMBIGUOUS
+    near_second = BoxXYXY(198, 119, 209, 127)
+    blob, reason = choose_blob(blobs, 300, 200, cfg, near_second)
+    assert reason == "" and blob.box == BoxXYXY(200, 120, 211, 128)

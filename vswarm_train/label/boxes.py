@@ -38,6 +38,7 @@ BORDER = "border"
 JUMP = "jump"
 SIZE_CHANGE = "size_change"
 CLUTTER_CELL = 16  # px, side of a clutter-map cell
+BACKGROUND_RATE = 0.05  # running-average rate of the background used for the box's extent
 CLUTTER_BIN_SECONDS = 0.1  # time bins in which a cell's turning busy (onset) is counted
 REASONS = (WARMUP, FLOOD, NO_BLOB, TOO_SMALL, TOO_LARGE, AMBIGUOUS, SCATTERED, BORDER, JUMP,
            SIZE_CHANGE)  # fmt: skip
@@ -53,7 +54,9 @@ class LabelConfig:
     dilate_iterations: int = 20  # 3x3 ellipse dilations joining arms and rotors (paper: 20)
     min_area: float = 0.001  # smallest dilated blob, fraction of the frame (paper: 0.1 %)
     max_area: float = 0.9  # largest dilated blob, fraction of the frame (paper: 90 %)
-    min_foreground_px: int = 6  # fewer undilated foreground pixels is noise, not a drone
+    min_foreground_px: int = 3  # fewer undilated foreground pixels is noise, not a drone
+    extent_threshold: float = 12.0  # gray levels off the background that widen a box; 0: off
+    min_box_px: float = 4.0  # a drone's undilated box is at least this long on its longer side
     min_fill: float = 0.02  # foreground px per box px; specks joined by dilation are not a drone
     warmup_frames: int | None = None  # frames skipped while the model fills; None: = history
     every: int = 1  # label every n-th frame (the subtractor still sees every frame)
@@ -168,23 +171,41 @@ def find_blobs(
     return blobs
 
 
+def continuity(box: BoxXYXY, previous: BoxXYXY, cfg: LabelConfig) -> str:
+    """ "" if ``box`` can follow ``previous`` one frame later, else JUMP or SIZE_CHANGE."""
+    (cx, cy), (px, py) = box.center, previous.center
+    diagonal = math.hypot(previous.width, previous.height)
+    if math.hypot(cx - px, cy - py) > cfg.max_jump * diagonal + 10:
+        return JUMP
+    limit = cfg.max_size_change
+    for now, before in ((box.width, previous.width), (box.height, previous.height)):
+        if not 1 / limit <= max(now, 1) / max(before, 1) <= limit:
+            return SIZE_CHANGE
+    return ""
+
+
 def choose_blob(
     blobs: Sequence[Blob],
     image_w: int,
     image_h: int,
     cfg: LabelConfig,
-    last_box: BoxXYXY | None,
+    previous: BoxXYXY | None,
 ) -> tuple[Blob | None, str]:
     """The largest plausible blob, or None and the reason the frame is skipped.
 
-    ``last_box`` is the last accepted raw box if it is recent, for the jump and size checks.
+    ``previous`` is the previous frame's best raw box if it is recent, for the jump and size
+    checks; it also settles a tie between two comparable blobs when exactly one of them could
+    follow it (a drone and a walker in the distance, say).
     """
     blobs = [b for b in blobs if b.foreground_px >= cfg.min_foreground_px]
     if not blobs:
         return None, NO_BLOB
     frame_area = image_w * image_h
     best = blobs[0]
-    if best.dilated_area < cfg.min_area * frame_area:
+    if (
+        best.dilated_area < cfg.min_area * frame_area
+        or max(best.box.width, best.box.height) < cfg.min_box_px
+    ):
         return None, TOO_SMALL
     if best.dilated_area > cfg.max_area * frame_area:
         return None, TOO_LARGE
@@ -194,23 +215,20 @@ def choose_blob(
         second, r = blobs[1], cfg.ambiguity_ratio
         if (second.dilated_area >= r * best.dilated_area
                 and second.foreground_px >= r * best.foreground_px):  # fmt: skip
-            return None, AMBIGUOUS
+            followers = [] if previous is None else [
+                blob for blob in (best, second) if not continuity(blob.box, previous, cfg)
+            ]  # fmt: skip
+            if len(followers) != 1:
+                return None, AMBIGUOUS
+            best = followers[0]
     b = best.box
     if best.foreground_px < cfg.min_fill * max(1.0, b.area):
         return None, SCATTERED
     m = cfg.border_margin
     if b.x1 < m or b.y1 < m or b.x2 > image_w - m or b.y2 > image_h - m:
         return None, BORDER
-    if last_box is not None:
-        (cx, cy), (lx, ly) = b.center, last_box.center
-        diagonal = math.hypot(last_box.width, last_box.height)
-        if math.hypot(cx - lx, cy - ly) > cfg.max_jump * diagonal + 10:
-            return None, JUMP
-        ratio_w = max(b.width, 1) / max(last_box.width, 1)
-        ratio_h = max(b.height, 1) / max(last_box.height, 1)
-        limit = cfg.max_size_change
-        if not (1 / limit <= ratio_w <= limit and 1 / limit <= ratio_h <= limit):
-            return None, SIZE_CHANGE
+    if previous is not None and (reason := continuity(b, previous, cfg)):
+        return None, reason
     return best, ""
 
 
@@ -222,6 +240,32 @@ def _cell_grid(h: int, w: int) -> tuple[int, int]:
 def _cells(pixels: np.ndarray, n: int) -> np.ndarray:
     """Clutter-grid index of pixel coordinates along one axis."""
     return np.minimum(pixels // CLUTTER_CELL, n - 1)
+
+
+def widen_to_contrast(
+    box: BoxXYXY, origin: tuple[int, int], contrast: np.ndarray, reach: int
+) -> BoxXYXY:
+    """Grow ``box`` over the ``contrast`` pixels connected to it, at most ``reach`` px out.
+
+    Hysteresis: KNN's strict foreground finds the drone, a lower threshold its faint rotors and
+    blurred edges. ``contrast`` is a bool crop whose top-left pixel is ``origin``; pixel xyxy.
+    """
+    ox, oy = origin
+    ch, cw = contrast.shape
+    bx0, by0 = math.floor(box.x1) - ox, math.floor(box.y1) - oy  # the box in crop pixels
+    bx1, by1 = math.ceil(box.x2) - ox, math.ceil(box.y2) - oy
+    x0, y0 = max(0, bx0 - reach), max(0, by0 - reach)
+    x1, y1 = min(cw, bx1 + reach), min(ch, by1 + reach)
+    if x0 >= x1 or y0 >= y1:
+        return box
+    region = contrast[y0:y1, x0:x1].astype(np.uint8)
+    sx0, sy0, sx1, sy1 = bx0 - x0, by0 - y0, bx1 - x0, by1 - y0
+    region[max(0, sy0) : sy1, max(0, sx0) : sx1] = 1
+    _, labels = cv2.connectedComponents(region, connectivity=8)
+    keep = np.unique(labels[max(0, sy0) : sy1, max(0, sx0) : sx1])
+    ys, xs = np.nonzero(np.isin(labels, keep[keep > 0]))
+    return BoxXYXY(float(xs.min() + x0 + ox), float(ys.min() + y0 + oy),
+                   float(xs.max() + 1 + x0 + ox), float(ys.max() + 1 + y0 + oy))  # fmt: skip
 
 
 @dataclass
@@ -236,6 +280,7 @@ class _Pending:
     origin: tuple[int, int]  # top-left (x, y) of the mask crop in the frame
     mask: np.ndarray  # KNN mask (255 foreground, 127 shadow) cropped to its non-zero extent
     shape: tuple[int, int]  # frame (height, width)
+    contrast: tuple | None  # ((x, y), bool crop): pixels off the slow background
 
 
 class FrameLabeller:
@@ -267,6 +312,7 @@ class FrameLabeller:
         self.previous_active: np.ndarray | None = None  # busy cells of the last complete bin
         self.bin_active: np.ndarray | None = None  # busy cells of the bin being filled
         self.frames_per_bin = max(1, round(CLUTTER_BIN_SECONDS * self.fps))
+        self.background: np.ndarray | None = None  # slow running average, float32
         self.frames_seen = 0
         self.previous_box: BoxXYXY | None = None
         self.previous_index = -(10**9)
@@ -284,11 +330,14 @@ class FrameLabeller:
         fg_ys, fg_xs = np.nonzero(crop == 255)
         flood = len(fg_xs) > self.cfg.max_foreground * w * h
         active = np.zeros(_cell_grid(h, w), bool)
+        contrast = None
         if flood:  # a lighting change or camera bump teaches the clutter map nothing
             origin, crop = (0, 0), np.zeros((0, 0), np.uint8)
         else:
             origin, crop = (x, y), crop.copy()
             active[_cells(fg_ys + y, active.shape[0]), _cells(fg_xs + x, active.shape[1])] = True
+            if self.cfg.extent_threshold > 0 and cw:
+                contrast = self._contrast(gray, mask, (x, y, cw, ch))
         # Onsets are counted between bins of CLUTTER_BIN_SECONDS, whatever the frame rate, so
         # a drone's mask flickering from frame to frame at 30 fps does not count as foliage.
         self.bin_active = active if self.bin_active is None else self.bin_active | active
@@ -301,11 +350,31 @@ class FrameLabeller:
         self.window.append((index, counts))
         self.window_sum = counts.copy() if self.window_sum is None else self.window_sum + counts
         self.pending.append(_Pending(frame, index, decide, flood, self.frames_seen, origin, crop,
-                                     (h, w)))  # fmt: skip
+                                     (h, w), contrast))  # fmt: skip
         ready = []
         while self.pending and self.pending[0].index + self.lookahead <= index:
             ready.append(self._decide(self.pending.popleft()))
         return [r for r in ready if r is not None]
+
+    def _contrast(self, gray: np.ndarray, mask: np.ndarray, rect) -> tuple:
+        """Pixels near the foreground that differ from a slow background by extent_threshold.
+
+        The background is a running average updated only where KNN saw background, so the
+        drone never blends into it. Returns ((x, y), bool crop) around ``rect`` padded by the
+        dilation reach.
+        """
+        if self.background is None:
+            self.background = gray.astype(np.float32)
+        else:
+            cv2.accumulateWeighted(gray, self.background, BACKGROUND_RATE,
+                                   mask=np.where(mask == 0, np.uint8(1), np.uint8(0)))  # fmt: skip
+        h, w = gray.shape
+        x, y, cw, ch = rect
+        r = self.cfg.dilate_iterations
+        x0, y0, x1, y1 = max(0, x - r), max(0, y - r), min(w, x + cw + r), min(h, y + ch + r)
+        bg = self.background[y0:y1, x0:x1]
+        diff = np.abs(gray[y0:y1, x0:x1].astype(np.float32) - bg) >= self.cfg.extent_threshold
+        return (x0, y0), diff
 
     def flush(self):
         """Decide the frames still waiting at the end of the source."""
@@ -343,21 +412,24 @@ class FrameLabeller:
         blobs = (
             find_blobs(fg, self.cfg.dilate_iterations, p.mask, offset=p.origin) if fg.size else []
         )
-        plausible = [b for b in blobs if b.foreground_px >= self.cfg.min_foreground_px]
         # Jump and size checks compare with the previous frame's best blob, accepted or not: a
         # wrong first label then cannot lock the track onto clutter.
         recent = p.index - self.previous_index <= self.cfg.track_gap_frames
-        previous = self.previous_box if recent else None
-        self.previous_box, self.previous_index = (plausible[0].box if plausible else None), p.index
+        blob, reason = choose_blob(blobs, w, h, self.cfg, self.previous_box if recent else None)
+        plausible = [b for b in blobs if b.foreground_px >= self.cfg.min_foreground_px]
+        best = blob or (plausible[0] if plausible else None)
+        self.previous_box, self.previous_index = (best.box if best else None), p.index
         if not p.decide:
             return None
         if p.seen <= self.warmup:
             return p.frame, Decision("skipped", WARMUP, None)
-        blob, reason = choose_blob(blobs, w, h, self.cfg, previous)
         if blob is None:
             return p.frame, Decision("skipped", reason, None)
-        box = self.size_map.apply(blob.box) if self.size_map else blob.box
-        return p.frame, Decision("labelled", "", box.clip(w, h), blob.box)
+        raw = blob.box
+        if p.contrast is not None:
+            raw = widen_to_contrast(raw, *p.contrast, reach=max(2, self.cfg.dilate_iterations // 2))
+        box = self.size_map.apply(raw) if self.size_map else raw
+        return p.frame, Decision("labelled", "", box.clip(w, h), raw)
 
 
 # ---------------------------------------------------------------------------------------------
