@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from vswarm_train import cli
@@ -67,3 +69,21 @@ def test_synth_then_compare(tmp_path):
     assert again.exit_code == 1 and "exists already" in again.output
     result = runner.invoke(cli.app, ["dataset", "compare", str(tmp_path / "none"), str(truth)])
     assert result.exit_code == 1 and "no such file" in result.output
+
+
+def test_every_label_setting_is_an_option(monkeypatch, tmp_path):
+    """Each LabelConfig field, set on the command line to a non-default value, reaches the
+    library: no option is parsed and then dropped."""
+    seen = {}
+    monkeypatch.setattr(
+        cli, "label_dataset", lambda s, o, cfg, **k: seen.setdefault("cfg", cfg) and []
+    )
+    args = ["label", "a.mp4", "--out", str(tmp_path)]
+    expected = {}
+    for field in dataclasses.fields(LabelConfig):
+        value = 7 if field.type in ("int", "int | None") else 0.125
+        args += [f"--{field.name.replace('_', '-')}", str(value)]
+        expected[field.name] = value
+    result = runner.invoke(cli.app, args)
+    assert "cfg" in seen, result.output
+    assert dataclasses.asdict(seen["cfg"]) == pytest.approx(expected)

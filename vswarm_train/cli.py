@@ -6,6 +6,7 @@ Nothing here holds logic a user could not reach from Python: every command's bod
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 from typing import Annotated
@@ -214,9 +215,15 @@ def label_run(
     min_foreground_px: Annotated[
         int, typer.Option(help="Fewest undilated foreground pixels of a drone blob.")
     ] = _L.min_foreground_px,
+    extent_threshold: Annotated[
+        float, typer.Option(help="Gray levels off the background that widen a box (0: off).")
+    ] = _L.extent_threshold,
     min_box_px: Annotated[
         float, typer.Option(help="Shortest longer side of a drone's box, px.")
     ] = _L.min_box_px,
+    max_height_ratio: Annotated[
+        float, typer.Option(help="Tallest box, as height / width (a walker is about 3).")
+    ] = _L.max_height_ratio,
     min_fill: Annotated[
         float,
         typer.Option(help="Fewest foreground pixels per pixel of the box (scattered specks)."),
@@ -238,6 +245,9 @@ def label_run(
     max_size_change: Annotated[
         float, typer.Option(help="Largest width/height ratio to the last box.")
     ] = _L.max_size_change,
+    track_gap_frames: Annotated[
+        int, typer.Option(help="Frames after which the previous blob is too old to compare with.")
+    ] = _L.track_gap_frames,
     max_foreground: Annotated[
         float, typer.Option(help="Foreground fraction of a frame that counts as a flood.")
     ] = _L.max_foreground,
@@ -256,27 +266,9 @@ def label_run(
     overwrite: Annotated[bool, typer.Option(help="Replace flights that exist already.")] = False,
 ) -> None:
     """Label tripod footage by background subtraction into a YOLO dataset."""
-    cfg = LabelConfig(
-        history=history,
-        history_seconds=history_seconds,
-        dist2_threshold=dist2_threshold,
-        dilate_iterations=dilate_iterations,
-        min_area=min_area,
-        max_area=max_area,
-        min_foreground_px=min_foreground_px,
-        min_fill=min_fill,
-        warmup_frames=warmup_frames,
-        every=every,
-        max_frames=max_frames,
-        border_margin=border_margin,
-        ambiguity_ratio=ambiguity_ratio,
-        max_jump=max_jump,
-        max_size_change=max_size_change,
-        max_foreground=max_foreground,
-        clutter_seconds=clutter_seconds,
-        clutter_onsets=clutter_onsets,
-        clutter_share=clutter_share,
-    )
+    # Every LabelConfig field is an option of the same name (tests/test_cli.py checks it).
+    options = locals()
+    cfg = LabelConfig(**{f.name: options[f.name] for f in dataclasses.fields(LabelConfig)})
     try:
         smap = SizeMap.load(size_map) if size_map else None
         with _progress() as progress:

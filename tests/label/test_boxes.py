@@ -43,6 +43,7 @@ def test_extent_mask_adds_shadow_pixels_inside_the_blob():
         ([(100, 50, 101, 52)], B.NO_BLOB),  # 2 px < min_foreground_px: noise
         ([(100, 50, 102, 52)], B.TOO_SMALL),  # a 2x2 speck is shorter than min_box_px
         ([(0, 50, 20, 60)], B.BORDER),
+        ([(100, 50, 104, 70)], B.UPRIGHT),  # 4 px wide, 20 tall: a walker, not a drone
         ([(100, 50, 120, 60), (200, 120, 219, 130)], B.AMBIGUOUS),
         ([(100, 50, 120, 60), (200, 120, 204, 124)], ""),  # the second blob is much smaller
         # a speck next to the drone: comparable dilated area, a tenth of the pixels: not a rival

@@ -34,14 +34,17 @@ TOO_SMALL = "too_small"
 TOO_LARGE = "too_large"
 AMBIGUOUS = "ambiguous"
 SCATTERED = "scattered"
+UPRIGHT = "upright"
 BORDER = "border"
 JUMP = "jump"
 SIZE_CHANGE = "size_change"
 CLUTTER_CELL = 16  # px, side of a clutter-map cell
 BACKGROUND_RATE = 0.05  # running-average rate of the background used for the box's extent
 CLUTTER_BIN_SECONDS = 0.1  # time bins in which a cell's turning busy (onset) is counted
-REASONS = (WARMUP, FLOOD, NO_BLOB, TOO_SMALL, TOO_LARGE, AMBIGUOUS, SCATTERED, BORDER, JUMP,
-           SIZE_CHANGE)  # fmt: skip
+REASONS = (
+    WARMUP, FLOOD, NO_BLOB, TOO_SMALL, TOO_LARGE, AMBIGUOUS, SCATTERED, UPRIGHT, BORDER, JUMP,
+    SIZE_CHANGE,
+)  # fmt: skip
 
 
 @dataclass
@@ -57,6 +60,7 @@ class LabelConfig:
     min_foreground_px: int = 3  # fewer undilated foreground pixels is noise, not a drone
     extent_threshold: float = 12.0  # gray levels off the background that widen a box; 0: off
     min_box_px: float = 4.0  # a drone's undilated box is at least this long on its longer side
+    max_height_ratio: float = 2.0  # a level quadcopter is wider than tall; a walker is ~3x
     min_fill: float = 0.02  # foreground px per box px; specks joined by dilation are not a drone
     warmup_frames: int | None = None  # frames skipped while the model fills; None: = history
     every: int = 1  # label every n-th frame (the subtractor still sees every frame)
@@ -224,6 +228,8 @@ def choose_blob(
     b = best.box
     if best.foreground_px < cfg.min_fill * max(1.0, b.area):
         return None, SCATTERED
+    if b.height > cfg.max_height_ratio * max(1.0, b.width):
+        return None, UPRIGHT
     m = cfg.border_margin
     if b.x1 < m or b.y1 < m or b.x2 > image_w - m or b.y2 > image_h - m:
         return None, BORDER
