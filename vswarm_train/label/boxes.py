@@ -373,7 +373,7 @@ class FrameLabeller:
             self.background = gray.astype(np.float32)
         else:
             cv2.accumulateWeighted(gray, self.background, BACKGROUND_RATE,
-                                   mask=np.where(mask == 0, np.uint8(1), np.uint8(0)))  # fmt: skip
+                                   mask=cv2.compare(mask, 0, cv2.CMP_EQ))  # fmt: skip
         h, w = gray.shape
         x, y, cw, ch = rect
         r = self.cfg.dilate_iterations
