@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 
 from vswarm_train import cli
 from vswarm_train.label.autolabel import FlightResult
-from vswarm_train.label.boxes import Decision, LabelConfig
+from vswarm_train.label.boxes import Decision, LabelConfig, SizeMap
 
 runner = CliRunner()
 
@@ -87,3 +87,19 @@ def test_every_label_setting_is_an_option(monkeypatch, tmp_path):
     result = runner.invoke(cli.app, args)
     assert "cfg" in seen, result.output
     assert dataclasses.asdict(seen["cfg"]) == pytest.approx(expected)
+
+
+def test_calibrate_on_a_real_clip(tmp_path):
+    from tests.conftest import require_real
+
+    real = require_real()
+    out = tmp_path / "map.yaml"
+    result = runner.invoke(
+        cli.app,
+        ["label", "calibrate", str(real / "videos" / "V_DRONE_001.mp4"),
+         "--reference", str(real / "yolo" / "V_DRONE_001"), "--out", str(out)],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert "before" in result.output and "after" in result.output
+    fit = SizeMap.load(out)
+    assert fit.w_offset > 0  # hand boxes are looser than the moving pixels

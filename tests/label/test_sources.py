@@ -159,3 +159,24 @@ def test_corrupt_image_is_skipped_and_counted(tmp_path):
     src.on_warning = warnings.append
     assert [f.index for f in src.frames()] == [0, 1, 3]
     assert src.corrupt_frames == 1 and "img2.png" in warnings[0]
+
+
+def test_corrupt_frame_mid_video_is_skipped_and_counted(tmp_path):
+    """An MJPG video whose 6th JPEG is overwritten: frame 5 is skipped with a warning naming
+    the file, and the later frames keep their own indices."""
+    path = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 48))
+    for f in _frames(10):
+        writer.write(cv2.cvtColor(f, cv2.COLOR_GRAY2BGR))
+    writer.release()
+    data = bytearray(path.read_bytes())
+    starts = [i for i in range(len(data) - 1) if data[i] == 0xFF and data[i + 1] == 0xD8]
+    data[starts[5] : starts[5] + 200] = bytes(200)
+    path.write_bytes(bytes(data))
+    src = open_source(path)
+    warnings = []
+    src.on_warning = warnings.append
+    frames = list(src.frames())
+    assert [f.index for f in frames] == [0, 1, 2, 3, 4, 6, 7, 8, 9]
+    assert abs(int(frames[5].image.mean()) - 120) <= 3  # frame 6 is frame 6
+    assert src.corrupt_frames == 1 and "clip.avi: frame 5" in warnings[0]
