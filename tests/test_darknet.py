@@ -1,0 +1,98 @@
+"""Darknet cfg and .weights: round trip, the 80-class COCO transfer skipping heads, truncation."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from tests.conftest import WEIGHTS
+from vswarm_train.darknet import (
+    build_model,
+    cfg_text,
+    load_darknet_weights,
+    parse_cfg,
+    parse_cfg_text,
+    read_weights,
+    save_darknet_weights,
+    write_weights,
+)
+from vswarm_train.formats import FormatError
+
+CFG = Path(__file__).resolve().parents[1] / "configs" / "yolov3-tiny.cfg"
+
+
+def test_cfg_round_trip():
+    blocks = parse_cfg(CFG)
+    assert [b["type"] for b in blocks].count("yolo") == 2 and blocks[0]["type"] == "net"
+    assert parse_cfg_text(cfg_text(blocks)) == blocks
+    with pytest.raises(FormatError, match="x.cfg:1"):
+        parse_cfg_text("filters=3\n", "x.cfg")
+
+
+def test_weights_round_trip_is_exact(tmp_path):
+    """Our writer, then our reader: every tensor equal; 34,704,996 bytes for one class."""
+    torch.manual_seed(0)
+    a = build_model(CFG)
+    for mod in a.modules():
+        if isinstance(mod, torch.nn.BatchNorm2d):
+            mod.running_mean.normal_()
+            mod.running_var.uniform_(0.5, 2)
+    save_darknet_weights(a, tmp_path / "a.weights", seen=1234)
+    assert (tmp_path / "a.weights").stat().st_size == 34_704_996
+    wf = read_weights(tmp_path / "a.weights")
+    assert wf.version == (0, 2, 5) and wf.seen == 1234
+    b = build_model(CFG)
+    report = load_darknet_weights(b, tmp_path / "a.weights")
+    assert len(report.loaded) == 13 and not report.skipped
+    sa, sb = a.state_dict(), b.state_dict()
+    for k in sa:
+        if not k.endswith("num_batches_tracked"):
+            assert torch.equal(sa[k], sb[k]), k
+
+
+def test_coco_weights_transfer_skips_the_heads():
+    """The real 80-class yolov3-tiny.weights: 11 convolutions transferred, heads 15 and 22 (255
+    filters) skipped by shape and left initialised; the first conv's BN beta is the file's
+    first 16 floats."""
+    if not WEIGHTS.exists():
+        pytest.fail(f"{WEIGHTS} is missing: this test needs the shared folder")
+    m = build_model(CFG)
+    report = load_darknet_weights(m, WEIGHTS)
+    assert report.loaded == [0, 2, 4, 6, 8, 10, 12, 13, 14, 18, 21]
+    assert report.skipped == [15, 22] and report.source_out_channels == {15: 255, 22: 255}
+    values = read_weights(WEIGHTS).values
+    assert np.array_equal(m.module_list[0].BatchNorm2d.bias.detach().numpy(), values[:16])
+    bias = m.module_list[15].Conv2d.bias.view(3, 6)
+    assert torch.all(bias[:, 4] == -4.5) and torch.all(bias[:, 5] == 20.0)
+    # layer 14's weights are the last body floats before the first 255-filter head
+    w14 = m.module_list[14].Conv2d.weight.detach().numpy().ravel()
+    head = 255 * 512 + 255
+    end_of_14 = len(values) - (
+        head + 4 * 128 + 128 * 256 + (4 * 256 + 256 * 384 * 9) + 255 * 256 + 255
+    )
+    assert np.array_equal(w14, values[end_of_14 - w14.size : end_of_14])
+
+
+def test_truncated_file_loads_what_it_holds(tmp_path):
+    """A conv.15-style file (layers 0-14 only) fills those and reports the heads absent."""
+    src = build_model(CFG)
+    arrays = []
+    for i in (0, 2, 4, 6, 8, 10, 12, 13, 14):
+        module = src.module_list[i]
+        bn, conv = module.BatchNorm2d, module.Conv2d
+        arrays += [t.detach().numpy().ravel() for t in (bn.bias, bn.weight, bn.running_mean,
+                                                        bn.running_var, conv.weight)]  # fmt: skip
+    write_weights(tmp_path / "conv.15", arrays)
+    report = load_darknet_weights(build_model(CFG), tmp_path / "conv.15")
+    assert report.loaded == [0, 2, 4, 6, 8, 10, 12, 13, 14]
+    assert report.absent == [15, 18, 21, 22]
+
+
+def test_wrong_size_is_refused(tmp_path):
+    write_weights(tmp_path / "bad.weights", [np.zeros(12345, np.float32)])
+    m = build_model(CFG)
+    with pytest.raises(FormatError, match=r"bad\.weights: 12345 float32 values"):
+        load_darknet_weights(m, tmp_path / "bad.weights")

@@ -1,0 +1,83 @@
+"""GIoU, target assignment and the loss against hand-worked values."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from vswarm_train.loss import LayerTargets, bbox_giou, build_targets, compute_loss, wh_iou
+
+ANCHORS_32 = torch.tensor([[81.0, 82.0], [135.0, 169.0], [344.0, 319.0]])
+ANCHORS_16 = torch.tensor([[10.0, 14.0], [23.0, 27.0], [37.0, 58.0]])
+GRIDS = [(12, 16), (24, 32)]  # 384x512 input
+
+
+def test_giou_hand_worked():
+    """[0,2]x[0,2] vs [1,3]x[0,2]: I = 2, U = 6, C = 6: GIoU = 1/3.
+    [0,2]x[0,2] vs [3,5]x[0,2]: I = 0, U = 8, C = 10: GIoU = 0 - 2/10 = -0.2.
+    Identical boxes: 1."""
+    a = torch.tensor([[1.0, 1, 2, 2], [1, 1, 2, 2], [1, 1, 2, 2]])
+    b = torch.tensor([[2.0, 1, 2, 2], [4, 1, 2, 2], [1, 1, 2, 2]])
+    assert bbox_giou(a, b).tolist() == pytest.approx([1 / 3, -0.2, 1.0])
+
+
+def test_wh_iou_hand_worked():
+    """24x28 target vs anchor 10x14: 140 / (672 + 140 - 140) = 0.2083."""
+    iou = wh_iou(ANCHORS_16, torch.tensor([[24.0, 28.0]]))
+    assert iou[:, 0].tolist() == pytest.approx([140 / 672, 621 / 672, 672 / 2146])
+
+
+def test_assignment_of_a_crafted_target():
+    """A 24x28 px box centred at (0.51 * 512, 0.5 * 384) = (261.1, 192) px in image 1.
+
+    Stride 32: width-height IoU with (81, 82) is 672 / 6642 = 0.10 and below with the larger
+    anchors: no positive. Stride 16: IoU 0.21, 0.92, 0.31 with the three anchors: all three
+    positive, in cell column 261.1 / 16 = 16 (offset 0.32), row 192 / 16 = 12 (offset 0)."""
+    targets = torch.tensor([[1, 0, 0.51, 0.5, 24 / 512, 28 / 384]])
+    coarse, fine = build_targets(targets, GRIDS, [ANCHORS_32, ANCHORS_16], [32, 16])
+    assert len(coarse.image) == 0
+    assert fine.anchor.tolist() == [0, 1, 2] and fine.image.tolist() == [1, 1, 1]
+    assert fine.gx.tolist() == [16] * 3 and fine.gy.tolist() == [12] * 3
+    assert fine.box[0].tolist() == pytest.approx([0.32, 0.0, 1.5, 1.75], abs=1e-5)
+    assert torch.allclose(fine.anchors, ANCHORS_16 / 16)
+
+
+def test_cells_are_clamped_and_large_boxes_go_coarse():
+    """A 300x300 px box at the right edge (cx = 1.0): stride 32 only, anchor (344, 319) with
+    IoU 90000 / (90000 + 109736 - 90000) > 0.2 and (135, 169); column clamped to 15."""
+    targets = torch.tensor([[0, 0, 1.0, 0.5, 300 / 512, 300 / 384]])
+    coarse, fine = build_targets(targets, GRIDS, [ANCHORS_32, ANCHORS_16], [32, 16])
+    assert coarse.gx.tolist() == [15, 15] and coarse.anchor.tolist() == [1, 2]
+    assert len(fine.image) == 0
+
+
+def test_loss_of_a_perfect_prediction():
+    """Logits that decode exactly to the target box (GIoU 1) and obj logits saturating toward
+    the target: box loss 0, and with giou_ratio 1 the objectness target at the positive is 1."""
+    t = LayerTargets(torch.tensor([0]), torch.tensor([0]), torch.tensor([1]), torch.tensor([2]),
+                     torch.tensor([[0.5, 0.5, 2.0, 3.0]]), torch.tensor([[1.0, 1.5]]))  # fmt: skip
+    p = torch.zeros(1, 1, 3, 4, 6)
+    p[..., 4] = -30.0  # confident background everywhere
+    p[0, 0, 1, 2, :4] = torch.tensor(
+        [0.0, 0.0, torch.log(torch.tensor(2.0)), torch.log(torch.tensor(2.0))]
+    )
+    p[0, 0, 1, 2, 4] = 30.0
+    parts = compute_loss([p], [t])
+    assert parts.giou == pytest.approx(0.0, abs=1e-6)
+    assert parts.obj == pytest.approx(0.0, abs=1e-6)
+
+
+def test_loss_gains_and_objectness_target():
+    """All logits zero, one positive whose predicted box (0.5, 0.5, 1, 1.5) against the target
+    (0.5, 0.5, 2, 3) has IoU = GIoU = 1.5 / 6 = 0.25. BCE(0, 0) = ln 2 on 11 cells and
+    BCE(0, 0.25) = ln 2 on the positive too (logit 0): L_obj = ln 2. Total = 3.54 * 0.75 +
+    64.3 * ln 2."""
+    t = LayerTargets(torch.tensor([0]), torch.tensor([0]), torch.tensor([1]), torch.tensor([2]),
+                     torch.tensor([[0.5, 0.5, 2.0, 3.0]]), torch.tensor([[1.0, 1.5]]))  # fmt: skip
+    p = torch.zeros(1, 1, 3, 4, 6, requires_grad=True)
+    parts = compute_loss([p], [t])
+    assert parts.giou == pytest.approx(0.75)
+    assert parts.obj == pytest.approx(0.6931, abs=1e-4)
+    assert float(parts.total.detach()) == pytest.approx(3.54 * 0.75 + 64.3 * 0.693147, rel=1e-5)
+    parts.total.backward()
+    assert p.grad[0, 0, 1, 2, 4] == pytest.approx(64.3 * (0.5 - 0.25) / 12, rel=1e-4)

@@ -1,0 +1,248 @@
+"""Darknet files: ``.cfg`` parse and write, ``.weights`` read and write.
+
+``.cfg`` is a list of ``[section]`` blocks of ``key=value`` lines; the first is ``[net]``. A
+parsed cfg is ``list[dict[str, str]]`` with the section name under ``"type"``.
+
+``.weights`` (reference §7): a 20-byte header (int32 major, minor, revision; int64 images seen
+when major * 10 + minor >= 2, else int32), then little-endian float32, for each convolution in
+order: with batch norm, beta, gamma, running mean, running variance, then the weights (C order);
+without, bias then weights.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from .formats import FormatError, atomic_write_bytes, atomic_write_text
+from .model import Darknet
+
+Block = dict[str, str]
+
+
+def parse_cfg_text(text: str, source: str = "<cfg>") -> list[Block]:
+    blocks: list[Block] = []
+    for lineno, raw in enumerate(text.splitlines(), start=1):
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        if line.startswith("["):
+            if not line.endswith("]"):
+                raise FormatError(f"{source}:{lineno}: unclosed section {line!r}")
+            blocks.append({"type": line[1:-1].strip()})
+            continue
+        if "=" not in line or not blocks:
+            raise FormatError(f"{source}:{lineno}: expected key=value inside a section: {line!r}")
+        key, value = line.split("=", 1)
+        blocks[-1][key.strip()] = value.strip()
+    if not blocks or blocks[0]["type"] != "net":
+        raise FormatError(f"{source}: a Darknet cfg starts with a [net] section")
+    return blocks
+
+
+def parse_cfg(path: Path) -> list[Block]:
+    """Parse a Darknet ``.cfg`` file."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise FormatError(f"{path}: file not found") from None
+    return parse_cfg_text(text, str(path))
+
+
+def cfg_text(blocks: list[Block]) -> str:
+    out = []
+    for block in blocks:
+        out.append(f"[{block['type']}]")
+        out += [f"{k}={v}" for k, v in block.items() if k != "type"]
+        out.append("")
+    return "\n".join(out)
+
+
+def write_cfg(path: Path, blocks: list[Block]) -> None:
+    atomic_write_text(path, cfg_text(blocks))
+
+
+# ---------------------------------------------------------------------------------------------
+# .weights
+
+
+@dataclass(frozen=True)
+class ConvSpec:
+    """What a convolution stores in a ``.weights`` file."""
+
+    index: int  # module index in the cfg (without [net])
+    in_channels: int
+    out_channels: int
+    kernel: int
+    batch_norm: bool
+
+    @property
+    def floats(self) -> int:
+        weights = self.out_channels * self.in_channels * self.kernel * self.kernel
+        return weights + (4 if self.batch_norm else 1) * self.out_channels
+
+
+@dataclass
+class WeightsFile:
+    """A parsed ``.weights`` header and its float32 payload."""
+
+    version: tuple[int, int, int]
+    seen: int
+    values: np.ndarray  # float32, flat
+
+
+def read_weights(path: Path) -> WeightsFile:
+    try:
+        data = Path(path).read_bytes()
+    except FileNotFoundError:
+        raise FormatError(f"{path}: file not found") from None
+    if len(data) < 16:
+        raise FormatError(f"{path}: too short for a Darknet .weights header ({len(data)} bytes)")
+    major, minor, revision = struct.unpack_from("<3i", data, 0)
+    if major * 10 + minor >= 2 and major < 1000 and minor < 1000:
+        (seen,) = struct.unpack_from("<q", data, 12)
+        offset = 20
+    else:
+        (seen,) = struct.unpack_from("<i", data, 12)
+        offset = 16
+    if (len(data) - offset) % 4:
+        raise FormatError(f"{path}: payload of {len(data) - offset} bytes is not float32s")
+    values = np.frombuffer(data, dtype="<f4", offset=offset)
+    return WeightsFile((major, minor, revision), seen, values)
+
+
+def write_weights(path: Path, arrays: list[np.ndarray], seen: int = 0) -> None:
+    """Write float32 ``arrays`` (already in Darknet order) under a 0.2.5 header."""
+    header = struct.pack("<3iq", 0, 2, 5, seen)
+    body = b"".join(np.ascontiguousarray(a, dtype="<f4").tobytes() for a in arrays)
+    atomic_write_bytes(path, header + body)
+
+
+@dataclass
+class TransferReport:
+    """Which convolutions a ``.weights`` file filled, and which it skipped (shape mismatch)."""
+
+    source_out_channels: dict[int, int] = field(default_factory=dict)  # head index -> file's
+    loaded: list[int] = field(default_factory=list)
+    skipped: list[int] = field(default_factory=list)
+    absent: list[int] = field(default_factory=list)  # past the end of a truncated file
+
+    def summary(self) -> str:
+        parts = [f"loaded {len(self.loaded)} convolutions"]
+        if self.skipped:
+            shapes = ", ".join(f"{i} ({self.source_out_channels[i]} filters in the file)"
+                               for i in self.skipped)  # fmt: skip
+            parts.append(f"skipped by shape: {shapes}")
+        if self.absent:
+            parts.append(f"not in the file (left as initialised): {self.absent}")
+        return "; ".join(parts)
+
+
+def plan_layout(specs: list[ConvSpec], total: int, path: Path) -> list[ConvSpec | None]:
+    """The convolutions as the file stores them.
+
+    The file may come from the same cfg (every shape equal), from one with another class count
+    (the linear heads before each [yolo] differ in out channels: solved from the file size), or
+    be truncated after some layer (``yolov3-tiny.conv.15``). Returns, per spec, the file's spec
+    or None when the file ends before it.
+    """
+    heads = [s for s in specs if not s.batch_norm]
+    body = sum(s.floats for s in specs if s.batch_norm)
+    if total == sum(s.floats for s in specs):
+        return list(specs)
+    per_filter = sum(s.in_channels * s.kernel * s.kernel + 1 for s in heads)
+    if heads and (total - body) > 0 and (total - body) % per_filter == 0:
+        filters = (total - body) // per_filter
+        return [s if s.batch_norm else ConvSpec(s.index, s.in_channels, filters, s.kernel, False)
+                for s in specs]  # fmt: skip
+    layout: list[ConvSpec | None] = []
+    used = 0
+    for s in specs:
+        if used + s.floats <= total:
+            layout.append(s)
+            used += s.floats
+        else:
+            layout.append(None)
+    if used != total:
+        raise FormatError(
+            f"{path}: {total} float32 values match neither this cfg ({sum(s.floats for s in specs)}) "
+            "nor it with other head sizes nor a truncation after a layer"
+        )
+    return layout
+
+
+# ---------------------------------------------------------------------------------------------
+# Between a model and a .weights file
+
+
+def build_model(cfg: Path) -> Darknet:
+    """A ``model.Darknet`` from a ``.cfg`` file."""
+    try:
+        return Darknet(parse_cfg(cfg))
+    except (KeyError, ValueError) as e:
+        raise FormatError(f"{cfg}: cannot build the network ({e})") from e
+
+
+def conv_specs(model: Darknet) -> list[ConvSpec]:
+    specs = []
+    for i, module in enumerate(model.module_list):
+        if isinstance(module, nn.Sequential) and hasattr(module, "Conv2d"):
+            conv = module.Conv2d
+            specs.append(ConvSpec(i, conv.in_channels, conv.out_channels, conv.kernel_size[0],
+                                  hasattr(module, "BatchNorm2d")))  # fmt: skip
+    return specs
+
+
+def load_darknet_weights(model: Darknet, path: Path) -> TransferReport:
+    """Fill ``model`` from a Darknet ``.weights`` file; convolutions whose shape differs in the
+    file (the heads of an 80-class file in a 1-class model) are skipped, by shape, not streamed
+    into the wrong layers. Returns what was loaded and skipped."""
+    wf = read_weights(path)
+    specs = conv_specs(model)
+    layout = plan_layout(specs, len(wf.values), path)
+    report = TransferReport()
+    offset = 0
+    with torch.no_grad():
+        for spec, stored in zip(specs, layout, strict=True):
+            if stored is None:
+                report.absent.append(spec.index)
+                continue
+            chunk = wf.values[offset : offset + stored.floats]
+            offset += stored.floats
+            if stored != spec:
+                report.source_out_channels[spec.index] = stored.out_channels
+                report.skipped.append(spec.index)
+                continue
+            module = model.module_list[spec.index]
+            tensors = _darknet_order(module)
+            start = 0
+            for t in tensors:
+                n = t.numel()
+                t.copy_(torch.from_numpy(chunk[start : start + n].copy()).view_as(t))
+                start += n
+            report.loaded.append(spec.index)
+    if report.skipped:
+        model.initialise_heads()
+    return report
+
+
+def _darknet_order(module: nn.Sequential) -> list[torch.Tensor]:
+    conv = module.Conv2d
+    if hasattr(module, "BatchNorm2d"):
+        bn = module.BatchNorm2d
+        return [bn.bias, bn.weight, bn.running_mean, bn.running_var, conv.weight]
+    return [conv.bias, conv.weight]
+
+
+def save_darknet_weights(model: Darknet, path: Path, seen: int = 0) -> None:
+    """Write ``model`` as a Darknet ``.weights`` file (header 0.2.5, ``seen`` images)."""
+    arrays = []
+    for spec in conv_specs(model):
+        for t in _darknet_order(model.module_list[spec.index]):
+            arrays.append(t.detach().float().cpu().numpy().ravel())
+    write_weights(path, arrays, seen)

@@ -1,0 +1,131 @@
+"""Target assignment and the YOLOv3 loss of the paper (reference §3), as pure functions.
+
+``build_targets`` decides which (image, anchor, cell) of each [yolo] layer answers for which
+ground-truth box; ``compute_loss`` turns the head outputs at those places into the loss.
+
+Targets come as one (M, 6) tensor of rows [image index, class, cx, cy, w, h], box in normalised
+cxcywh (the YOLO txt convention); head outputs as the training-mode list of the model, one
+(N, A, H, W, 5 + C) tensor per [yolo] layer, with its anchors in input pixels and stride.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+from torch.nn import functional as F
+
+ANCHOR_IOU = 0.20  # a (target, anchor) pair is positive above this width-height IoU
+GIOU_GAIN = 3.54  # = 64.3 * k_bal, k_bal = 0.055 (paper)
+OBJ_GAIN = 64.3
+
+
+@dataclass
+class LayerTargets:
+    """Positives of one [yolo] layer: where they are, and the box each must predict.
+
+    ``box`` is (cx - cell x, cy - cell y, w, h) in grid cells; ``anchors`` in grid cells.
+    """
+
+    image: torch.Tensor  # (P,) long
+    anchor: torch.Tensor  # (P,) long
+    gy: torch.Tensor  # (P,) long, row
+    gx: torch.Tensor  # (P,) long, column
+    box: torch.Tensor  # (P, 4)
+    anchors: torch.Tensor  # (P, 2)
+
+
+def wh_iou(wh1: torch.Tensor, wh2: torch.Tensor) -> torch.Tensor:
+    """IoU of boxes aligned at a common centre: (A, 2) x (M, 2) -> (A, M)."""
+    inter = torch.min(wh1[:, None], wh2[None]).prod(2)
+    return inter / (wh1.prod(1)[:, None] + wh2.prod(1)[None] - inter)
+
+
+def build_targets(
+    targets: torch.Tensor,
+    grids: Sequence[tuple[int, int]],
+    anchors_px: Sequence[torch.Tensor],
+    strides: Sequence[int],
+    anchor_iou: float = ANCHOR_IOU,
+) -> list[LayerTargets]:
+    """Assign targets to anchors and cells, layer by layer.
+
+    ``grids`` are the layers' (rows, columns), ``anchors_px`` their (A, 2) anchors in input
+    pixels, ``strides`` their strides. A target is positive on every anchor whose width-height
+    IoU with it exceeds ``anchor_iou``, on every layer, in the one cell holding its centre
+    (clamped into the grid).
+    """
+    out = []
+    for (ny, nx), anchors, stride in zip(grids, anchors_px, strides, strict=True):
+        anchors = anchors.to(targets.device, torch.float32) / stride
+        gain = torch.tensor([nx, ny, nx, ny], device=targets.device, dtype=torch.float32)
+        t = targets[:, 2:6] * gain  # cx cy w h in grid cells
+        ious = wh_iou(anchors, t[:, 2:4])  # (A, M)
+        a, m = (ious > anchor_iou).nonzero(as_tuple=True)
+        t, images = t[m], targets[m, 0].long()
+        gx = t[:, 0].long().clamp(0, nx - 1)
+        gy = t[:, 1].long().clamp(0, ny - 1)
+        box = torch.cat((t[:, 0:1] - gx[:, None], t[:, 1:2] - gy[:, None], t[:, 2:4]), 1)
+        out.append(LayerTargets(images, a, gy, gx, box, anchors[a]))
+    return out
+
+
+def bbox_giou(box1: torch.Tensor, box2: torch.Tensor) -> torch.Tensor:
+    """Generalised IoU of paired cxcywh boxes (P, 4) x (P, 4) -> (P,).
+
+    GIoU = IoU - (C - U) / C, with C the area of the smallest box enclosing both.
+    """
+    b1x1, b1x2 = box1[:, 0] - box1[:, 2] / 2, box1[:, 0] + box1[:, 2] / 2
+    b1y1, b1y2 = box1[:, 1] - box1[:, 3] / 2, box1[:, 1] + box1[:, 3] / 2
+    b2x1, b2x2 = box2[:, 0] - box2[:, 2] / 2, box2[:, 0] + box2[:, 2] / 2
+    b2y1, b2y2 = box2[:, 1] - box2[:, 3] / 2, box2[:, 1] + box2[:, 3] / 2
+    inter = (torch.min(b1x2, b2x2) - torch.max(b1x1, b2x1)).clamp(0) * (
+        torch.min(b1y2, b2y2) - torch.max(b1y1, b2y1)
+    ).clamp(0)
+    union = box1[:, 2] * box1[:, 3] + box2[:, 2] * box2[:, 3] - inter + 1e-16
+    iou = inter / union
+    cw = torch.max(b1x2, b2x2) - torch.min(b1x1, b2x1)
+    ch = torch.max(b1y2, b2y2) - torch.min(b1y1, b2y1)
+    c_area = cw * ch + 1e-16
+    return iou - (c_area - union) / c_area
+
+
+@dataclass
+class LossParts:
+    """The loss and its parts (detached), per image of a nominal-64 batch."""
+
+    total: torch.Tensor  # what to back-propagate
+    giou: float  # sum over layers of mean (1 - GIoU) over positives
+    obj: float  # sum over layers of mean objectness BCE over all cells
+
+
+def compute_loss(
+    heads: Sequence[torch.Tensor],
+    layer_targets: Sequence[LayerTargets],
+    giou_gain: float = GIOU_GAIN,
+    obj_gain: float = OBJ_GAIN,
+    giou_ratio: float = 1.0,
+) -> LossParts:
+    """``giou_gain * L_giou + obj_gain * L_obj`` (no class term: one class).
+
+    The objectness target is 0 everywhere and, at positives, ``(1 - giou_ratio) +
+    giou_ratio * GIoU.detach().clamp(0)``: 1 early in warm-up, the box quality after it.
+    """
+    device = heads[0].device
+    lbox = torch.zeros((), device=device)
+    lobj = torch.zeros((), device=device)
+    for p, t in zip(heads, layer_targets, strict=True):
+        tobj = torch.zeros_like(p[..., 4])
+        if len(t.image):
+            ps = p[t.image, t.anchor, t.gy, t.gx]
+            pbox = torch.cat(
+                (torch.sigmoid(ps[:, :2]), torch.exp(ps[:, 2:4]).clamp(max=1e3) * t.anchors), 1
+            )
+            giou = bbox_giou(pbox, t.box)
+            lbox = lbox + (1.0 - giou).mean()
+            quality = giou.detach().clamp(0).to(tobj.dtype)
+            tobj[t.image, t.anchor, t.gy, t.gx] = (1.0 - giou_ratio) + giou_ratio * quality
+        lobj = lobj + F.binary_cross_entropy_with_logits(p[..., 4], tobj)
+    total = giou_gain * lbox + obj_gain * lobj
+    return LossParts(total, float(lbox.detach()), float(lobj.detach()))
