@@ -20,7 +20,7 @@ def test_help_lists_every_command():
     assert result.exit_code == 0
     for command in ("synth", "label", "dataset"):
         assert command in result.output
-    run_help = runner.invoke(cli.app, ["label", "run", "--help"])
+    run_help = runner.invoke(cli.app, ["label", "run", "--help"], env={"COLUMNS": "200"})
     assert run_help.exit_code == 0 and "--history-seconds" in run_help.output
     assert "--dist2-threshold" in run_help.output and "500.0" in run_help.output  # default shown
 
@@ -81,8 +81,14 @@ def test_every_label_setting_is_an_option(monkeypatch, tmp_path):
     args = ["label", "a.mp4", "--out", str(tmp_path)]
     expected = {}
     for field in dataclasses.fields(LabelConfig):
+        option = f"--{field.name.replace('_', '-')}"
+        if field.type == "bool":  # a flag: pass the opposite of its default
+            default = getattr(LabelConfig(), field.name)
+            args.append(option if not default else f"--no-{option[2:]}")
+            expected[field.name] = not default
+            continue
         value = 7 if field.type in ("int", "int | None") else 0.125
-        args += [f"--{field.name.replace('_', '-')}", str(value)]
+        args += [option, str(value)]
         expected[field.name] = value
     result = runner.invoke(cli.app, args)
     assert "cfg" in seen, result.output

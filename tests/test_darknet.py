@@ -28,7 +28,7 @@ def test_cfg_round_trip():
     blocks = parse_cfg(CFG)
     assert [b["type"] for b in blocks].count("yolo") == 2 and blocks[0]["type"] == "net"
     assert parse_cfg_text(cfg_text(blocks)) == blocks
-    with pytest.raises(FormatError, match="x.cfg:1"):
+    with pytest.raises(FormatError, match=r"x\.cfg:1"):
         parse_cfg_text("filters=3\n", "x.cfg")
 
 
@@ -83,8 +83,10 @@ def test_truncated_file_loads_what_it_holds(tmp_path):
     for i in (0, 2, 4, 6, 8, 10, 12, 13, 14):
         module = src.module_list[i]
         bn, conv = module.BatchNorm2d, module.Conv2d
-        arrays += [t.detach().numpy().ravel() for t in (bn.bias, bn.weight, bn.running_mean,
-                                                        bn.running_var, conv.weight)]  # fmt: skip
+        arrays += [
+            t.detach().numpy().ravel()
+            for t in (bn.bias, bn.weight, bn.running_mean, bn.running_var, conv.weight)
+        ]
     write_weights(tmp_path / "conv.15", arrays)
     report = load_darknet_weights(build_model(CFG), tmp_path / "conv.15")
     assert report.loaded == [0, 2, 4, 6, 8, 10, 12, 13, 14]

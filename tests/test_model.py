@@ -26,8 +26,10 @@ def test_state_dict_is_the_flight_stacks(model):
     expected = []
     for n in BN_LAYERS:
         expected.append(f"module_list.{n}.Conv2d.weight")
-        expected += [f"module_list.{n}.BatchNorm2d.{k}"
-                     for k in ("weight", "bias", "running_mean", "running_var", "num_batches_tracked")]  # fmt: skip
+        expected += [
+            f"module_list.{n}.BatchNorm2d.{k}"
+            for k in ("weight", "bias", "running_mean", "running_var", "num_batches_tracked")
+        ]
     expected += [f"module_list.{n}.Conv2d.{k}" for n in (15, 22) for k in ("weight", "bias")]
     assert sorted(sd) == sorted(expected) and len(sd) == 70
     assert sd["module_list.0.Conv2d.weight"].shape == (16, 3, 3, 3)

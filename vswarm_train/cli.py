@@ -245,6 +245,9 @@ def label_run(
     max_size_change: Annotated[
         float, typer.Option(help="Largest width/height ratio to the last box.")
     ] = _L.max_size_change,
+    confirm_track: Annotated[
+        bool, typer.Option(help="Label only blobs that the previous and next frames continue.")
+    ] = _L.confirm_track,
     track_gap_frames: Annotated[
         int, typer.Option(help="Frames after which the previous blob is too old to compare with.")
     ] = _L.track_gap_frames,

@@ -135,8 +135,9 @@ class TransferReport:
     def summary(self) -> str:
         parts = [f"loaded {len(self.loaded)} convolutions"]
         if self.skipped:
-            shapes = ", ".join(f"{i} ({self.source_out_channels[i]} filters in the file)"
-                               for i in self.skipped)  # fmt: skip
+            shapes = ", ".join(
+                f"{i} ({self.source_out_channels[i]} filters in the file)" for i in self.skipped
+            )
             parts.append(f"skipped by shape: {shapes}")
         if self.absent:
             parts.append(f"not in the file (left as initialised): {self.absent}")
@@ -158,8 +159,10 @@ def plan_layout(specs: list[ConvSpec], total: int, path: Path) -> list[ConvSpec 
     per_filter = sum(s.in_channels * s.kernel * s.kernel + 1 for s in heads)
     if heads and (total - body) > 0 and (total - body) % per_filter == 0:
         filters = (total - body) // per_filter
-        return [s if s.batch_norm else ConvSpec(s.index, s.in_channels, filters, s.kernel, False)
-                for s in specs]  # fmt: skip
+        return [
+            s if s.batch_norm else ConvSpec(s.index, s.in_channels, filters, s.kernel, False)
+            for s in specs
+        ]
     layout: list[ConvSpec | None] = []
     used = 0
     for s in specs:
@@ -170,8 +173,8 @@ def plan_layout(specs: list[ConvSpec], total: int, path: Path) -> list[ConvSpec 
             layout.append(None)
     if used != total:
         raise FormatError(
-            f"{path}: {total} float32 values match neither this cfg ({sum(s.floats for s in specs)}) "
-            "nor it with other head sizes nor a truncation after a layer"
+            f"{path}: {total} float32 values match neither this cfg "
+            f"({sum(s.floats for s in specs)}) nor it with other head sizes nor a truncation"
         )
     return layout
 
@@ -193,8 +196,15 @@ def conv_specs(model: Darknet) -> list[ConvSpec]:
     for i, module in enumerate(model.module_list):
         if isinstance(module, nn.Sequential) and hasattr(module, "Conv2d"):
             conv = module.Conv2d
-            specs.append(ConvSpec(i, conv.in_channels, conv.out_channels, conv.kernel_size[0],
-                                  hasattr(module, "BatchNorm2d")))  # fmt: skip
+            specs.append(
+                ConvSpec(
+                    i,
+                    conv.in_channels,
+                    conv.out_channels,
+                    conv.kernel_size[0],
+                    hasattr(module, "BatchNorm2d"),
+                )
+            )
     return specs
 
 

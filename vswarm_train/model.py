@@ -188,10 +188,7 @@ class Darknet(nn.Module):
         outputs: list[torch.Tensor] = []
         heads = []
         for i, module in enumerate(self.module_list):
-            if isinstance(module, Route | Shortcut):
-                x = module(x, outputs)
-            else:
-                x = module(x)
+            x = module(x, outputs) if isinstance(module, Route | Shortcut) else module(x)
             if isinstance(module, YoloLayer):
                 heads.append(x)
             outputs.append(x if i in self.routes else torch.empty(0))
@@ -205,8 +202,14 @@ class Darknet(nn.Module):
         for i, module in enumerate(self.module_list):
             if isinstance(module, nn.Sequential) and hasattr(module, "BatchNorm2d"):
                 conv, bn = module.Conv2d, module.BatchNorm2d
-                fused = nn.Conv2d(conv.in_channels, conv.out_channels, conv.kernel_size,
-                                  conv.stride, conv.padding, bias=True).to(conv.weight.device)  # fmt: skip
+                fused = nn.Conv2d(
+                    conv.in_channels,
+                    conv.out_channels,
+                    conv.kernel_size,
+                    conv.stride,
+                    conv.padding,
+                    bias=True,
+                ).to(conv.weight.device)
                 scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
                 fused.weight.copy_(conv.weight * scale.view(-1, 1, 1, 1))
                 fused.bias.copy_(bn.bias - bn.running_mean * scale)
@@ -247,5 +250,6 @@ def flops_per_image(model: Darknet, height: int, width: int) -> float:
 
 def output_rows(model: Darknet, height: int, width: int) -> int:
     """Decoded rows per image: anchors x cells summed over the [yolo] layers."""
-    return sum(y.na * math.ceil(height / y.stride) * math.ceil(width / y.stride)
-               for y in model.yolo_layers)  # fmt: skip
+    return sum(
+        y.na * math.ceil(height / y.stride) * math.ceil(width / y.stride) for y in model.yolo_layers
+    )

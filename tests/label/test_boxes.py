@@ -136,11 +136,16 @@ def test_flicker_in_place_does_not_win_largest_blob():
 def test_flood_and_warmup():
     lab = FrameLabeller(LabelConfig(history=5, clutter_seconds=0), fps=10)
     img = np.full((100, 100), 100, np.uint8)
-    reasons = [d.reason for i in range(5) for _, d in lab.push(i, img)]
-    # KNN calls everything foreground until it holds enough samples; then the warm-up runs on
-    assert reasons[0] == B.FLOOD and reasons[-1] == B.WARMUP
-    ((_, flood),) = lab.push(5, np.full((100, 100), 250, np.uint8))
-    assert flood.reason == B.FLOOD
+    decisions = [d for i in range(5) for _, d in lab.push(i, img, i)]
+    decisions += [
+        d for i in range(5, 7) for _, d in lab.push(i, np.full((100, 100), 250, np.uint8), i)
+    ]
+    decisions += [d for _, d in lab.flush()]
+    reasons = [d.reason for d in decisions]
+    # KNN calls everything foreground until it holds enough samples; then the warm-up runs on;
+    # the sudden brightening floods the frame.
+    assert reasons[0] == B.FLOOD and reasons[4] == B.WARMUP and reasons[5] == B.FLOOD
+    assert len(reasons) == 7
 
 
 def test_history_seconds_follows_fps():

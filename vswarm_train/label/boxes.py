@@ -35,6 +35,7 @@ TOO_LARGE = "too_large"
 AMBIGUOUS = "ambiguous"
 SCATTERED = "scattered"
 UPRIGHT = "upright"
+UNCONFIRMED = "unconfirmed"
 BORDER = "border"
 JUMP = "jump"
 SIZE_CHANGE = "size_change"
@@ -43,7 +44,7 @@ BACKGROUND_RATE = 0.05  # running-average rate of the background used for the bo
 CLUTTER_BIN_SECONDS = 0.1  # time bins in which a cell's turning busy (onset) is counted
 REASONS = (
     WARMUP, FLOOD, NO_BLOB, TOO_SMALL, TOO_LARGE, AMBIGUOUS, SCATTERED, UPRIGHT, BORDER, JUMP,
-    SIZE_CHANGE,
+    SIZE_CHANGE, UNCONFIRMED,
 )  # fmt: skip
 
 
@@ -71,6 +72,7 @@ class LabelConfig:
     )
     max_jump: float = 1.5  # centre move from the previous frame's blob, in its diagonals (+10 px)
     max_size_change: float = 1.8  # width or height ratio to the previous frame's blob
+    confirm_track: bool = True  # label only blobs the previous and next frames' blobs continue
     track_gap_frames: int = 3  # frames after which the previous blob is too old to compare with
     max_foreground: float = 0.05  # foreground fraction of the frame above which it is a flood
     clutter_seconds: float = (
@@ -275,6 +277,16 @@ def widen_to_contrast(
 
 
 @dataclass
+class _Staged:
+    """A frame whose blob is judged, waiting for the next frame's blob to confirm its track."""
+
+    pending: _Pending
+    blob: Blob | None
+    reason: str
+    had_previous: bool  # the previous frame had a blob this one follows
+
+
+@dataclass
 class _Pending:
     """A frame waiting for the clutter window to fill on its far side."""
 
@@ -322,6 +334,7 @@ class FrameLabeller:
         self.frames_seen = 0
         self.previous_box: BoxXYXY | None = None
         self.previous_index = -(10**9)
+        self.staged: _Staged | None = None
 
     def push(self, index: int, gray: np.ndarray, frame: Any = None, decide: bool = True):
         """Add frame ``index``; returns the [(frame, Decision)] that are now ready."""
@@ -385,6 +398,9 @@ class FrameLabeller:
     def flush(self):
         """Decide the frames still waiting at the end of the source."""
         ready = [self._decide(self.pending.popleft()) for _ in range(len(self.pending))]
+        if self.staged is not None:
+            ready.append(self._finalise(self.staged, None))
+            self.staged = None
         return [r for r in ready if r is not None]
 
     def _busy_cells(self, index: int) -> np.ndarray:
@@ -403,37 +419,59 @@ class FrameLabeller:
         return clutter.astype(np.uint8)
 
     def _decide(self, p: _Pending):
+        """Form and judge the frame's blobs; its decision waits for the next frame's blob.
+
+        Returns the now final decision of the frame before, if any.
+        """
         busy = self._busy_cells(p.index)
         h, w = p.shape
-        if p.flood:
-            return (p.frame, Decision("skipped", FLOOD, None)) if p.decide else None
-        fg = np.where(p.mask == 255, np.uint8(255), np.uint8(0))
-        if busy.any() and fg.size:
-            # Clear foreground in busy cells and their neighbours before blobs are formed.
-            busy = cv2.dilate(busy, np.ones((3, 3), np.uint8))
-            ys, xs = np.nonzero(fg)
-            (x, y), (ny, nx) = p.origin, busy.shape
-            hit = busy[_cells(ys + y, ny), _cells(xs + x, nx)] > 0
-            fg[ys[hit], xs[hit]] = 0
-        blobs = (
-            find_blobs(fg, self.cfg.dilate_iterations, p.mask, offset=p.origin) if fg.size else []
-        )
-        # Jump and size checks compare with the previous frame's best blob, accepted or not: a
-        # wrong first label then cannot lock the track onto clutter.
-        recent = p.index - self.previous_index <= self.cfg.track_gap_frames
-        blob, reason = choose_blob(blobs, w, h, self.cfg, self.previous_box if recent else None)
-        plausible = [b for b in blobs if b.foreground_px >= self.cfg.min_foreground_px]
-        best = blob or (plausible[0] if plausible else None)
-        self.previous_box, self.previous_index = (best.box if best else None), p.index
+        blob, reason, had_previous = None, FLOOD, False
+        if not p.flood:
+            fg = np.where(p.mask == 255, np.uint8(255), np.uint8(0))
+            if busy.any() and fg.size:
+                # Clear foreground in busy cells and their neighbours before blobs are formed.
+                busy = cv2.dilate(busy, np.ones((3, 3), np.uint8))
+                ys, xs = np.nonzero(fg)
+                (x, y), (ny, nx) = p.origin, busy.shape
+                hit = busy[_cells(ys + y, ny), _cells(xs + x, nx)] > 0
+                fg[ys[hit], xs[hit]] = 0
+            blobs = find_blobs(fg, self.cfg.dilate_iterations, p.mask, p.origin) if fg.size else []
+            # Jump and size checks compare with the previous frame's best blob, accepted or
+            # not: a wrong first label then cannot lock the track onto clutter.
+            recent = p.index - self.previous_index <= self.cfg.track_gap_frames
+            previous = self.previous_box if recent else None
+            had_previous = previous is not None
+            blob, reason = choose_blob(blobs, w, h, self.cfg, previous)
+            plausible = [b for b in blobs if b.foreground_px >= self.cfg.min_foreground_px]
+            best = blob or (plausible[0] if plausible else None)
+            self.previous_box, self.previous_index = (best.box if best else None), p.index
+        else:
+            self.previous_box = None
+        staged, self.staged = self.staged, _Staged(p, blob, reason, had_previous)
+        return self._finalise(staged, self.previous_box) if staged else None
+
+    def _finalise(self, s: _Staged, next_box: BoxXYXY | None):
+        """The decision of staged frame ``s``, now that the next frame's best box is known."""
+        p = s.pending
         if not p.decide:
             return None
+        if p.flood:
+            return p.frame, Decision("skipped", FLOOD, None)
         if p.seen <= self.warmup:
             return p.frame, Decision("skipped", WARMUP, None)
-        if blob is None:
-            return p.frame, Decision("skipped", reason, None)
-        raw = blob.box
+        if s.blob is None:
+            return p.frame, Decision("skipped", s.reason, None)
+        # A label needs a track of three frames: one glitch, or two, is not a drone.
+        if self.cfg.confirm_track and not (
+            s.had_previous
+            and next_box is not None
+            and not continuity(next_box, s.blob.box, self.cfg)
+        ):
+            return p.frame, Decision("skipped", UNCONFIRMED, None)
+        raw = s.blob.box
         if p.contrast is not None:
             raw = widen_to_contrast(raw, *p.contrast, reach=max(2, self.cfg.dilate_iterations // 2))
+        h, w = p.shape
         box = self.size_map.apply(raw) if self.size_map else raw
         return p.frame, Decision("labelled", "", box.clip(w, h), raw)
 
