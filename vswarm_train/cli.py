@@ -36,6 +36,8 @@ from .label.boxes import REASONS, LabelConfig, SizeMap
 from .label.compare import compare_labels, load_labels
 from .label.sources import SourceError, open_source
 from .synth import FlightConfig, write_dataset, write_flight
+from .train import Hyp, TrainConfig
+from .train import train as train_run
 
 console = Console()
 err_console = Console(stderr=True)
@@ -385,6 +387,73 @@ def dataset_compare(
     console.print(table)
     if c.worst:
         console.print("worst labels (frame, IoU): " + ", ".join(f"{s} {v:.2f}" for s, v in c.worst))
+
+
+# ---------------------------------------------------------------------------------------------
+# train
+
+DEFAULT_HYP = Path(__file__).resolve().parents[1] / "configs" / "hyp.yaml"
+
+
+@app.command()
+def train(
+    data: Annotated[Path, typer.Option(help="Dataset YAML (path/train/val/names).")],
+    cfg: Annotated[Path, typer.Option(help="Darknet model cfg.")] = TrainConfig.cfg,
+    hyp: Annotated[Path, typer.Option(help="Hyperparameter YAML.")] = DEFAULT_HYP,
+    hyp_set: Annotated[
+        list[str] | None, typer.Option(help="Override one hyperparameter: KEY=VALUE (repeat).")
+    ] = None,
+    weights: Annotated[
+        Path | None,
+        typer.Option(
+            help="Start from our .pt or Darknet .weights (e.g. COCO yolov3-tiny.weights)."
+        ),
+    ] = None,
+    epochs: Annotated[int, typer.Option(help="Epochs (paper: 77).")] = 77,
+    batch: Annotated[int, typer.Option(help="Images per iteration; accumulated to 64.")] = 64,
+    img: Annotated[int, typer.Option(help="Training size, px (square mosaics).")] = 512,
+    device: Annotated[str, typer.Option(help="cpu, cuda or cuda:N.")] = "cpu",
+    workers: Annotated[int, typer.Option(help="Data-loading worker processes.")] = 2,
+    cache: Annotated[bool, typer.Option(help="Keep decoded images in RAM.")] = False,
+    name: Annotated[str, typer.Option(help="Run name under runs/train/.")] = "exp",
+    exist_ok: Annotated[
+        bool, typer.Option(help="Reuse runs/train/NAME instead of NAME2...")
+    ] = False,
+    resume: Annotated[
+        Path | None, typer.Option(help="Run folder to continue from last.pt.")
+    ] = None,
+    val_every: Annotated[int, typer.Option(help="Epochs between validations.")] = 1,
+    skip_bad: Annotated[
+        bool, typer.Option(help="Skip malformed label files, counting them.")
+    ] = False,
+    seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+) -> None:
+    """Train YOLOv3-tiny by the paper's recipe; writes runs/train/NAME/."""
+    try:
+        overrides = dict(item.split("=", 1) for item in hyp_set or [])
+        hyperparameters = Hyp.load(hyp, overrides)
+        config = TrainConfig(
+            data=data,
+            cfg=cfg,
+            weights=weights,
+            epochs=epochs,
+            batch=batch,
+            img=img,
+            device=device,
+            workers=workers,
+            cache=cache,
+            name=name,
+            exist_ok=exist_ok,
+            resume=resume,
+            val_every=val_every,
+            skip_bad=skip_bad,
+            seed=seed,
+            log=console.print,
+        )
+        result = train_run(config, hyperparameters)
+    except (FormatError, ValueError, FloatingPointError) as e:
+        raise fail(str(e)) from None
+    console.print(f"run: {result['run_dir']}")
 
 
 def main() -> None:

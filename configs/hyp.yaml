@@ -1,0 +1,23 @@
+# Training hyperparameters of the paper's recipe (reference §3-§5). Every key is a field of
+# vswarm_train.train.Hyp; any can be overridden on the command line: --hyp-set lr0=0.005
+lr0: 0.01                # initial learning rate (SGD)
+lrf: 0.05                # final learning rate as a share of lr0: 0.0005 / 0.01, cosine per epoch
+momentum: 0.937          # SGD Nesterov momentum
+weight_decay: 0.0005     # on convolution weights only (paper; the authors' code had 4.84e-4)
+warmup_epochs: 3.0       # warm-up lasts max(warmup_epochs, warmup_iterations) batches ...
+warmup_iterations: 500
+warmup_max_fraction: 0.1 # ... but at most this share of the run: short runs on small sets still learn
+warmup_bias_lr: 0.1      # the bias group starts here, the others at 0
+warmup_momentum: 0.9     # momentum rises from this to `momentum`
+giou: 3.54               # box loss gain = 64.3 * k_bal, k_bal = 0.055
+obj: 64.3                # objectness loss gain
+anchor_iou: 0.2          # width-height IoU above which a target is positive on an anchor
+nominal_batch: 64        # gradients accumulate to this many images per optimiser step
+ema_decay: 0.9999        # EMA decay d(u) = ema_decay * (1 - exp(-u / ramp))
+ema_ramp: 2000           # updates; at most ema_ramp_max_fraction of the run's updates
+ema_ramp_max_fraction: 0.17   # = 2000 / ~11,900 updates of the paper's run, which is unchanged
+ema_window_max_fraction: 0.05 # the EMA averages over at most 5 % of the run: short runs still learn
+mosaic: true             # every training sample is a mosaic of four
+brightness: 0.36         # gain 1 + U(-0.36, 0.36)
+flip_lr: 0.5             # horizontal flip probability
+multiscale: true         # each optimiser step draws a size: multiples of 32 in [S / 1.5, 1.5 S]

@@ -1,0 +1,99 @@
+"""Dataset loading and checks, mosaic geometry, multi-scale sizes, collate."""
+
+from __future__ import annotations
+
+import random
+
+import numpy as np
+import pytest
+
+from vswarm_train.data import (
+    AugmentConfig,
+    YoloDataset,
+    collate,
+    label_path,
+    load_split,
+    mosaic,
+    multiscale_sizes,
+    to_input,
+)
+from vswarm_train.formats import FormatError, write_data_yaml
+
+
+def test_multiscale_sizes():
+    """Multiples of 32 in [512 / 1.5, 512 * 1.5] = [341.3, 768]: 352 ... 768."""
+    sizes = multiscale_sizes(512)
+    assert sizes[0] == 352 and sizes[-1] == 768 and all(s % 32 == 0 for s in sizes)
+    assert multiscale_sizes(320) == list(range(224, 481, 32))
+
+
+def test_mosaic_keeps_boxes_on_their_pixels():
+    """Four images each with one bright rectangle and its label; after the mosaic every bright
+    pixel lies inside a kept box, and every kept box holds bright pixels."""
+    rng = random.Random(3)
+    images, labels = [], []
+    for k in range(4):
+        img = np.full((120, 160), 30, np.uint8)
+        x1, y1, x2, y2 = 20 + 10 * k, 30, 70 + 10 * k, 80
+        img[y1:y2, x1:x2] = 250
+        images.append(img)
+        labels.append(np.array([[0, (x1 + x2) / 2 / 160, (y1 + y2) / 2 / 120, (x2 - x1) / 160,
+                                 (y2 - y1) / 120]], np.float32))  # fmt: skip
+    for _ in range(5):
+        out, lab = mosaic(images, labels, 128, rng, AugmentConfig())
+        assert out.shape == (128, 128)
+        bright = out > 200
+        inside = np.zeros_like(bright)
+        for _, cx, cy, w, h in lab:
+            x1, y1 = round(float((cx - w / 2) * 128)), round(float((cy - h / 2) * 128))
+            x2, y2 = round(float((cx + w / 2) * 128)), round(float((cy + h / 2) * 128))
+            assert bright[y1:y2, x1:x2].mean() > 0.9  # the box sits on its rectangle
+            inside[max(0, y1 - 1) : y2 + 1, max(0, x1 - 1) : x2 + 1] = True
+        # bright pixels outside every box only where a box was dropped as too small
+        assert (bright & ~inside).sum() <= 4 * 5 * 128
+
+
+def _dataset(tmp_path, lines: dict[str, str]):
+    import cv2
+
+    for name, text in lines.items():
+        (tmp_path / "images" / "f").mkdir(parents=True, exist_ok=True)
+        (tmp_path / "labels" / "f").mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(tmp_path / "images" / "f" / f"{name}.png"), np.zeros((48, 64), np.uint8))
+        (tmp_path / "labels" / "f" / f"{name}.txt").write_text(text)
+    write_data_yaml(tmp_path / "data.yaml", tmp_path, ["images/f"], ["images/f"])
+    return tmp_path / "data.yaml"
+
+
+def test_bad_label_names_file_and_line(tmp_path):
+    data = _dataset(
+        tmp_path, {"a": "0 0.5 0.5 0.1 0.1\n", "b": "0 0.5 0.5 0.1 0.1\n0 1.2 0.5 0.1 0.1\n"}
+    )
+    with pytest.raises(FormatError, match=r"b\.txt:2: box outside"):
+        load_split(data, "train")
+    split = load_split(data, "train", skip_bad=True)
+    assert [p.stem for p in split.images] == ["a"] and len(split.bad) == 1
+
+
+def test_class_out_of_range_and_escape(tmp_path):
+    data = _dataset(tmp_path, {"a": "3 0.5 0.5 0.1 0.1\n"})
+    with pytest.raises(FormatError, match=r"a\.txt:1: class 3"):
+        load_split(data, "train")
+    write_data_yaml(tmp_path / "evil.yaml", tmp_path, ["../../etc"], [])
+    with pytest.raises(FormatError, match="escapes"):
+        load_split(tmp_path / "evil.yaml", "train")
+
+
+def test_background_and_validation_letterbox(tmp_path):
+    data = _dataset(tmp_path, {"a": "", "b": "0 0.5 0.5 0.25 0.5\n"})
+    split = load_split(data, "val")
+    ds = YoloDataset(split, 32, None)
+    img, lab, _, shape = ds[1]
+    # 64x48 -> long side 32: 32x24, padded to 32x32; the box's y and h shrink by 24 / 32
+    assert img.shape == (32, 32) and shape == (48, 64)
+    assert lab[0].tolist() == pytest.approx([0, 0.5, 0.375, 0.25, 0.375])
+    images, targets, _, _ = collate([ds[0], ds[1]])
+    assert images.shape == (2, 1, 32, 32) and targets.tolist() == [[1, 0, 0.5, 0.375, 0.25, 0.375]]
+    x = to_input(images, "cpu")
+    assert x.shape == (2, 3, 32, 32) and float(x.max()) <= 1.0
+    assert label_path(split.images[0]).name == "a.txt"

@@ -1,0 +1,200 @@
+"""Training: schedule, EMA, warm-up bounds, checkpoints and resume, and an overfit run."""
+
+from __future__ import annotations
+
+import csv
+import math
+import signal
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+from vswarm_train.darknet import build_model
+from vswarm_train.data import YoloDataset, collate, load_split, to_input
+from vswarm_train.evaluate import evaluate
+from vswarm_train.synth import FlightConfig, write_dataset
+from vswarm_train.train import (
+    Hyp,
+    ModelEMA,
+    TrainConfig,
+    cosine_lr_factor,
+    ema_settings,
+    load_checkpoint,
+    make_optimizer,
+    train,
+    warmup_iterations,
+)
+
+CFG = Path(__file__).resolve().parents[1] / "configs" / "yolov3-tiny.cfg"
+HYP = Path(__file__).resolve().parents[1] / "configs" / "hyp.yaml"
+
+
+def test_cosine_schedule_of_the_paper():
+    """lr0 0.01, final 0.0005 (f = 0.05), 77 epochs: the issue's table of values."""
+    lrs = [0.01 * cosine_lr_factor(e, 77, 0.05) for e in (0, 19, 38, 57, 76)]
+    assert lrs == pytest.approx([0.01, 0.00864, 0.00535, 0.00200, 0.000504], abs=6e-6)
+
+
+def test_ema_decay_hand_worked():
+    """d(u) = 0.9999 (1 - exp(-u / 2000)): u = 2000 gives 0.9999 (1 - 1/e) = 0.63206."""
+    ema = ModelEMA(torch.nn.Linear(2, 2), 0.9999, 2000)
+    assert ema.decay_at(2000) == pytest.approx(0.9999 * (1 - math.exp(-1)))
+    assert ema.decay_at(0) == 0.0
+
+
+def test_short_runs_bound_warmup_and_ema():
+    """The paper's run (9,891 images, batch 64, 77 epochs: 11,935 updates) keeps ramp 2000 and
+    its 500-iteration warm-up; a 10-epoch run of 2 batches gets a warm-up of 2 iterations (10 %
+    of the run) and an EMA averaging over at most 5 % of its updates (floor: 2)."""
+    hyp = Hyp()
+    paper_updates = math.ceil(9891 / 64) * 77
+    ramp, max_decay = ema_settings(hyp, paper_updates)
+    assert ramp == 2000 and 1 / (1 - max_decay) == pytest.approx(0.05 * paper_updates)
+    assert warmup_iterations(hyp, 155, 77) == 500
+    assert warmup_iterations(hyp, 2, 10) == 2
+    ramp, max_decay = ema_settings(hyp, 20)
+    assert ramp == pytest.approx(3.4) and max_decay == 0.5  # a window of 2 updates, the floor
+
+
+def test_optimizer_groups():
+    """Weight decay on conv weights only; BN weights and all biases without."""
+    model = build_model(CFG)
+    opt = make_optimizer(model, Hyp())
+    bn, conv, bias = (g["params"] for g in opt.param_groups)
+    assert [g["weight_decay"] for g in opt.param_groups] == [0, 5e-4, 0]
+    assert len(conv) == 13 and len(bias) == 11 * 1 + 2 and len(bn) == 11
+    assert opt.defaults["nesterov"] and opt.defaults["momentum"] == 0.937
+
+
+def test_hyp_yaml_holds_every_field():
+    doc = yaml.safe_load(HYP.read_text())
+    assert Hyp.load(HYP) == Hyp()  # the file carries the defaults, each documented
+    assert set(doc) == set(Hyp().__dict__)
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("tiny")
+    return write_dataset(
+        root, 10, 2, FlightConfig(width=160, height=120, min_range=1.5, max_range=3)
+    )
+
+
+def _cfg(data, tmp, name, epochs=2, **kw):
+    return TrainConfig(
+        data=data,
+        epochs=epochs,
+        batch=4,
+        img=128,
+        workers=0,
+        project=tmp,
+        name=name,
+        log=kw.pop("log", lambda m: None),
+        **kw,
+    )
+
+
+def test_resume_equals_uninterrupted(tiny_data, tmp_path):
+    """Run A: 3 epochs straight. Run B: the same, stopped after epoch 1 (SIGINT between epochs),
+    then resumed. Same results.csv rows (but for time) and the same final weights."""
+    hyp = Hyp(warmup_iterations=2)
+    a = train(_cfg(tiny_data, tmp_path, "a", epochs=3), hyp)
+
+    def stop_after_first(message: str) -> None:
+        if message.startswith("epoch 1/"):
+            signal.raise_signal(signal.SIGINT)
+
+    b = train(_cfg(tiny_data, tmp_path, "b", epochs=3, log=stop_after_first), hyp)
+    assert b["epoch"] == 0
+    assert load_checkpoint(Path(b["run_dir"]) / "weights" / "last.pt")["epoch"] == 0
+    c = train(_cfg(tiny_data, tmp_path, "b", epochs=3, resume=Path(b["run_dir"])), hyp)
+    assert c["run_dir"] == b["run_dir"]
+
+    def rows(run):
+        with open(Path(run["run_dir"]) / "results.csv") as f:
+            return [{k: v for k, v in r.items() if k != "time"} for r in csv.DictReader(f)]
+
+    ra, rc = rows(a), rows(c)
+    assert [r["epoch"] for r in rc] == ["0", "1", "2"]
+    for x, y in zip(ra, rc, strict=True):
+        for k in x:
+            assert float(x[k] or 0) == pytest.approx(float(y[k] or 0), rel=1e-4, abs=1e-6), k
+    wa = load_checkpoint(Path(a["run_dir"]) / "weights" / "last.pt")
+    wc = load_checkpoint(Path(c["run_dir"]) / "weights" / "last.pt")
+    assert wa["ema_updates"] == wc["ema_updates"] and wa["iteration"] == wc["iteration"]
+    for k, v in wa["ema"].items():
+        assert torch.allclose(v.float(), wc["ema"][k].float(), atol=1e-5), k
+
+
+def test_run_folder_layout(tiny_data, tmp_path):
+    r = train(_cfg(tiny_data, tmp_path, "exp", epochs=1), Hyp())
+    run = Path(r["run_dir"])
+    for f in (
+        "args.yaml",
+        "hyp.yaml",
+        "results.csv",
+        "weights/last.pt",
+        "weights/best.pt",
+        "train_batch0.jpg",
+    ):
+        assert (run / f).exists(), f
+    again = train(_cfg(tiny_data, tmp_path, "exp", epochs=1), Hyp())
+    assert Path(again["run_dir"]).name == "exp2"  # never overwrites a run
+    state = torch.load(run / "weights" / "last.pt", weights_only=True)
+    assert len(state["ema"]) == 70
+
+
+def test_overfit_a_handful_of_images(tmp_path):
+    """Seven synthetic images, 100 optimiser steps without augmentation: AP@0.5 >= 0.9 on the
+    same images, proof that loss, target assignment and decode agree.
+
+    BatchNorm's running statistics (momentum 0.03) trail weights that change this fast on seven
+    images, so before scoring they are recomputed on those images (one pass in train mode
+    under no_grad); on a real run they keep up by themselves."""
+    data = write_dataset(
+        tmp_path / "ovf",
+        8,
+        1,
+        FlightConfig(width=320, height=240, min_range=1.5, max_range=4.0),
+        val_fraction=0.0,
+    )
+    doc = yaml.safe_load(data.read_text())
+    doc["val"] = doc["train"]
+    data.write_text(yaml.safe_dump(doc))
+    hyp = Hyp(
+        mosaic=False,
+        flip_lr=0.0,
+        brightness=0.0,
+        multiscale=False,
+        nominal_batch=8,
+        warmup_iterations=10,
+        warmup_epochs=0,
+    )
+    r = train(
+        TrainConfig(
+            data=data,
+            epochs=100,
+            batch=8,
+            img=320,
+            workers=0,
+            project=tmp_path,
+            name="ovf",
+            val_every=1000,
+            log=lambda m: None,
+        ),
+        hyp,
+    )
+    model = build_model(CFG)
+    model.load_state_dict(load_checkpoint(Path(r["run_dir"]) / "weights" / "last.pt")["ema"])
+    ds = YoloDataset(load_split(data, "val"), 320, None)
+    loader = torch.utils.data.DataLoader(ds, batch_size=8, collate_fn=collate)
+    images, _, _, _ = next(iter(loader))
+    for bn in (m for m in model.modules() if isinstance(m, torch.nn.BatchNorm2d)):
+        bn.reset_running_stats()
+        bn.momentum = None  # a plain average of the batches below
+    model.train()
+    with torch.no_grad():
+        model(to_input(images, "cpu"))
+    assert evaluate(model, loader, "cpu").ap50 >= 0.9

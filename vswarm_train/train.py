@@ -1,0 +1,538 @@
+"""`vswarm train`: YOLOv3-tiny by the paper's recipe (reference §3-§5), resumable.
+
+``train(cfg, hyp)`` sets up the run and loops over epochs; ``train_one_epoch`` is one pass over
+the loader. Loop state lives in locals and the checkpoint dict (``checkpoint_state``), never on
+an object. Run folder (Ultralytics layout): ``runs/train/<name>/{args.yaml, hyp.yaml,
+results.csv, weights/last.pt, weights/best.pt, train_batch0.jpg}``.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import dataclasses
+import io
+import math
+import random
+import signal
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch import nn
+
+from .darknet import build_model, load_darknet_weights
+from .data import (
+    AugmentConfig,
+    YoloDataset,
+    collate,
+    load_split,
+    multiscale_sizes,
+    rescale_batch,
+    seed_worker,
+    to_input,
+)
+from .evaluate import Metrics, evaluate
+from .formats import FormatError, atomic_write_bytes, read_yaml, write_yaml
+from .loss import build_targets, compute_loss
+
+RESULTS_COLUMNS = [
+    "epoch",
+    "time",
+    "train/giou_loss",
+    "train/obj_loss",
+    "lr",
+    "val/AP50",
+    "val/AP50-95",
+    "val/P",
+    "val/R",
+]
+
+
+@dataclass
+class Hyp:
+    """Hyperparameters; ``configs/hyp.yaml`` documents each with the paper's value."""
+
+    lr0: float = 0.01
+    lrf: float = 0.05
+    momentum: float = 0.937
+    weight_decay: float = 5e-4
+    warmup_epochs: float = 3.0
+    warmup_iterations: int = 500
+    warmup_max_fraction: float = 0.1
+    warmup_bias_lr: float = 0.1
+    warmup_momentum: float = 0.9
+    giou: float = 3.54
+    obj: float = 64.3
+    anchor_iou: float = 0.2
+    nominal_batch: int = 64
+    ema_decay: float = 0.9999
+    ema_ramp: float = 2000.0
+    ema_ramp_max_fraction: float = 0.17
+    ema_window_max_fraction: float = 0.05
+    mosaic: bool = True
+    brightness: float = 0.36
+    flip_lr: float = 0.5
+    multiscale: bool = True
+
+    @classmethod
+    def load(cls, path: Path | None, overrides: dict | None = None) -> Hyp:
+        doc = read_yaml(path) if path else {}
+        doc = {**(doc or {}), **(overrides or {})}
+        names = {f.name: f for f in dataclasses.fields(cls)}
+        unknown = set(doc) - set(names)
+        if unknown:
+            raise FormatError(f"{path}: unknown hyperparameters {sorted(unknown)}")
+        default = cls()
+        return cls(**{k: type(getattr(default, k))(v) for k, v in doc.items()})
+
+
+@dataclass
+class TrainConfig:
+    """What to train on and where to write; no hyperparameters here (see ``Hyp``)."""
+
+    data: Path
+    cfg: Path = Path(__file__).resolve().parents[1] / "configs" / "yolov3-tiny.cfg"
+    weights: Path | None = None  # our .pt, or Darknet .weights / .conv.15; None: from scratch
+    epochs: int = 77  # paper
+    batch: int = 64  # images per iteration (accumulated to Hyp.nominal_batch)
+    img: int = 512  # px, base training size (square mosaics) and validation long side
+    device: str = "cpu"
+    workers: int = 2
+    cache: bool = False  # keep decoded images in RAM
+    project: Path = Path("runs/train")
+    name: str = "exp"
+    exist_ok: bool = False
+    resume: Path | None = None  # a run folder: continue from its weights/last.pt
+    val_every: int = 1  # epochs between validations (the last epoch always validates)
+    skip_bad: bool = False  # train on the rest when some label files are malformed
+    seed: int = 0
+    log: Callable[[str], None] = field(default=print, repr=False)
+
+
+# ---------------------------------------------------------------------------------------------
+# Schedule, optimiser, EMA
+
+
+def cosine_lr_factor(epoch: float, epochs: int, lrf: float) -> float:
+    """lr(e) / lr0 = f + (1 - f) (1 + cos(pi e / E)) / 2 (reference §5)."""
+    return lrf + (1 - lrf) * (1 + math.cos(math.pi * epoch / epochs)) / 2
+
+
+def make_optimizer(model: nn.Module, hyp: Hyp) -> torch.optim.SGD:
+    """SGD Nesterov with three groups: BN weights (no decay), conv weights (decay), biases."""
+    bn, weights, biases = [], [], []
+    for name, p in model.named_parameters():
+        if name.endswith(".bias"):
+            biases.append(p)
+        elif "BatchNorm2d" in name:
+            bn.append(p)
+        else:
+            weights.append(p)
+    opt = torch.optim.SGD(bn, lr=hyp.lr0, momentum=hyp.momentum, nesterov=True)
+    opt.add_param_group({"params": weights, "weight_decay": hyp.weight_decay})
+    opt.add_param_group({"params": biases})
+    return opt
+
+
+class ModelEMA:
+    """Exponential moving average of all float state.
+
+    d(u) = min(decay (1 - exp(-u / ramp)), max_decay), u = updates so far (reference §5);
+    ``max_decay`` bounds the averaging window 1 / (1 - d) for short runs (``ema_settings``).
+    """
+
+    def __init__(
+        self, model: nn.Module, decay: float, ramp: float, max_decay: float = 1.0, updates: int = 0
+    ):
+        self.model = copy.deepcopy(model).eval()
+        for p in self.model.parameters():
+            p.requires_grad_(False)
+        self.decay, self.ramp, self.max_decay, self.updates = decay, ramp, max_decay, updates
+
+    def decay_at(self, updates: int) -> float:
+        return min(self.decay * (1 - math.exp(-updates / self.ramp)), self.max_decay)
+
+    @torch.no_grad()
+    def update(self, model: nn.Module) -> None:
+        self.updates += 1
+        d = self.decay_at(self.updates)
+        current = model.state_dict()
+        for k, v in self.model.state_dict().items():
+            if v.dtype.is_floating_point:
+                v.mul_(d).add_(current[k].detach(), alpha=1 - d)
+            else:
+                v.copy_(current[k])
+
+
+def ema_settings(hyp: Hyp, updates: float) -> tuple[float, float]:
+    """(ramp, max_decay) for a run of ``updates`` optimiser steps.
+
+    The paper's run (about 11,900 updates) keeps ramp 2000 and is never capped; a run of a few
+    hundred updates gets a ramp of ``ema_ramp_max_fraction`` of them and averages over at most
+    ``ema_window_max_fraction`` of them, so its EMA follows the training instead of staying
+    near the initial weights.
+    """
+    ramp = max(1.0, min(hyp.ema_ramp, hyp.ema_ramp_max_fraction * updates))
+    window = max(2.0, hyp.ema_window_max_fraction * updates)
+    return ramp, 1.0 - 1.0 / window
+
+
+def warmup_iterations(hyp: Hyp, batches_per_epoch: int, epochs: int) -> int:
+    """max(warmup_epochs x batches, warmup_iterations), bounded to a share of the run."""
+    nominal = max(round(hyp.warmup_epochs * batches_per_epoch), hyp.warmup_iterations)
+    return max(1, min(nominal, round(hyp.warmup_max_fraction * batches_per_epoch * epochs)))
+
+
+# ---------------------------------------------------------------------------------------------
+# One epoch
+
+
+def train_one_epoch(
+    model: nn.Module,
+    ema: ModelEMA,
+    optimizer: torch.optim.Optimizer,
+    loader,
+    device: torch.device,
+    epoch: int,
+    epochs: int,
+    hyp: Hyp,
+    base_size: int,
+    iteration0: int,
+    warmup_iters: int,
+    stop: Callable[[], bool] = lambda: False,
+) -> dict:
+    """One pass; returns mean losses, learning rate, images/s and the next global iteration."""
+    model.train()
+    batch_size = loader.batch_size
+    accumulate = max(round(hyp.nominal_batch / batch_size), 1)
+    sizes = multiscale_sizes(base_size)
+    size_rng = random.Random(epoch)
+    size = base_size
+    lr_now = hyp.lr0 * cosine_lr_factor(epoch, epochs, hyp.lrf)
+    totals, count, seen, t0 = np.zeros(2), 0, 0, time.perf_counter()
+    ni = iteration0
+    optimizer.zero_grad()
+    for images, targets, _, _ in loader:
+        if ni <= warmup_iters:  # linear warm-up of lr, momentum and accumulation
+            x = ni / warmup_iters
+            accumulate = max(1, round(1 + x * (hyp.nominal_batch / batch_size - 1)))
+            for j, g in enumerate(optimizer.param_groups):
+                start = hyp.warmup_bias_lr if j == 2 else 0.0
+                g["lr"] = start + x * (lr_now - start)
+                g["momentum"] = hyp.warmup_momentum + x * (hyp.momentum - hyp.warmup_momentum)
+        x_in = to_input(images, device)
+        if hyp.multiscale:
+            x_in = rescale_batch(x_in, size)
+        heads = model(x_in)
+        layers = [model.module_list[i] for i in model.yolo_indices]
+        lt = build_targets(
+            targets.to(device),
+            [h.shape[2:4] for h in heads],
+            [y.anchors for y in layers],
+            [y.stride for y in layers],
+            hyp.anchor_iou,
+        )
+        parts = compute_loss(heads, lt, hyp.giou, hyp.obj, giou_ratio=min(1.0, ni / warmup_iters))
+        if not torch.isfinite(parts.total):
+            raise FloatingPointError(f"epoch {epoch}, iteration {ni}: loss is {float(parts.total)}")
+        (parts.total * len(images) / hyp.nominal_batch).backward()
+        ni += 1
+        if ni % accumulate == 0:
+            optimizer.step()
+            optimizer.zero_grad()
+            ema.update(model)
+            if hyp.multiscale:
+                size = size_rng.choice(sizes)
+        totals += (parts.giou, parts.obj)
+        count += 1
+        seen += len(images)
+        if stop():
+            break
+    return {
+        "giou": totals[0] / max(count, 1),
+        "obj": totals[1] / max(count, 1),
+        "lr": optimizer.param_groups[1]["lr"],
+        "images_per_s": seen / (time.perf_counter() - t0),
+        "iteration": ni,
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# Checkpoints
+
+
+def checkpoint_state(epoch, model, ema, optimizer, scheduler, iteration, best, hyp, cfg) -> dict:
+    """Everything a resume needs; tensors and plain types only (loads with weights_only)."""
+    return {
+        "epoch": epoch,  # last completed epoch
+        "iteration": iteration,
+        "best_fitness": best,
+        "model": model.state_dict(),
+        "ema": ema.model.state_dict(),
+        "ema_updates": ema.updates,
+        "optimizer": optimizer.state_dict(),
+        "scheduler": scheduler.state_dict(),
+        "torch_rng": torch.get_rng_state(),
+        "hyp": dataclasses.asdict(hyp),
+        "cfg": str(cfg.cfg),
+    }
+
+
+def save_checkpoint(path: Path, state: dict) -> None:
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    atomic_write_bytes(path, buffer.getvalue())
+
+
+def load_checkpoint(path: Path) -> dict:
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise FormatError(f"{path}: file not found") from None
+    except Exception as e:
+        raise FormatError(f"{path}: not a vswarm checkpoint ({e})") from e
+
+
+def initialise_weights(model: nn.Module, weights: Path, log: Callable[[str], None]) -> None:
+    """From our .pt (``model`` or ``ema`` state dict) or a Darknet .weights file."""
+    if weights.suffix == ".pt":
+        state = load_checkpoint(weights)
+        sd = state.get("ema") or state.get("model") if isinstance(state, dict) else None
+        if sd is None:
+            raise FormatError(f"{weights}: no 'model' or 'ema' state dict inside")
+        try:
+            model.load_state_dict(sd, strict=True)
+        except RuntimeError as e:
+            raise FormatError(
+                f"{weights}: does not match the cfg ({str(e).splitlines()[1].strip()})"
+            ) from e
+        log(f"weights: {weights} (all 70 tensors)")
+        return
+    report = load_darknet_weights(model, weights)
+    log(f"weights: {weights}: {report.summary()}")
+
+
+def next_run_dir(project: Path, name: str, exist_ok: bool) -> Path:
+    """``project/name``, or ``name2``, ``name3``... if it exists (Ultralytics style)."""
+    path = project / name
+    if exist_ok or not path.exists():
+        return path
+    k = 2
+    while (project / f"{name}{k}").exists():
+        k += 1
+    return project / f"{name}{k}"
+
+
+# ---------------------------------------------------------------------------------------------
+# The run
+
+
+def train(cfg: TrainConfig, hyp: Hyp) -> dict:
+    """Train; returns the last epoch's metrics and the run folder."""
+    log = cfg.log
+    torch.manual_seed(cfg.seed)
+    device = torch.device(cfg.device)
+    resume_state = None
+    if cfg.resume:
+        run_dir = Path(cfg.resume)
+        resume_state = load_checkpoint(run_dir / "weights" / "last.pt")
+        hyp = Hyp(**resume_state["hyp"])
+    else:
+        run_dir = next_run_dir(cfg.project, cfg.name, cfg.exist_ok)
+    (run_dir / "weights").mkdir(parents=True, exist_ok=True)
+    if not cfg.resume:
+        write_yaml(
+            run_dir / "args.yaml",
+            {
+                k: str(v) if isinstance(v, Path) else v
+                for k, v in dataclasses.asdict(cfg).items()
+                if k != "log"
+            },
+        )
+        write_yaml(run_dir / "hyp.yaml", dataclasses.asdict(hyp))
+
+    model = build_model(cfg.cfg).to(device)
+    if cfg.weights and not cfg.resume:
+        initialise_weights(model, Path(cfg.weights), log)
+    classes = model.yolo_layers[0].no - 5
+    train_split = load_split(Path(cfg.data), "train", cfg.skip_bad, classes)
+    val_split = load_split(Path(cfg.data), "val", cfg.skip_bad, classes)
+    for problem in train_split.bad + val_split.bad:
+        log(f"warning: skipped {problem}")
+    if not train_split.images:
+        raise FormatError(f"{cfg.data}: the train split holds no images")
+    augment = AugmentConfig(mosaic=hyp.mosaic, brightness=hyp.brightness, flip_lr=hyp.flip_lr)
+    train_ds = YoloDataset(train_split, cfg.img, augment, cfg.cache)
+    val_ds = YoloDataset(val_split, cfg.img, None, cfg.cache)
+    loader_args = {
+        "batch_size": cfg.batch,
+        "num_workers": cfg.workers,
+        "collate_fn": collate,
+        "worker_init_fn": seed_worker,
+        "persistent_workers": False,
+    }
+    val_loader = torch.utils.data.DataLoader(val_ds, shuffle=False, **loader_args)
+
+    optimizer = make_optimizer(model, hyp)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(
+        optimizer, lambda e: cosine_lr_factor(e, cfg.epochs, hyp.lrf)
+    )
+    batches = math.ceil(len(train_ds) / cfg.batch)
+    updates = batches * cfg.epochs / max(round(hyp.nominal_batch / cfg.batch), 1)
+    ema = ModelEMA(model, hyp.ema_decay, *ema_settings(hyp, updates))
+    warmup = warmup_iterations(hyp, batches, cfg.epochs)
+    start, iteration, best = 0, 0, -1.0
+    if resume_state:
+        model.load_state_dict(resume_state["model"])
+        ema.model.load_state_dict(resume_state["ema"])
+        ema.updates = resume_state["ema_updates"]
+        optimizer.load_state_dict(resume_state["optimizer"])
+        scheduler.load_state_dict(resume_state["scheduler"])
+        torch.set_rng_state(resume_state["torch_rng"])
+        start, iteration, best = (
+            resume_state["epoch"] + 1,
+            resume_state["iteration"],
+            resume_state["best_fitness"],
+        )
+        log(f"resuming {run_dir} at epoch {start}")
+
+    interrupted = []
+    previous = {
+        s: signal.signal(s, lambda *_: interrupted.append(1))
+        for s in (signal.SIGINT, signal.SIGTERM)
+    }
+    metrics: dict = {}
+    try:
+        for epoch in range(start, cfg.epochs):
+            if interrupted:  # between epochs: last.pt already holds the finished one
+                log(f"interrupted: resume with --resume {run_dir}")
+                break
+            train_ds.set_epoch(epoch)
+            generator = torch.Generator().manual_seed(cfg.seed * 1000 + epoch)
+            loader = torch.utils.data.DataLoader(
+                train_ds, shuffle=True, generator=generator, **loader_args
+            )
+            t0 = time.time()
+            stats = train_one_epoch(
+                model,
+                ema,
+                optimizer,
+                loader,
+                device,
+                epoch,
+                cfg.epochs,
+                hyp,
+                cfg.img,
+                iteration,
+                warmup,
+                stop=lambda: bool(interrupted),
+            )
+            iteration = stats["iteration"]
+            scheduler.step()
+            if epoch == 0:
+                write_batch_preview(run_dir / "train_batch0.jpg", next(iter(loader)))
+            last = epoch == cfg.epochs - 1
+            if interrupted:
+                save_checkpoint(
+                    run_dir / "weights" / "last.pt",
+                    checkpoint_state(
+                        epoch, model, ema, optimizer, scheduler, iteration, best, hyp, cfg
+                    ),
+                )
+                log(f"interrupted: last.pt written; resume with --resume {run_dir}")
+                break
+            m = (
+                evaluate(ema.model, val_loader, device)
+                if (last or (epoch + 1) % cfg.val_every == 0) and len(val_ds)
+                else None
+            )
+            metrics = {
+                "epoch": epoch,
+                "time": round(time.time() - t0, 2),
+                "train/giou_loss": stats["giou"],
+                "train/obj_loss": stats["obj"],
+                "lr": stats["lr"],
+                **(
+                    {
+                        "val/AP50": m.ap50,
+                        "val/AP50-95": m.ap,
+                        "val/P": m.precision,
+                        "val/R": m.recall,
+                    }
+                    if m
+                    else {}
+                ),
+            }
+            append_results(run_dir / "results.csv", metrics)
+            fitness = m.ap50 if m else -1.0
+            state = checkpoint_state(
+                epoch, model, ema, optimizer, scheduler, iteration, max(best, fitness), hyp, cfg
+            )
+            save_checkpoint(run_dir / "weights" / "last.pt", state)
+            if m and fitness > best:
+                best = fitness
+                save_checkpoint(run_dir / "weights" / "best.pt", state)
+            log(format_epoch(metrics, cfg.epochs, stats["images_per_s"]))
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    return {**metrics, "run_dir": str(run_dir)}
+
+
+def format_epoch(m: dict, epochs: int, images_per_s: float) -> str:
+    val = (
+        f"  AP50 {m['val/AP50']:.3f}  AP {m['val/AP50-95']:.3f}"
+        f"  P {m['val/P']:.3f}  R {m['val/R']:.3f}"
+        if "val/AP50" in m
+        else ""
+    )
+    return (
+        f"epoch {m['epoch'] + 1}/{epochs}  giou {m['train/giou_loss']:.4f}  "
+        f"obj {m['train/obj_loss']:.4f}  "
+        f"lr {m['lr']:.5f}  {images_per_s:.1f} img/s{val}"
+    )
+
+
+def append_results(path: Path, row: dict) -> None:
+    """Append one row to results.csv (header on first write), atomically rewritten."""
+    rows = list(csv.DictReader(path.open())) if path.exists() else []
+    rows = [r for r in rows if int(r["epoch"]) < row["epoch"]]  # a resume rewrites later rows
+    rows.append({k: row.get(k, "") for k in RESULTS_COLUMNS})
+    out = io.StringIO()
+    writer = csv.DictWriter(out, RESULTS_COLUMNS)
+    writer.writeheader()
+    for r in rows:
+        writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+    atomic_write_bytes(path, out.getvalue().encode())
+
+
+def write_batch_preview(path: Path, batch, columns: int = 4) -> None:
+    """The first training batch with its boxes: proof that mosaics keep boxes on drones."""
+    images, targets, _, _ = batch
+    n = min(len(images), 16)
+    h, w = images.shape[-2:]
+    rows = math.ceil(n / columns)
+    sheet = np.full((rows * h, min(n, columns) * w, 3), 40, np.uint8)
+    for k in range(n):
+        tile = cv2.cvtColor(images[k, 0].numpy(), cv2.COLOR_GRAY2BGR)
+        for _, _, cx, cy, bw, bh in targets[targets[:, 0] == k].tolist():
+            cv2.rectangle(
+                tile,
+                (int((cx - bw / 2) * w), int((cy - bh / 2) * h)),
+                (int((cx + bw / 2) * w), int((cy + bh / 2) * h)),
+                (0, 220, 0),
+                1,
+            )
+        r, c = divmod(k, columns)
+        sheet[r * h : (r + 1) * h, c * w : (c + 1) * w] = tile
+    ok, jpg = cv2.imencode(".jpg", sheet)
+    if ok:
+        atomic_write_bytes(path, jpg.tobytes())
+
+
+__all__ = ["Hyp", "Metrics", "TrainConfig", "cosine_lr_factor", "train", "train_one_epoch"]
