@@ -109,3 +109,32 @@ def test_calibrate_on_a_real_clip(tmp_path):
     assert "before" in result.output and "after" in result.output
     fit = SizeMap.load(out)
     assert fit.w_offset > 0  # hand boxes are looser than the moving pixels
+
+
+def test_train_passes_config_and_hyp_overrides(monkeypatch, tmp_path):
+    seen = {}
+
+    def fake_train(config, hyp):
+        seen.update(config=config, hyp=hyp)
+        return {"run_dir": str(tmp_path / "run")}
+
+    monkeypatch.setattr(cli, "train_run", fake_train)
+    args = ["train", "--data", "d.yaml", "--epochs", "5", "--batch", "16", "--img", "320",
+            "--hyp-set", "lr0=0.005", "--hyp-set", "mosaic=false", "--name", "n", "--cache"]  # fmt: skip
+    result = runner.invoke(cli.app, args)
+    assert result.exit_code == 0, result.output
+    c, h = seen["config"], seen["hyp"]
+    assert (c.data, c.epochs, c.batch, c.img, c.name, c.cache) == (
+        Path("d.yaml"),
+        5,
+        16,
+        320,
+        "n",
+        True,
+    )
+    assert h.lr0 == 0.005 and h.mosaic is False and h.momentum == 0.937
+
+
+def test_train_unknown_hyperparameter_is_an_error():
+    result = runner.invoke(cli.app, ["train", "--data", "d.yaml", "--hyp-set", "lr=1"])
+    assert result.exit_code == 1 and "unknown hyperparameters ['lr']" in result.output

@@ -23,6 +23,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
+import yaml
 from torch import nn
 
 from .darknet import build_model, load_darknet_weights
@@ -80,15 +81,21 @@ class Hyp:
     multiscale: bool = True
 
     @classmethod
-    def load(cls, path: Path | None, overrides: dict | None = None) -> Hyp:
-        doc = read_yaml(path) if path else {}
-        doc = {**(doc or {}), **(overrides or {})}
-        names = {f.name: f for f in dataclasses.fields(cls)}
-        unknown = set(doc) - set(names)
+    def load(cls, path: Path | None, overrides: dict[str, str] | None = None) -> Hyp:
+        """From a YAML file, then ``overrides`` (command-line text, parsed as YAML scalars)."""
+        doc = dict(read_yaml(path) or {}) if path else {}
+        doc.update({k: yaml.safe_load(v) for k, v in (overrides or {}).items()})
+        default = cls()
+        unknown = set(doc) - set(default.__dict__)
         if unknown:
             raise FormatError(f"{path}: unknown hyperparameters {sorted(unknown)}")
-        default = cls()
-        return cls(**{k: type(getattr(default, k))(v) for k, v in doc.items()})
+        values = {}
+        for key, value in doc.items():
+            kind = type(getattr(default, key))
+            if kind is bool and not isinstance(value, bool):
+                raise FormatError(f"{path}: {key} must be true or false, got {value!r}")
+            values[key] = kind(value)
+        return cls(**values)
 
 
 @dataclass
