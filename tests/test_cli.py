@@ -119,8 +119,8 @@ def test_train_passes_config_and_hyp_overrides(monkeypatch, tmp_path):
         return {"run_dir": str(tmp_path / "run")}
 
     monkeypatch.setattr(cli, "train_run", fake_train)
-    args = ["train", "--data", "d.yaml", "--epochs", "5", "--batch", "16", "--img", "320",
-            "--hyp-set", "lr0=0.005", "--hyp-set", "mosaic=false", "--name", "n", "--cache"]  # fmt: skip
+    args = ["train", "--data", "d.yaml", "--epochs", "5", "--batch", "16", "--img", "320"]
+    args += ["--hyp-set", "lr0=0.005", "--hyp-set", "mosaic=false", "--name", "n", "--cache"]
     result = runner.invoke(cli.app, args)
     assert result.exit_code == 0, result.output
     c, h = seen["config"], seen["hyp"]
