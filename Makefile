@@ -35,7 +35,10 @@ demo: install
 		--name flight_000 --name flight_001 --val-flights flight_001 --out $(DEMO)/dataset
 	$(BIN)/vswarm dataset compare $(DEMO)/dataset/labels/flight_000 \
 		$(DEMO)/flights/flight_000/truth.json
+	$(BIN)/vswarm train --data $(DEMO)/dataset/data.yaml --epochs 2 --batch 16 --img 320 \
+		--workers 2 --name demo --exist-ok
 	@echo "preview (contact sheets): $(DEMO)/dataset/report/flight_000.png $(DEMO)/dataset/report/flight_001.png"
+	@echo "training run (a 2-epoch smoke run, not a useful detector): runs/train/demo/"
 
 bench: install
 	$(BIN)/python bench/label_quality.py
