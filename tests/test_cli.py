@@ -138,3 +138,16 @@ def test_train_passes_config_and_hyp_overrides(monkeypatch, tmp_path):
 def test_train_unknown_hyperparameter_is_an_error():
     result = runner.invoke(cli.app, ["train", "--data", "d.yaml", "--hyp-set", "lr=1"])
     assert result.exit_code == 1 and "unknown hyperparameters ['lr']" in result.output
+
+
+def test_train_end_to_end_through_the_cli(tmp_path, monkeypatch):
+    """Not mocked: the real command on a tiny synthetic set, one epoch (it once broke on
+    copying the console it logs to)."""
+    from vswarm_train.synth import FlightConfig, write_dataset
+
+    data = write_dataset(tmp_path / "ds", 6, 0, FlightConfig(width=160, height=120))
+    monkeypatch.chdir(tmp_path)
+    args = ["train", "--data", str(data), "--epochs", "1", "--batch", "4", "--img", "96"]
+    result = runner.invoke(cli.app, [*args, "--workers", "0", "--name", "t"])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "runs" / "train" / "t" / "results.csv").exists()

@@ -353,13 +353,11 @@ def train(cfg: TrainConfig, hyp: Hyp) -> dict:
         run_dir = next_run_dir(cfg.project, cfg.name, cfg.exist_ok)
     (run_dir / "weights").mkdir(parents=True, exist_ok=True)
     if not cfg.resume:
+        # Field by field: asdict() would deep-copy the log callable (a console with a lock).
+        args = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name != "log"}
         write_yaml(
             run_dir / "args.yaml",
-            {
-                k: str(v) if isinstance(v, Path) else v
-                for k, v in dataclasses.asdict(cfg).items()
-                if k != "log"
-            },
+            {k: str(v) if isinstance(v, Path) else v for k, v in args.items()},
         )
         write_yaml(run_dir / "hyp.yaml", dataclasses.asdict(hyp))
 
