@@ -41,8 +41,8 @@ demo: install
 	@echo "training run (a 2-epoch smoke run, not a useful detector): runs/train/demo/"
 
 bench: install
-	$(BIN)/python bench/label_quality.py
-	$(BIN)/python bench/label_speed.py
+	-$(BIN)/python bench/label_quality.py
+	-$(BIN)/python bench/label_speed.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache *.egg-info

@@ -51,17 +51,16 @@ def test_cells_are_clamped_and_large_boxes_go_coarse():
     assert len(fine.image) == 0
 
 
+def one_positive() -> LayerTargets:
+    """Image 0, anchor 0 (1 x 1.5 cells), cell row 1 column 2; target (0.5, 0.5, 2, 3) cells."""
+    index = [torch.tensor([k]) for k in (0, 0, 1, 2)]
+    return LayerTargets(*index, torch.tensor([[0.5, 0.5, 2.0, 3.0]]), torch.tensor([[1.0, 1.5]]))
+
+
 def test_loss_of_a_perfect_prediction():
     """Logits that decode exactly to the target box (GIoU 1) and obj logits saturating toward
     the target: box loss 0, and with giou_ratio 1 the objectness target at the positive is 1."""
-    t = LayerTargets(
-        torch.tensor([0]),
-        torch.tensor([0]),
-        torch.tensor([1]),
-        torch.tensor([2]),
-        torch.tensor([[0.5, 0.5, 2.0, 3.0]]),
-        torch.tensor([[1.0, 1.5]]),
-    )
+    t = one_positive()
     p = torch.zeros(1, 1, 3, 4, 6)
     p[..., 4] = -30.0  # confident background everywhere
     p[0, 0, 1, 2, :4] = torch.tensor(
@@ -78,14 +77,7 @@ def test_loss_gains_and_objectness_target():
     (0.5, 0.5, 2, 3) has IoU = GIoU = 1.5 / 6 = 0.25. BCE(0, 0) = ln 2 on 11 cells and
     BCE(0, 0.25) = ln 2 on the positive too (logit 0): L_obj = ln 2. Total = 3.54 * 0.75 +
     64.3 * ln 2."""
-    t = LayerTargets(
-        torch.tensor([0]),
-        torch.tensor([0]),
-        torch.tensor([1]),
-        torch.tensor([2]),
-        torch.tensor([[0.5, 0.5, 2.0, 3.0]]),
-        torch.tensor([[1.0, 1.5]]),
-    )
+    t = one_positive()
     p = torch.zeros(1, 1, 3, 4, 6, requires_grad=True)
     parts = compute_loss([p], [t])
     assert parts.giou == pytest.approx(0.75)

@@ -339,50 +339,80 @@ def next_run_dir(project: Path, name: str, exist_ok: bool) -> Path:
 # The run
 
 
-def train(cfg: TrainConfig, hyp: Hyp) -> dict:
-    """Train; returns the last epoch's metrics and the run folder."""
-    log = cfg.log
-    torch.manual_seed(cfg.seed)
-    device = torch.device(cfg.device)
-    resume_state = None
+def prepare_run(cfg: TrainConfig, hyp: Hyp) -> tuple[Path, dict | None, Hyp]:
+    """The run folder, the checkpoint to resume from (or None) and the hyperparameters to use
+    (a resume keeps its own). A new run records ``args.yaml`` and ``hyp.yaml``."""
     if cfg.resume:
         run_dir = Path(cfg.resume)
-        resume_state = load_checkpoint(run_dir / "weights" / "last.pt")
-        hyp = Hyp(**resume_state["hyp"])
-    else:
-        run_dir = next_run_dir(cfg.project, cfg.name, cfg.exist_ok)
+        state = load_checkpoint(run_dir / "weights" / "last.pt")
+        return run_dir, state, Hyp(**state["hyp"])
+    run_dir = next_run_dir(cfg.project, cfg.name, cfg.exist_ok)
     (run_dir / "weights").mkdir(parents=True, exist_ok=True)
-    if not cfg.resume:
-        # Field by field: asdict() would deep-copy the log callable (a console with a lock).
-        args = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name != "log"}
-        write_yaml(
-            run_dir / "args.yaml",
-            {k: str(v) if isinstance(v, Path) else v for k, v in args.items()},
-        )
-        write_yaml(run_dir / "hyp.yaml", dataclasses.asdict(hyp))
+    # Field by field: asdict() would deep-copy the log callable (a console with a lock).
+    args = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name != "log"}
+    write_yaml(
+        run_dir / "args.yaml", {k: str(v) if isinstance(v, Path) else v for k, v in args.items()}
+    )
+    write_yaml(run_dir / "hyp.yaml", dataclasses.asdict(hyp))
+    return run_dir, None, hyp
 
-    model = build_model(cfg.cfg).to(device)
-    if cfg.weights and not cfg.resume:
-        initialise_weights(model, Path(cfg.weights), log)
-    classes = model.yolo_layers[0].no - 5
+
+def make_datasets(cfg: TrainConfig, hyp: Hyp, classes: int) -> tuple[YoloDataset, YoloDataset]:
+    """Training (augmented) and validation (letterboxed) datasets, labels checked."""
     train_split = load_split(Path(cfg.data), "train", cfg.skip_bad, classes)
     val_split = load_split(Path(cfg.data), "val", cfg.skip_bad, classes)
     for problem in train_split.bad + val_split.bad:
-        log(f"warning: skipped {problem}")
+        cfg.log(f"warning: skipped {problem}")
     if not train_split.images:
         raise FormatError(f"{cfg.data}: the train split holds no images")
     augment = AugmentConfig(mosaic=hyp.mosaic, brightness=hyp.brightness, flip_lr=hyp.flip_lr)
-    train_ds = YoloDataset(train_split, cfg.img, augment, cfg.cache)
-    val_ds = YoloDataset(val_split, cfg.img, None, cfg.cache)
+    return YoloDataset(train_split, cfg.img, augment, cfg.cache), YoloDataset(
+        val_split, cfg.img, None, cfg.cache
+    )
+
+
+def restore(state: dict, model, ema: ModelEMA, optimizer, scheduler) -> tuple[int, int, float]:
+    """Load a checkpoint's full state; returns (first epoch to run, iteration, best AP@0.5)."""
+    model.load_state_dict(state["model"])
+    ema.model.load_state_dict(state["ema"])
+    ema.updates = state["ema_updates"]
+    optimizer.load_state_dict(state["optimizer"])
+    scheduler.load_state_dict(state["scheduler"])
+    torch.set_rng_state(state["torch_rng"])
+    return state["epoch"] + 1, state["iteration"], state["best_fitness"]
+
+
+def epoch_row(epoch: int, seconds: float, stats: dict, m: Metrics | None) -> dict:
+    row = {
+        "epoch": epoch,
+        "time": round(seconds, 2),
+        "train/giou_loss": stats["giou"],
+        "train/obj_loss": stats["obj"],
+        "lr": stats["lr"],
+    }
+    if m:
+        row.update(
+            {"val/AP50": m.ap50, "val/AP50-95": m.ap, "val/P": m.precision, "val/R": m.recall}
+        )
+    return row
+
+
+def train(cfg: TrainConfig, hyp: Hyp) -> dict:
+    """Train; returns the last epoch's row of results.csv and the run folder."""
+    torch.manual_seed(cfg.seed)
+    device = torch.device(cfg.device)
+    run_dir, resume_state, hyp = prepare_run(cfg, hyp)
+    model = build_model(cfg.cfg).to(device)
+    if cfg.weights and not resume_state:
+        initialise_weights(model, Path(cfg.weights), cfg.log)
+    train_ds, val_ds = make_datasets(cfg, hyp, classes=model.yolo_layers[0].no - 5)
     loader_args = {
         "batch_size": cfg.batch,
         "num_workers": cfg.workers,
         "collate_fn": collate,
         "worker_init_fn": seed_worker,
-        "persistent_workers": False,
     }
     val_loader = torch.utils.data.DataLoader(val_ds, shuffle=False, **loader_args)
-
     optimizer = make_optimizer(model, hyp)
     scheduler = torch.optim.lr_scheduler.LambdaLR(
         optimizer, lambda e: cosine_lr_factor(e, cfg.epochs, hyp.lrf)
@@ -393,29 +423,17 @@ def train(cfg: TrainConfig, hyp: Hyp) -> dict:
     warmup = warmup_iterations(hyp, batches, cfg.epochs)
     start, iteration, best = 0, 0, -1.0
     if resume_state:
-        model.load_state_dict(resume_state["model"])
-        ema.model.load_state_dict(resume_state["ema"])
-        ema.updates = resume_state["ema_updates"]
-        optimizer.load_state_dict(resume_state["optimizer"])
-        scheduler.load_state_dict(resume_state["scheduler"])
-        torch.set_rng_state(resume_state["torch_rng"])
-        start, iteration, best = (
-            resume_state["epoch"] + 1,
-            resume_state["iteration"],
-            resume_state["best_fitness"],
-        )
-        log(f"resuming {run_dir} at epoch {start}")
-
-    interrupted = []
+        start, iteration, best = restore(resume_state, model, ema, optimizer, scheduler)
+        cfg.log(f"resuming {run_dir} at epoch {start + 1}")
+    interrupted: list[int] = []  # signal handlers append; the loop stops at the next batch
     previous = {
         s: signal.signal(s, lambda *_: interrupted.append(1))
         for s in (signal.SIGINT, signal.SIGTERM)
     }
-    metrics: dict = {}
+    row: dict = {}
     try:
         for epoch in range(start, cfg.epochs):
             if interrupted:  # between epochs: last.pt already holds the finished one
-                log(f"interrupted: resume with --resume {run_dir}")
                 break
             train_ds.set_epoch(epoch)
             generator = torch.Generator().manual_seed(cfg.seed * 1000 + epoch)
@@ -441,52 +459,30 @@ def train(cfg: TrainConfig, hyp: Hyp) -> dict:
             scheduler.step()
             if epoch == 0:
                 write_batch_preview(run_dir / "train_batch0.jpg", next(iter(loader)))
-            last = epoch == cfg.epochs - 1
-            if interrupted:
-                save_checkpoint(
-                    run_dir / "weights" / "last.pt",
-                    checkpoint_state(
-                        epoch, model, ema, optimizer, scheduler, iteration, best, hyp, cfg
-                    ),
-                )
-                log(f"interrupted: last.pt written; resume with --resume {run_dir}")
-                break
-            m = (
-                evaluate(ema.model, val_loader, device)
-                if (last or (epoch + 1) % cfg.val_every == 0) and len(val_ds)
-                else None
+            validate = (
+                not interrupted
+                and len(val_ds)
+                and (epoch + 1 == cfg.epochs or (epoch + 1) % cfg.val_every == 0)
             )
-            metrics = {
-                "epoch": epoch,
-                "time": round(time.time() - t0, 2),
-                "train/giou_loss": stats["giou"],
-                "train/obj_loss": stats["obj"],
-                "lr": stats["lr"],
-                **(
-                    {
-                        "val/AP50": m.ap50,
-                        "val/AP50-95": m.ap,
-                        "val/P": m.precision,
-                        "val/R": m.recall,
-                    }
-                    if m
-                    else {}
-                ),
-            }
-            append_results(run_dir / "results.csv", metrics)
+            m = evaluate(ema.model, val_loader, device) if validate else None
+            row = epoch_row(epoch, time.time() - t0, stats, m)
+            if not interrupted:
+                append_results(run_dir / "results.csv", row)
             fitness = m.ap50 if m else -1.0
             state = checkpoint_state(
                 epoch, model, ema, optimizer, scheduler, iteration, max(best, fitness), hyp, cfg
             )
             save_checkpoint(run_dir / "weights" / "last.pt", state)
-            if m and fitness > best:
+            if fitness > best:
                 best = fitness
                 save_checkpoint(run_dir / "weights" / "best.pt", state)
-            log(format_epoch(metrics, cfg.epochs, stats["images_per_s"]))
+            cfg.log(format_epoch(row, cfg.epochs, stats["images_per_s"]))
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
-    return {**metrics, "run_dir": str(run_dir)}
+    if interrupted:
+        cfg.log(f"interrupted: last.pt holds the state; continue with --resume {run_dir}")
+    return {**row, "run_dir": str(run_dir)}
 
 
 def format_epoch(m: dict, epochs: int, images_per_s: float) -> str:
@@ -538,6 +534,3 @@ def write_batch_preview(path: Path, batch, columns: int = 4) -> None:
     ok, jpg = cv2.imencode(".jpg", sheet)
     if ok:
         atomic_write_bytes(path, jpg.tobytes())
-
-
-__all__ = ["Hyp", "Metrics", "TrainConfig", "cosine_lr_factor", "train", "train_one_epoch"]
