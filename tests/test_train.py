@@ -198,3 +198,41 @@ def test_overfit_a_handful_of_images(tmp_path):
     with torch.no_grad():
         model(to_input(images, "cpu"))
     assert evaluate(model, loader, "cpu").ap50 >= 0.9
+
+
+def test_ddp_two_cpu_processes(tiny_data, tmp_path):
+    """torchrun with 2 gloo processes, one epoch of a global batch of 4: the checkpoint loads
+    with weights_only, and the epoch's box loss is close to the single-process run's."""
+    import subprocess
+    import sys
+
+    torchrun = Path(sys.executable).parent / "torchrun"
+    args = [
+        "train",
+        "--data",
+        str(tiny_data),
+        "--epochs",
+        "1",
+        "--batch",
+        "4",
+        "--img",
+        "128",
+        "--workers",
+        "0",
+        "--exist-ok",
+    ]
+    done = subprocess.run(
+        [str(torchrun), "--nproc-per-node", "2", "-m", "vswarm_train", *args, "--name", "ddp"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    run = tmp_path / "runs" / "train" / "ddp"
+    state = load_checkpoint(run / "weights" / "last.pt")
+    assert state["epoch"] == 0 and len(state["ema"]) == 70
+    with open(run / "results.csv") as f:
+        ddp_giou = float(next(csv.DictReader(f))["train/giou_loss"])
+    single = train(_cfg(tiny_data, tmp_path, "single", epochs=1), Hyp())
+    assert ddp_giou == pytest.approx(single["train/giou_loss"], rel=0.15)

@@ -453,7 +453,8 @@ def train(
         result = train_run(config, hyperparameters)
     except (FormatError, ValueError, FloatingPointError) as e:
         raise fail(str(e)) from None
-    console.print(f"run: {result['run_dir']}")
+    if result["run_dir"]:  # None on the other processes of a distributed run
+        console.print(f"run: {result['run_dir']}")
 
 
 def main() -> None:

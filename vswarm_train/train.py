@@ -13,6 +13,7 @@ import csv
 import dataclasses
 import io
 import math
+import os
 import random
 import signal
 import time
@@ -24,7 +25,10 @@ import cv2
 import numpy as np
 import torch
 import yaml
+from torch import distributed as dist
 from torch import nn
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.data.distributed import DistributedSampler
 
 from .darknet import build_model, load_darknet_weights
 from .data import (
@@ -201,7 +205,7 @@ def warmup_iterations(hyp: Hyp, batches_per_epoch: int, epochs: int) -> int:
 
 def train_one_epoch(
     model: nn.Module,
-    ema: ModelEMA,
+    ema: ModelEMA | None,
     optimizer: torch.optim.Optimizer,
     loader,
     device: torch.device,
@@ -212,10 +216,17 @@ def train_one_epoch(
     iteration0: int,
     warmup_iters: int,
     stop: Callable[[], bool] = lambda: False,
+    world: int = 1,
+    scaler: torch.amp.GradScaler | None = None,
 ) -> dict:
-    """One pass; returns mean losses, learning rate, images/s and the next global iteration."""
+    """One pass; returns mean losses, learning rate, images/s and the next global iteration.
+
+    ``model`` may be wrapped in DistributedDataParallel (``world`` processes, each with its own
+    share of the batch; ``ema`` is None but on rank 0); ``scaler`` turns on CUDA mixed precision.
+    """
     model.train()
-    batch_size = loader.batch_size
+    core = model.module if hasattr(model, "module") else model
+    batch_size = loader.batch_size * world  # the global batch
     accumulate = max(round(hyp.nominal_batch / batch_size), 1)
     sizes = multiscale_sizes(base_size)
     size_rng = random.Random(epoch)
@@ -235,8 +246,10 @@ def train_one_epoch(
         x_in = to_input(images, device)
         if hyp.multiscale:
             x_in = rescale_batch(x_in, size)
-        heads = model(x_in)
-        layers = [model.module_list[i] for i in model.yolo_indices]
+        with torch.autocast(device.type, dtype=torch.float16, enabled=scaler is not None):
+            heads = model(x_in)
+        heads = [h.float() for h in heads]
+        layers = core.yolo_layers
         lt = build_targets(
             targets.to(device),
             [h.shape[2:4] for h in heads],
@@ -247,12 +260,19 @@ def train_one_epoch(
         parts = compute_loss(heads, lt, hyp.giou, hyp.obj, giou_ratio=min(1.0, ni / warmup_iters))
         if not torch.isfinite(parts.total):
             raise FloatingPointError(f"epoch {epoch}, iteration {ni}: loss is {float(parts.total)}")
-        (parts.total * len(images) / hyp.nominal_batch).backward()
+        # DDP averages gradients over processes: scale by the global share of the nominal batch.
+        scaled = parts.total * len(images) * world / hyp.nominal_batch
+        (scaler.scale(scaled) if scaler else scaled).backward()
         ni += 1
         if ni % accumulate == 0:
-            optimizer.step()
+            if scaler:
+                scaler.step(optimizer)
+                scaler.update()
+            else:
+                optimizer.step()
             optimizer.zero_grad()
-            ema.update(model)
+            if ema is not None:
+                ema.update(core)
             if hyp.multiscale:
                 size = size_rng.choice(sizes)
         totals += (parts.giou, parts.obj)
@@ -339,13 +359,18 @@ def next_run_dir(project: Path, name: str, exist_ok: bool) -> Path:
 # The run
 
 
-def prepare_run(cfg: TrainConfig, hyp: Hyp) -> tuple[Path, dict | None, Hyp]:
+def prepare_run(
+    cfg: TrainConfig, hyp: Hyp, main: bool = True
+) -> tuple[Path | None, dict | None, Hyp]:
     """The run folder, the checkpoint to resume from (or None) and the hyperparameters to use
-    (a resume keeps its own). A new run records ``args.yaml`` and ``hyp.yaml``."""
+    (a resume keeps its own). A new run records ``args.yaml`` and ``hyp.yaml``; only the main
+    process of a distributed run creates the folder (the others get None)."""
     if cfg.resume:
         run_dir = Path(cfg.resume)
         state = load_checkpoint(run_dir / "weights" / "last.pt")
         return run_dir, state, Hyp(**state["hyp"])
+    if not main:
+        return None, None, hyp
     run_dir = next_run_dir(cfg.project, cfg.name, cfg.exist_ok)
     (run_dir / "weights").mkdir(parents=True, exist_ok=True)
     # Field by field: asdict() would deep-copy the log callable (a console with a lock).
@@ -355,6 +380,23 @@ def prepare_run(cfg: TrainConfig, hyp: Hyp) -> tuple[Path, dict | None, Hyp]:
     )
     write_yaml(run_dir / "hyp.yaml", dataclasses.asdict(hyp))
     return run_dir, None, hyp
+
+
+def distributed_setup(requested: str) -> tuple[int, int, torch.device]:
+    """(rank, world size, device): under ``torchrun`` one process per GPU (NCCL) or CPU worker
+    (gloo, with the cores shared out), else (0, 1, the requested device)."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    device = torch.device(requested)
+    if world > 1:
+        if device.type == "cuda":
+            device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+            torch.cuda.set_device(device)
+        else:
+            per_node = int(os.environ.get("LOCAL_WORLD_SIZE", str(world)))
+            torch.set_num_threads(max(1, (os.cpu_count() or 1) // per_node))
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    return rank, world, device
 
 
 def make_datasets(cfg: TrainConfig, hyp: Hyp, classes: int) -> tuple[YoloDataset, YoloDataset]:
@@ -371,11 +413,14 @@ def make_datasets(cfg: TrainConfig, hyp: Hyp, classes: int) -> tuple[YoloDataset
     )
 
 
-def restore(state: dict, model, ema: ModelEMA, optimizer, scheduler) -> tuple[int, int, float]:
+def restore(
+    state: dict, model, ema: ModelEMA | None, optimizer, scheduler
+) -> tuple[int, int, float]:
     """Load a checkpoint's full state; returns (first epoch to run, iteration, best AP@0.5)."""
     model.load_state_dict(state["model"])
-    ema.model.load_state_dict(state["ema"])
-    ema.updates = state["ema_updates"]
+    if ema is not None:
+        ema.model.load_state_dict(state["ema"])
+        ema.updates = state["ema_updates"]
     optimizer.load_state_dict(state["optimizer"])
     scheduler.load_state_dict(state["scheduler"])
     torch.set_rng_state(state["torch_rng"])
@@ -398,16 +443,25 @@ def epoch_row(epoch: int, seconds: float, stats: dict, m: Metrics | None) -> dic
 
 
 def train(cfg: TrainConfig, hyp: Hyp) -> dict:
-    """Train; returns the last epoch's row of results.csv and the run folder."""
+    """Train; returns the last epoch's row of results.csv and the run folder.
+
+    Under ``torchrun`` every process runs this; ``cfg.batch`` is the global batch, and only
+    rank 0 logs, validates and writes files.
+    """
+    rank, world, device = distributed_setup(cfg.device)
+    main, log = rank == 0, cfg.log if rank == 0 else (lambda _: None)
+    if cfg.batch % world:
+        raise ValueError(f"--batch {cfg.batch} does not divide over {world} processes")
     torch.manual_seed(cfg.seed)
-    device = torch.device(cfg.device)
-    run_dir, resume_state, hyp = prepare_run(cfg, hyp)
+    run_dir, resume_state, hyp = prepare_run(cfg, hyp, main)
     model = build_model(cfg.cfg).to(device)
     if cfg.weights and not resume_state:
-        initialise_weights(model, Path(cfg.weights), cfg.log)
-    train_ds, val_ds = make_datasets(cfg, hyp, classes=model.yolo_layers[0].no - 5)
+        initialise_weights(model, Path(cfg.weights), log)
+    train_ds, val_ds = make_datasets(
+        dataclasses.replace(cfg, log=log), hyp, model.yolo_layers[0].no - 5
+    )
     loader_args = {
-        "batch_size": cfg.batch,
+        "batch_size": cfg.batch // world,
         "num_workers": cfg.workers,
         "collate_fn": collate,
         "worker_init_fn": seed_worker,
@@ -419,12 +473,23 @@ def train(cfg: TrainConfig, hyp: Hyp) -> dict:
     )
     batches = math.ceil(len(train_ds) / cfg.batch)
     updates = batches * cfg.epochs / max(round(hyp.nominal_batch / cfg.batch), 1)
-    ema = ModelEMA(model, hyp.ema_decay, *ema_settings(hyp, updates))
+    ema = ModelEMA(model, hyp.ema_decay, *ema_settings(hyp, updates)) if main else None
     warmup = warmup_iterations(hyp, batches, cfg.epochs)
     start, iteration, best = 0, 0, -1.0
     if resume_state:
         start, iteration, best = restore(resume_state, model, ema, optimizer, scheduler)
-        cfg.log(f"resuming {run_dir} at epoch {start + 1}")
+        log(f"resuming {run_dir} at epoch {start + 1}")
+    net = (
+        DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+        if world > 1
+        else model
+    )
+    sampler = (
+        DistributedSampler(train_ds, world, rank, shuffle=True, seed=cfg.seed)
+        if world > 1
+        else None
+    )
+    scaler = torch.amp.GradScaler("cuda") if device.type == "cuda" else None
     interrupted: list[int] = []  # signal handlers append; the loop stops at the next batch
     previous = {
         s: signal.signal(s, lambda *_: interrupted.append(1))
@@ -436,13 +501,17 @@ def train(cfg: TrainConfig, hyp: Hyp) -> dict:
             if interrupted:  # between epochs: last.pt already holds the finished one
                 break
             train_ds.set_epoch(epoch)
-            generator = torch.Generator().manual_seed(cfg.seed * 1000 + epoch)
-            loader = torch.utils.data.DataLoader(
-                train_ds, shuffle=True, generator=generator, **loader_args
-            )
+            if sampler:
+                sampler.set_epoch(epoch)
+                loader = torch.utils.data.DataLoader(train_ds, sampler=sampler, **loader_args)
+            else:
+                generator = torch.Generator().manual_seed(cfg.seed * 1000 + epoch)
+                loader = torch.utils.data.DataLoader(
+                    train_ds, shuffle=True, generator=generator, **loader_args
+                )
             t0 = time.time()
             stats = train_one_epoch(
-                model,
+                net,
                 ema,
                 optimizer,
                 loader,
@@ -453,16 +522,19 @@ def train(cfg: TrainConfig, hyp: Hyp) -> dict:
                 cfg.img,
                 iteration,
                 warmup,
-                stop=lambda: bool(interrupted),
+                lambda: bool(interrupted),
+                world,
+                scaler,
             )
             iteration = stats["iteration"]
             scheduler.step()
+            if not main:
+                continue
             if epoch == 0:
                 write_batch_preview(run_dir / "train_batch0.jpg", next(iter(loader)))
+            last = epoch + 1 == cfg.epochs
             validate = (
-                not interrupted
-                and len(val_ds)
-                and (epoch + 1 == cfg.epochs or (epoch + 1) % cfg.val_every == 0)
+                not interrupted and len(val_ds) and (last or (epoch + 1) % cfg.val_every == 0)
             )
             m = evaluate(ema.model, val_loader, device) if validate else None
             row = epoch_row(epoch, time.time() - t0, stats, m)
@@ -476,13 +548,15 @@ def train(cfg: TrainConfig, hyp: Hyp) -> dict:
             if fitness > best:
                 best = fitness
                 save_checkpoint(run_dir / "weights" / "best.pt", state)
-            cfg.log(format_epoch(row, cfg.epochs, stats["images_per_s"]))
+            log(format_epoch(row, cfg.epochs, stats["images_per_s"] * world))
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
+        if world > 1:
+            dist.destroy_process_group()
     if interrupted:
-        cfg.log(f"interrupted: last.pt holds the state; continue with --resume {run_dir}")
-    return {**row, "run_dir": str(run_dir)}
+        log(f"interrupted: last.pt holds the state; continue with --resume {run_dir}")
+    return {**row, "run_dir": str(run_dir) if run_dir else None}
 
 
 def format_epoch(m: dict, epochs: int, images_per_s: float) -> str:
