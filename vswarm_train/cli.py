@@ -432,6 +432,22 @@ def train(
     try:
         overrides = dict(item.split("=", 1) for item in hyp_set or [])
         hyperparameters = Hyp.load(hyp, overrides)
+        progress = _progress()
+        bar: dict = {}
+
+        def on_batch(epoch: int, done: int, total: int, giou: float, obj: float) -> None:
+            if bar.get("epoch") != epoch:
+                if "task" in bar:
+                    progress.remove_task(bar["task"])
+                bar.update(
+                    epoch=epoch, task=progress.add_task(f"epoch {epoch + 1}", total=total, rate="")
+                )
+            speed = progress.tasks[-1].speed
+            rate = f"giou {giou:.3f} obj {obj:.4f}" + (
+                f" {speed * batch:.1f} img/s" if speed else ""
+            )
+            progress.update(bar["task"], completed=done, rate=rate)
+
         config = TrainConfig(
             data=data,
             cfg=cfg,
@@ -449,8 +465,10 @@ def train(
             skip_bad=skip_bad,
             seed=seed,
             log=console.print,
+            on_batch=on_batch,
         )
-        result = train_run(config, hyperparameters)
+        with progress:
+            result = train_run(config, hyperparameters)
     except (FormatError, ValueError, FloatingPointError) as e:
         raise fail(str(e)) from None
     if result["run_dir"]:  # None on the other processes of a distributed run

@@ -19,6 +19,7 @@ import signal
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 import cv2
@@ -123,6 +124,8 @@ class TrainConfig:
     skip_bad: bool = False  # train on the rest when some label files are malformed
     seed: int = 0
     log: Callable[[str], None] = field(default=print, repr=False)
+    # (epoch, batches done, batches in the epoch, mean giou, mean obj): for a progress bar
+    on_batch: Callable[[int, int, int, float, float], None] | None = field(default=None, repr=False)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -218,11 +221,13 @@ def train_one_epoch(
     stop: Callable[[], bool] = lambda: False,
     world: int = 1,
     scaler: torch.amp.GradScaler | None = None,
+    on_batch: Callable[[int, int, float, float], None] | None = None,
 ) -> dict:
     """One pass; returns mean losses, learning rate, images/s and the next global iteration.
 
     ``model`` may be wrapped in DistributedDataParallel (``world`` processes, each with its own
-    share of the batch; ``ema`` is None but on rank 0); ``scaler`` turns on CUDA mixed precision.
+    share of the batch; ``ema`` is None but on rank 0); ``scaler`` turns on CUDA mixed precision;
+    ``on_batch(done, total, giou, obj)`` reports progress.
     """
     model.train()
     core = model.module if hasattr(model, "module") else model
@@ -278,6 +283,8 @@ def train_one_epoch(
         totals += (parts.giou, parts.obj)
         count += 1
         seen += len(images)
+        if on_batch:
+            on_batch(count, len(loader), totals[0] / count, totals[1] / count)
         if stop():
             break
     return {
@@ -374,7 +381,11 @@ def prepare_run(
     run_dir = next_run_dir(cfg.project, cfg.name, cfg.exist_ok)
     (run_dir / "weights").mkdir(parents=True, exist_ok=True)
     # Field by field: asdict() would deep-copy the log callable (a console with a lock).
-    args = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name != "log"}
+    args = {
+        f.name: getattr(cfg, f.name)
+        for f in dataclasses.fields(cfg)
+        if f.name not in ("log", "on_batch")
+    }
     write_yaml(
         run_dir / "args.yaml", {k: str(v) if isinstance(v, Path) else v for k, v in args.items()}
     )
@@ -525,6 +536,7 @@ def train(cfg: TrainConfig, hyp: Hyp) -> dict:
                 lambda: bool(interrupted),
                 world,
                 scaler,
+                partial(cfg.on_batch, epoch) if cfg.on_batch and main else None,
             )
             iteration = stats["iteration"]
             scheduler.step()
