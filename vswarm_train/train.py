@@ -240,7 +240,9 @@ def train_one_epoch(
     totals, count, seen, t0 = np.zeros(2), 0, 0, time.perf_counter()
     ni = iteration0
     optimizer.zero_grad()
+    waited, fetched = 0.0, time.perf_counter()  # time spent waiting for the loader
     for images, targets, _, _ in loader:
+        waited += time.perf_counter() - fetched
         if ni <= warmup_iters:  # linear warm-up of lr, momentum and accumulation
             x = ni / warmup_iters
             accumulate = max(1, round(1 + x * (hyp.nominal_batch / batch_size - 1)))
@@ -285,6 +287,7 @@ def train_one_epoch(
         seen += len(images)
         if on_batch:
             on_batch(count, len(loader), totals[0] / count, totals[1] / count)
+        fetched = time.perf_counter()
         if stop():
             break
     return {
@@ -292,6 +295,7 @@ def train_one_epoch(
         "obj": totals[1] / max(count, 1),
         "lr": optimizer.param_groups[1]["lr"],
         "images_per_s": seen / (time.perf_counter() - t0),
+        "data_share": waited / max(time.perf_counter() - t0, 1e-9),
         "iteration": ni,
     }
 
@@ -560,7 +564,7 @@ def train(cfg: TrainConfig, hyp: Hyp) -> dict:
             if fitness > best:
                 best = fitness
                 save_checkpoint(run_dir / "weights" / "best.pt", state)
-            log(format_epoch(row, cfg.epochs, stats["images_per_s"] * world))
+            log(format_epoch(row, cfg.epochs, stats["images_per_s"] * world, stats["data_share"]))
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
@@ -571,7 +575,7 @@ def train(cfg: TrainConfig, hyp: Hyp) -> dict:
     return {**row, "run_dir": str(run_dir) if run_dir else None}
 
 
-def format_epoch(m: dict, epochs: int, images_per_s: float) -> str:
+def format_epoch(m: dict, epochs: int, images_per_s: float, data_share: float = 0.0) -> str:
     val = (
         f"  AP50 {m['val/AP50']:.3f}  AP {m['val/AP50-95']:.3f}"
         f"  P {m['val/P']:.3f}  R {m['val/R']:.3f}"
@@ -581,7 +585,7 @@ def format_epoch(m: dict, epochs: int, images_per_s: float) -> str:
     return (
         f"epoch {m['epoch'] + 1}/{epochs}  giou {m['train/giou_loss']:.4f}  "
         f"obj {m['train/obj_loss']:.4f}  "
-        f"lr {m['lr']:.5f}  {images_per_s:.1f} img/s{val}"
+        f"lr {m['lr']:.5f}  {images_per_s:.1f} img/s  waiting for data {data_share:.0%}{val}"
     )
 
 
