@@ -138,6 +138,8 @@ def test_run_folder_layout(tiny_data, tmp_path):
         "weights/last.pt",
         "weights/best.pt",
         "train_batch0.jpg",
+        "results.png",
+        "labels.png",
     ):
         assert (run / f).exists(), f
     again = train(_cfg(tiny_data, tmp_path, "exp", epochs=1), Hyp())

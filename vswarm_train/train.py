@@ -3,7 +3,7 @@
 ``train(cfg, hyp)`` sets up the run and loops over epochs; ``train_one_epoch`` is one pass over
 the loader. Loop state lives in locals and the checkpoint dict (``checkpoint_state``), never on
 an object. Run folder (Ultralytics layout): ``runs/train/<name>/{args.yaml, hyp.yaml,
-results.csv, weights/last.pt, weights/best.pt, train_batch0.jpg}``.
+results.csv, results.png, labels.png, weights/last.pt, weights/best.pt, train_batch0.jpg}``.
 """
 
 from __future__ import annotations
@@ -45,6 +45,7 @@ from .data import (
 from .evaluate import Metrics, evaluate
 from .formats import FormatError, atomic_write_bytes, read_yaml, write_yaml
 from .loss import build_targets, compute_loss
+from .plots import histogram_panels, line_panels
 
 RESULTS_COLUMNS = [
     "epoch",
@@ -548,6 +549,7 @@ def train(cfg: TrainConfig, hyp: Hyp) -> dict:
                 continue
             if epoch == 0:
                 write_batch_preview(run_dir / "train_batch0.jpg", next(iter(loader)))
+                plot_labels(run_dir / "labels.png", train_ds.split.labels)
             last = epoch + 1 == cfg.epochs
             validate = (
                 not interrupted and len(val_ds) and (last or (epoch + 1) % cfg.val_every == 0)
@@ -556,6 +558,7 @@ def train(cfg: TrainConfig, hyp: Hyp) -> dict:
             row = epoch_row(epoch, time.time() - t0, stats, m)
             if not interrupted:
                 append_results(run_dir / "results.csv", row)
+                plot_results(run_dir / "results.csv", run_dir / "results.png")
             fitness = m.ap50 if m else -1.0
             state = checkpoint_state(
                 epoch, model, ema, optimizer, scheduler, iteration, max(best, fitness), hyp, cfg
@@ -600,6 +603,29 @@ def append_results(path: Path, row: dict) -> None:
     for r in rows:
         writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
     atomic_write_bytes(path, out.getvalue().encode())
+
+
+def plot_results(csv_path: Path, png_path: Path) -> None:
+    """results.png: one panel per results.csv column against the epoch."""
+    with csv_path.open() as f:
+        rows = list(csv.DictReader(f))
+    epochs = [int(r["epoch"]) + 1 for r in rows]
+    series = {k: [float(r[k]) if r[k] else None for r in rows] for k in RESULTS_COLUMNS[2:]}
+    line_panels(png_path, epochs, series)
+
+
+def plot_labels(path: Path, labels: list[np.ndarray]) -> None:
+    """labels.png: histograms of the training boxes' centre and size (normalised)."""
+    boxes = np.concatenate([lab for lab in labels if len(lab)] or [np.zeros((0, 5))])
+    histogram_panels(
+        path,
+        {
+            "x centre": boxes[:, 1],
+            "y centre": boxes[:, 2],
+            "width": boxes[:, 3],
+            "height": boxes[:, 4],
+        },
+    )
 
 
 def write_batch_preview(path: Path, batch, columns: int = 4) -> None:
