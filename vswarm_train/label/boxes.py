@@ -3,14 +3,17 @@
 The method of reference §1 (paper §II-A-1): keep the mask's 255 pixels (127 is shadow), dilate
 them so that arms and rotors join into one blob, keep the largest external blob, reject it unless
 its area lies in the limits. The box is the extent of the *undilated* foreground inside that blob
-(the dilation only groups fragments), optionally passed through a linear size map.
+(the dilation only groups fragments), widened over faint pixels connected to it, optionally
+passed through a linear size map.
 
 Precision first: a frame is skipped, with its reason, when the blob touches the border, a second
-blob is comparable in size, the box jumps or changes size implausibly, or foreground floods the
-frame. Motion that persists in place (trees in the wind, compression shimmer) is learnt in a
-*clutter map*, an exponential average of the foreground; pixels that are foreground much of the
-time are removed before blobs are formed, so swaying foliage cannot win "largest blob" while a
-drone, which moves on, passes through.
+blob is comparable (in dilated area and in pixels) and track continuity cannot settle it, the
+blob is scattered specks or upright like a walker, the box jumps or changes size from the
+previous frame's blob, the blob is not continued by the frames before and after it, or
+foreground floods the frame. Motion that persists in place (trees in the wind, compression
+shimmer) is found in a *clutter map* over a window centred on each frame and removed before
+blobs are formed, so swaying foliage cannot win "largest blob" while a drone, which moves on,
+passes through.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ import numpy as np
 
 from ..formats import BoxXYXY, FormatError, read_yaml, write_yaml
 
-# Reasons a frame is skipped, in the order they are checked.
+# Reasons a frame is skipped.
 WARMUP = "warmup"
 FLOOD = "foreground_flood"
 NO_BLOB = "no_blob"
@@ -67,17 +70,13 @@ class LabelConfig:
     every: int = 1  # label every n-th frame (the subtractor still sees every frame)
     max_frames: int | None = None  # stop after this many source frames
     border_margin: int = 2  # px; a box this close to the image edge may be cut off
-    ambiguity_ratio: float = (
-        0.5  # a second blob this fraction of the largest (area and pixels): skip
-    )
+    ambiguity_ratio: float = 0.5  # a rival this share of the largest (area and pixels): skip
     max_jump: float = 1.5  # centre move from the previous frame's blob, in its diagonals (+10 px)
     max_size_change: float = 1.8  # width or height ratio to the previous frame's blob
     confirm_track: bool = True  # label only blobs the previous and next frames' blobs continue
     track_gap_frames: int = 3  # frames after which the previous blob is too old to compare with
     max_foreground: float = 0.05  # foreground fraction of the frame above which it is a flood
-    clutter_seconds: float = (
-        10.0  # clutter window, centred on each frame (delays decisions by half)
-    )
+    clutter_seconds: float = 10.0  # clutter window centred on each frame (decisions lag half)
     clutter_onsets: float = 7.0  # a cell turning busy this often per window is clutter (flicker)
     clutter_share: float = 0.5  # so is a cell busy for more than this share of the window
 
