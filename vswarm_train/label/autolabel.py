@@ -178,9 +178,10 @@ def label_flight(
                 pending.append(pool.submit(_write_frame, tmp, name, stem, frame.image, box))
                 coco_images.append((f"images/{name}/{stem}.png", w, h, [box]))
                 if len(pending) > 64:
-                    for f in [f for f in pending if f.done()]:
+                    done = {f for f in pending if f.done()}
+                    for f in done:
                         f.result()  # re-raise a failed write now, not at the end
-                    pending = [f for f in pending if not f.done()]
+                    pending = [f for f in pending if f not in done]
             for f in pending:
                 f.result()
         write_json(tmp / "annotations.json", coco_document(coco_images))
