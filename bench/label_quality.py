@@ -1,7 +1,7 @@
 """Label quality: synthetic flights against their truth, and the real Halmstad clips against
 their hand-drawn boxes (with a size map calibrated on them, and on half of them).
 
-    .venv/bin/python bench/label_quality.py [--synthetic-only | --real-only] [--flights 3]
+    .venv/bin/python bench/label_quality.py [--synthetic-only | --real-only] [--flights 6]
 
 Targets (issue 2): synthetic, of frames where the drone is fully in view, >= 97 % labelled with
 IoU >= 0.5, >= 99 % of written labels IoU >= 0.5, mean IoU >= 0.85; real, per clip and on average,
@@ -133,8 +133,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--synthetic-only", action="store_true")
     parser.add_argument("--real-only", action="store_true")
-    parser.add_argument("--flights", type=int, default=3)
-    parser.add_argument("--frames", type=int, default=200)
+    parser.add_argument("--flights", type=int, default=6)
+    parser.add_argument("--frames", type=int, default=300)
     parser.add_argument(
         "--set",
         nargs="*",
