@@ -102,9 +102,11 @@ def real(cfg: LabelConfig) -> bool:
     def table(title, size_map, scored):
         print(title)
         ps, rs = [], []
+        pooled = np.zeros(4)  # frames with a drone, matched, labels, good labels
         for n in scored:
             result, truth, size = runs[n]
             f, m, labels, good, _ = score(result, truth, size, size_map)
+            pooled += (f, m, labels, good)
             p = good / labels if labels else float("nan")
             r = m / f
             ps.append(p)
@@ -112,7 +114,8 @@ def real(cfg: LabelConfig) -> bool:
             print(f"  {n}: labels {labels:4d}  precision {p:.3f}  recall {r:.3f}")
         print(
             f"  mean precision {np.nanmean(ps):.3f}  mean recall {np.mean(rs):.3f}  "
-            f"(clips with no label: {sum(np.isnan(ps))})"
+            f"(clips with no label: {sum(np.isnan(ps))}); all labels pooled: precision "
+            f"{pooled[3] / max(pooled[2], 1):.3f}  recall {pooled[1] / pooled[0]:.3f}"
         )
         return ps, rs
 
