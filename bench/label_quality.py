@@ -90,14 +90,12 @@ def real(cfg: LabelConfig) -> bool:
     for clip in clips:
         source = open_source(clip)
         truth = load_labels(REAL / "yolo" / clip.stem)
-        runs[clip.stem] = (run_labeller(source, cfg), truth, (640, 512))
+        result = run_labeller(source, cfg)
+        runs[clip.stem] = (result, truth, result.image_size)
     names = sorted(runs)
 
     def fit(subset):
-        cal = calibrate(
-            [runs[n][0] for n in subset], [runs[n][1] for n in subset], [runs[n][2] for n in subset]
-        )
-        return cal.size_map
+        return calibrate([runs[n][0] for n in subset], [runs[n][1] for n in subset]).size_map
 
     def table(title, size_map, scored):
         print(title)

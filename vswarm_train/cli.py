@@ -339,8 +339,7 @@ def label_calibrate(
                 run_labeller(s, cfg, progress=lambda d, s=s: bars(s.name, d, len(s)))
                 for s in opened
             ]
-        sizes = [_first_frame_size(s) for s in opened]
-        fit = calibrate(results, refs, sizes)
+        fit = calibrate(results, refs)
     except (SourceError, FormatError, ValueError) as e:
         raise fail(str(e)) from None
     fit.size_map.save(out, fit.pairs, fit.iou_before, fit.iou_after)
@@ -351,12 +350,6 @@ def label_calibrate(
         f"mean IoU against the reference: {fit.iou_before:.3f} before, {fit.iou_after:.3f} after\n"
         f"written: {out}"
     )
-
-
-def _first_frame_size(source) -> tuple[int, int]:
-    frame = next(iter(source.frames()))
-    h, w = frame.image.shape
-    return w, h
 
 
 # ---------------------------------------------------------------------------------------------

@@ -96,7 +96,8 @@ def test_real_clip_labelled_and_scored():
     src = open_source(real / "videos" / "V_DRONE_001.mp4")
     truth = load_labels(real / "yolo" / "V_DRONE_001")
     result = run_labeller(src, LabelConfig())
-    fit = calibrate([result], [truth], [(640, 512)])
+    assert result.image_size == (640, 512)
+    fit = calibrate([result], [truth])
     assert fit.iou_after > fit.iou_before
     labels = {f"frame_{i:06d}": [fit.size_map.apply(d.raw_box)] for i, _, d in result.decisions
               if d.labelled}  # fmt: skip

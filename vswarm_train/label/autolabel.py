@@ -61,6 +61,7 @@ class FlightResult:
     decisions: list[tuple[int, float, Decision]] = field(default_factory=list)
     corrupt_frames: int = 0
     frames_read: int = 0
+    image_size: tuple[int, int] | None = None  # (width, height) of the frames, px
 
     @property
     def labelled(self) -> int:
@@ -359,6 +360,8 @@ def decide_frames(
         if cfg.max_frames is not None and frame.index >= cfg.max_frames:
             break
         result.frames_read += 1
+        if result.image_size is None:
+            result.image_size = (frame.image.shape[1], frame.image.shape[0])
         decide = frame.index % cfg.every == 0
         yield from record(labeller.push(frame.index, frame.image, frame, decide))
         if progress:
@@ -391,19 +394,19 @@ class Calibration:
 
 
 def calibrate(
-    results: Sequence[FlightResult],
-    references: Sequence[dict[str, list[BoxXYXY]]],
-    image_sizes: Sequence[tuple[int, int]],
+    results: Sequence[FlightResult], references: Sequence[dict[str, list[BoxXYXY]]]
 ) -> Calibration:
     """Fit a size map pairing each flight's raw boxes with its reference boxes (same frame).
 
-    ``references`` are normalised xyxy per frame stem (``compare.load_labels``), one per result;
-    ``image_sizes`` are (width, height) per flight. A pair is used only when the raw box's centre
-    lies inside the reference box, so a frame where the labeller boxed something else does not
-    bend the fit.
+    ``references`` are normalised xyxy per frame stem (``compare.load_labels``), one per result.
+    A pair is used only when the raw box's centre lies inside the reference box, so a frame
+    where the labeller boxed something else does not bend the fit.
     """
     raw, ref = [], []
-    for result, labels, (w, h) in zip(results, references, image_sizes, strict=True):
+    for result, labels in zip(results, references, strict=True):
+        if result.image_size is None:
+            continue  # no frame was read
+        w, h = result.image_size
         for index, _, decision in result.decisions:
             boxes = labels.get(f"frame_{index:06d}")
             if not decision.labelled or not boxes or decision.raw_box is None:
