@@ -65,8 +65,7 @@ app = typer.Typer(
 )
 label_app = typer.Typer(
     cls=DefaultCommandGroup,
-    help="Autolabel tripod footage into a YOLO dataset: `vswarm label SOURCE... --out DATASET` "
-    "(options: `vswarm label run --help`), or fit a size map with `vswarm label calibrate`.",
+    help="Autolabel footage into a YOLO dataset (vswarm label SOURCE... --out DATASET); calibrate.",
     no_args_is_help=True,
 )
 dataset_app = typer.Typer(help="Inspect and compare label sets.", no_args_is_help=True)
