@@ -136,3 +136,13 @@ def test_png_writer_reads_back_exactly(tmp_path):
     assert decoded.dtype == np.uint8 and np.array_equal(decoded, image)
     with pytest.raises(ValueError, match="uint8"):
         encode_png_gray(image.astype(np.float32))
+
+
+def test_atomic_write_gives_the_usual_file_mode(tmp_path):
+    """mkstemp creates 0600 files; written outputs must be readable like any other file."""
+    import os
+
+    write_json(tmp_path / "x.json", {"a": 1})
+    umask = os.umask(0)
+    os.umask(umask)
+    assert (tmp_path / "x.json").stat().st_mode & 0o777 == 0o666 & ~umask
