@@ -36,9 +36,24 @@ def test_label_passes_config_to_the_library(monkeypatch, tmp_path):
         return [result]
 
     monkeypatch.setattr(cli, "label_dataset", fake_label_dataset)
-    args = ["label", "a.mp4", "b.bag", "--out", str(tmp_path / "ds"), "--history", "25",
-            "--dist2-threshold", "300", "--every", "2", "--val-flights", "b", "--topic", "/cam",
-            "--overwrite"]  # fmt: skip
+    args = [
+        "label",
+        "a.mp4",
+        "b.bag",
+        "--out",
+        str(tmp_path / "ds"),
+        "--history",
+        "25",
+        "--dist2-threshold",
+        "300",
+        "--every",
+        "2",
+        "--val-flights",
+        "b",
+        "--topic",
+        "/cam",
+        "--overwrite",
+    ]
     result = runner.invoke(cli.app, args)
     assert result.exit_code == 0, result.output
     assert seen["sources"] == [Path("a.mp4"), Path("b.bag")]
@@ -102,9 +117,16 @@ def test_calibrate_on_a_real_clip(tmp_path):
     out = tmp_path / "map.yaml"
     result = runner.invoke(
         cli.app,
-        ["label", "calibrate", str(real / "videos" / "V_DRONE_001.mp4"),
-         "--reference", str(real / "yolo" / "V_DRONE_001"), "--out", str(out)],
-    )  # fmt: skip
+        [
+            "label",
+            "calibrate",
+            str(real / "videos" / "V_DRONE_001.mp4"),
+            "--reference",
+            str(real / "yolo" / "V_DRONE_001"),
+            "--out",
+            str(out),
+        ],
+    )
     assert result.exit_code == 0, result.output
     assert "before" in result.output and "after" in result.output
     fit = SizeMap.load(out)
@@ -151,3 +173,31 @@ def test_train_end_to_end_through_the_cli(tmp_path, monkeypatch):
     result = runner.invoke(cli.app, [*args, "--workers", "0", "--name", "t"])
     assert result.exit_code == 0, result.output
     assert (tmp_path / "runs" / "train" / "t" / "results.csv").exists()
+
+
+def test_export_passes_its_options(monkeypatch, tmp_path):
+    seen = {}
+    monkeypatch.setattr(cli, "run_export", lambda w, c, e, log: seen.update(w=w, c=c, e=e))
+    result = runner.invoke(
+        cli.app,
+        [
+            "export",
+            "--weights",
+            "best.pt",
+            "--formats",
+            "vswarm,onnx",
+            "--img",
+            "320x240",
+            "--opset",
+            "13",
+            "--half",
+            "--name",
+            "x",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    e = seen["e"]
+    assert seen["w"] == Path("best.pt") and e.formats == ("vswarm", "onnx")
+    assert (e.width, e.height, e.opset, e.half, e.name) == (320, 240, 13, True, "x")
+    bad = runner.invoke(cli.app, ["export", "--weights", "best.pt", "--formats", "tflite"])
+    assert bad.exit_code == 1 and "unknown format 'tflite'" in bad.output

@@ -24,6 +24,8 @@ from rich.progress import (
 from rich.table import Table
 from typer.core import TyperGroup
 
+from .export import FORMATS, ExportConfig, ExportError, check_formats
+from .export import export as run_export
 from .formats import FormatError
 from .label.autolabel import (
     DatasetError,
@@ -465,6 +467,47 @@ def train(
         raise fail(str(e)) from None
     if result["run_dir"]:  # None on the other processes of a distributed run
         console.print(f"run: {result['run_dir']}")
+
+
+# ---------------------------------------------------------------------------------------------
+# export
+
+
+@app.command()
+def export(
+    weights: Annotated[Path, typer.Option(help="Our .pt (EMA weights used) or Darknet .weights.")],
+    cfg: Annotated[Path, typer.Option(help="Darknet model cfg.")] = TrainConfig.cfg,
+    formats: Annotated[
+        str, typer.Option(help="Comma-separated: vswarm, onnx, darknet, torchscript.")
+    ] = ",".join(FORMATS),
+    img: Annotated[
+        str, typer.Option(help="Input WIDTHxHEIGHT, px (flight stack: 512x384).")
+    ] = "512x384",
+    batch: Annotated[int, typer.Option(help="Fixed batch (one image per camera).")] = 4,
+    opset: Annotated[int, typer.Option(help="ONNX opset (TensorRT 7: <= 11).")] = 11,
+    half: Annotated[bool, typer.Option(help="ONNX with FP16 weights, FP32 input/output.")] = False,
+    dynamic: Annotated[bool, typer.Option(help="ONNX with a dynamic batch.")] = False,
+    name: Annotated[str, typer.Option(help="Folder under runs/export/.")] = "exp",
+    exist_ok: Annotated[bool, typer.Option(help="Replace runs/export/NAME.")] = False,
+) -> None:
+    """Export flight-stack .pt + .cfg, ONNX, Darknet and TorchScript, each verified."""
+    w, h = parse_size(img)
+    try:
+        ecfg = ExportConfig(
+            formats=check_formats(formats),
+            height=h,
+            width=w,
+            batch=batch,
+            opset=opset,
+            half=half,
+            dynamic=dynamic,
+            name=name,
+            exist_ok=exist_ok,
+        )
+        run_export(weights, cfg, ecfg, log=console.print)
+    except (ExportError, FormatError) as e:
+        raise fail(str(e)) from None
+    console.print(f"export: {ecfg.project / ecfg.name} (manifest.json lists every file)")
 
 
 def main() -> None:

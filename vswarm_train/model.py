@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -81,12 +82,10 @@ def decode(p: torch.Tensor, anchors_px: torch.Tensor, stride: int) -> torch.Tens
     xy = (sigmoid(t_xy) + cell) * stride; wh = exp(t_wh) * anchor; obj and cls sigmoid.
     """
     _, _, ny, nx, _ = p.shape
-    ys, xs = torch.meshgrid(
-        torch.arange(ny, device=p.device, dtype=p.dtype),
-        torch.arange(nx, device=p.device, dtype=p.dtype),
-        indexing="ij",
-    )
-    grid = torch.stack((xs, ys), -1).view(1, 1, ny, nx, 2)
+    # Built in numpy so that an exported graph holds the grid as a constant (TensorRT 7 parses
+    # no Range/Expand); the batch size stays free.
+    xs, ys = np.meshgrid(np.arange(int(nx), dtype=np.float32), np.arange(int(ny), dtype=np.float32))
+    grid = torch.from_numpy(np.stack((xs, ys), -1)[None, None]).to(p.device, p.dtype)
     xy = (torch.sigmoid(p[..., :2]) + grid) * stride
     wh = torch.exp(p[..., 2:4]) * anchors_px.to(p.dtype).view(1, -1, 1, 1, 2)
     return torch.cat((xy, wh, torch.sigmoid(p[..., 4:])), -1)
@@ -185,13 +184,13 @@ class Darknet(nn.Module):
                 b[:, 5] = CLASS_BIAS
 
     def forward(self, x: torch.Tensor):
-        outputs: list[torch.Tensor] = []
+        outputs: list[torch.Tensor | None] = []
         heads = []
         for i, module in enumerate(self.module_list):
             x = module(x, outputs) if isinstance(module, Route | Shortcut) else module(x)
             if isinstance(module, YoloLayer):
                 heads.append(x)
-            outputs.append(x if i in self.routes else torch.empty(0))
+            outputs.append(x if i in self.routes else None)  # keep only what routes read
         if self.training:
             return heads
         return torch.cat(heads, 1)

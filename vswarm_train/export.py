@@ -1,0 +1,336 @@
+"""`vswarm export`: artefacts the Jetson flight stack and TensorRT load as they are (reference §7).
+
+Formats, each written and then verified by loading it back with its own runtime and running a
+fixed batch against the PyTorch model:
+
+- ``vswarm``: ``yolov3_tiny.pt`` = ``{'model': state_dict}`` (float32, the 70 flight-stack keys,
+  legacy non-zip format that torch 1.4-1.10 read) and the matching ``yolov3_tiny.cfg``.
+- ``onnx``: legacy exporter at the requested opset; input ``images`` (N, 3, H, W) float32 in
+  [0, 1], output ``detections`` (N, rows, 6) [cx, cy, w, h in input px, obj, cls].
+- ``darknet``: ``yolov3_tiny.weights`` + ``.cfg``.
+- ``torchscript``: traced; loads only in the same or a newer torch.
+
+The run folder is assembled in a temporary folder and moved into place when every artefact has
+passed, so a failed export leaves nothing half-written.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import io
+import shutil
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from .darknet import build_model, cfg_text, load_darknet_weights, parse_cfg, save_darknet_weights
+from .evaluate import DEPLOY_CONF, DEPLOY_IOU
+from .formats import atomic_write_bytes, atomic_write_text, write_json
+from .model import Darknet
+
+FORMATS = ("vswarm", "onnx", "darknet", "torchscript")
+# What TensorRT 7/8 parse; the exported graph may hold nothing else. ConstantOfShape comes from
+# ZeroPad2d's pads at opset 11 (onnx-tensorrt lists it as supported; not yet tried on a TX2).
+TENSORRT_OPS = set(
+    [
+        "Conv",
+        "LeakyRelu",
+        "MaxPool",
+        "Pad",
+        "Resize",
+        "Upsample",
+        "Concat",
+        "Sigmoid",
+        "Exp",
+        "Mul",
+        "Add",
+        "Sub",
+        "Div",
+        "Reshape",
+        "Transpose",
+        "Slice",
+        "Gather",
+        "Unsqueeze",
+        "Squeeze",
+        "Split",
+        "Shape",
+        "Constant",
+        "ConstantOfShape",
+        "Cast",
+        "Identity",
+    ]
+)
+FP32_TOLERANCE = 1e-4  # largest absolute difference of decoded outputs
+FP16_TOLERANCE = 1e-2  # relative, for --half
+
+
+class ExportError(RuntimeError):
+    """An export that cannot be made or did not verify; the message says which and why."""
+
+
+@dataclass
+class ExportConfig:
+    formats: tuple[str, ...] = FORMATS
+    height: int = 384  # px; the flight stack's 512x384 (W x H)
+    width: int = 512
+    batch: int = 4  # one image per camera
+    opset: int = 11  # TensorRT 7 parses <= 11
+    half: bool = False  # ONNX with FP16 weights, FP32 inputs and outputs
+    dynamic: bool = False  # dynamic batch in the ONNX file
+    project: Path = Path("runs/export")
+    name: str = "exp"
+    exist_ok: bool = False
+
+
+def load_model(weights: Path, cfg: Path) -> Darknet:
+    """A float32 eval model from our ``.pt`` (EMA weights when present) or a Darknet file.
+
+    A cfg that does not match names the first mismatched layer.
+    """
+    weights = Path(weights)
+    if not weights.exists():
+        raise ExportError(f"{weights}: weights file not found")
+    model = build_model(cfg)
+    if weights.suffix == ".weights":
+        load_darknet_weights(model, weights)
+        return model.eval()
+    try:
+        state = torch.load(weights, map_location="cpu", weights_only=True)
+    except Exception as e:
+        raise ExportError(f"{weights}: not a checkpoint ({e})") from e
+    sd = (state.get("ema") or state.get("model")) if isinstance(state, dict) else None
+    if not isinstance(sd, dict):
+        raise ExportError(f"{weights}: holds no 'model' or 'ema' state dict")
+    expected = model.state_dict()
+    for key, tensor in expected.items():
+        if key not in sd:
+            raise ExportError(f"{weights}: does not match {cfg}: {key} is missing")
+        if tuple(sd[key].shape) != tuple(tensor.shape):
+            raise ExportError(
+                f"{weights}: does not match {cfg}: {key} is {tuple(sd[key].shape)} "
+                f"in the file, {tuple(tensor.shape)} in the cfg"
+            )
+    extra = sorted(set(sd) - set(expected))
+    if extra:
+        raise ExportError(f"{weights}: does not match {cfg}: unexpected {extra[0]}")
+    model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in sd.items()})
+    return model.eval()
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _max_diff(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.abs(a.astype(np.float64) - b.astype(np.float64)).max())
+
+
+def export(
+    weights: Path, cfg: Path, ecfg: ExportConfig, log: Callable[[str], None] = print
+) -> dict:
+    """Write and verify the requested artefacts; returns the manifest (also manifest.json)."""
+    unknown = [f for f in ecfg.formats if f not in FORMATS]
+    if unknown:
+        raise ExportError(f"unknown format {unknown[0]!r} (choose from {', '.join(FORMATS)})")
+    if not 7 <= ecfg.opset <= 17:
+        raise ExportError(f"opset {ecfg.opset} cannot be honoured by the legacy exporter (7-17)")
+    model = load_model(weights, cfg)
+    blocks = parse_cfg(cfg)
+    final = ecfg.project / ecfg.name
+    if final.exists() and not ecfg.exist_ok:
+        raise ExportError(f"{final}: exists already (pass --exist-ok or another --name)")
+    tmp = ecfg.project / f".tmp-{ecfg.name}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    x = torch.rand(
+        ecfg.batch, 3, ecfg.height, ecfg.width, generator=torch.Generator().manual_seed(0)
+    )
+    with torch.no_grad():
+        reference = model(x).numpy()
+    fused = load_model(weights, cfg).fuse()
+    with torch.no_grad():
+        reference_fused = fused(x).numpy()
+    manifest: dict = {
+        "source": str(weights),
+        "input": {
+            "name": "images",
+            "shape": [ecfg.batch, 3, ecfg.height, ecfg.width],
+            "layout": "NCHW float32 in [0, 1], gray replicated to 3 channels",
+        },
+        "output": {
+            "name": "detections",
+            "shape": list(reference.shape),
+            "layout": "[cx, cy, w, h in input px, obj, cls]; score = obj * cls",
+        },
+        "deploy": {"confidence": DEPLOY_CONF, "nms_iou": DEPLOY_IOU},
+        "files": [],
+    }
+    try:
+        for fmt in ecfg.formats:
+            entries = EXPORTERS[fmt](model, fused, blocks, x, reference, reference_fused, tmp, ecfg)
+            for e in entries:
+                log(f"{fmt}: {e['file']} verified, largest difference {e['max_difference']:.2e}")
+            manifest["files"] += entries
+        for e in manifest["files"]:
+            e["sha256"] = _sha256(tmp / e["file"])
+        write_json(tmp / "manifest.json", manifest)
+        if final.exists():
+            shutil.rmtree(final)
+        tmp.rename(final)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return manifest
+
+
+def _check(fmt: str, diff: float, limit: float) -> None:
+    if not diff < limit:
+        raise ExportError(f"{fmt}: outputs differ from PyTorch by {diff:.3g} (limit {limit:g})")
+
+
+def _vswarm(model, fused, blocks, x, reference, reference_fused, tmp: Path, ecfg) -> list[dict]:
+    state = {
+        k: v.detach().float() if v.is_floating_point() else v for k, v in model.state_dict().items()
+    }
+    buffer = io.BytesIO()
+    torch.save({"model": state}, buffer, _use_new_zipfile_serialization=False)
+    atomic_write_bytes(tmp / "yolov3_tiny.pt", buffer.getvalue())
+    atomic_write_text(tmp / "yolov3_tiny.cfg", cfg_text(blocks))
+    # The flight stack's loader: Darknet(cfg), strict load_state_dict, fuse.
+    loaded = torch.load(tmp / "yolov3_tiny.pt", map_location="cpu", weights_only=True)["model"]
+    check = build_model(tmp / "yolov3_tiny.cfg")
+    check.load_state_dict(loaded, strict=True)
+    check.eval().fuse()
+    with torch.no_grad():
+        diff = _max_diff(check(x).numpy(), reference_fused)
+    _check("vswarm", diff, FP32_TOLERANCE)
+    return [
+        {"format": "vswarm", "file": "yolov3_tiny.pt", "max_difference": diff},
+        {"format": "vswarm", "file": "yolov3_tiny.cfg", "max_difference": diff},
+    ]
+
+
+class _Half(nn.Module):
+    """FP16 weights behind FP32 inputs and outputs."""
+
+    def __init__(self, model: nn.Module):
+        super().__init__()
+        self.model = model.half()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.model(x.half()).float()
+
+
+def _onnx(model, fused, blocks, x, reference, reference_fused, tmp: Path, ecfg) -> list[dict]:
+    import onnx
+    import onnxruntime
+
+    path = tmp / "yolov3_tiny.onnx"
+    net = _Half(copy.deepcopy(fused)) if ecfg.half else fused
+    dynamic = {"images": {0: "batch"}, "detections": {0: "batch"}} if ecfg.dynamic else None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(
+            net,
+            (x,),
+            str(path),
+            opset_version=ecfg.opset,
+            input_names=["images"],
+            output_names=["detections"],
+            dynamic_axes=dynamic,
+            dynamo=False,
+        )
+    graph = onnx.load(str(path))
+    onnx.checker.check_model(graph)
+    opset = max(o.version for o in graph.opset_import if o.domain in ("", "ai.onnx"))
+    if opset != ecfg.opset:
+        raise ExportError(f"onnx: the file declares opset {opset}, {ecfg.opset} was asked for")
+    ops = sorted({n.op_type for n in graph.graph.node})
+    foreign = [o for o in ops if o not in TENSORRT_OPS]
+    if foreign:
+        raise ExportError(f"onnx: operators TensorRT 7/8 do not parse: {foreign}")
+    session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    out = session.run(["detections"], {"images": x.numpy()})[0]
+    diff = _max_diff(out, reference_fused)
+    if ecfg.half:
+        relative = diff / max(float(np.abs(reference_fused).max()), 1e-9)
+        _check("onnx (fp16)", relative, FP16_TOLERANCE)
+    else:
+        _check("onnx", diff, FP32_TOLERANCE)
+    return [
+        {
+            "format": "onnx",
+            "file": path.name,
+            "opset": opset,
+            "operators": ops,
+            "dynamic_batch": ecfg.dynamic,
+            "half": ecfg.half,
+            "max_difference": diff,
+        }
+    ]
+
+
+def _darknet(model, fused, blocks, x, reference, reference_fused, tmp: Path, ecfg) -> list[dict]:
+    save_darknet_weights(model, tmp / "yolov3_tiny.weights")
+    cfg_path = tmp / "yolov3_tiny.cfg"
+    if not cfg_path.exists():
+        atomic_write_text(cfg_path, cfg_text(blocks))
+    check = build_model(cfg_path)
+    report = load_darknet_weights(check, tmp / "yolov3_tiny.weights")
+    if report.skipped or report.absent:
+        raise ExportError(f"darknet: the written file did not load whole ({report.summary()})")
+    with torch.no_grad():
+        diff = _max_diff(check.eval()(x).numpy(), reference)
+    _check("darknet", diff, FP32_TOLERANCE)
+    entries = [{"format": "darknet", "file": "yolov3_tiny.weights", "max_difference": diff}]
+    if "vswarm" not in ecfg.formats:
+        entries.append({"format": "darknet", "file": "yolov3_tiny.cfg", "max_difference": diff})
+    return entries
+
+
+def _torchscript(
+    model, fused, blocks, x, reference, reference_fused, tmp: Path, ecfg
+) -> list[dict]:
+    warnings.warn(
+        "TorchScript files load only in the same or a newer torch: "
+        f"this one is from torch {torch.__version__}",
+        stacklevel=2,
+    )
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        traced = torch.jit.trace(fused, x)
+    path = tmp / "yolov3_tiny.torchscript"
+    traced.save(str(path))
+    with torch.no_grad():
+        diff = _max_diff(torch.jit.load(str(path))(x).numpy(), reference_fused)
+    _check("torchscript", diff, FP32_TOLERANCE)
+    return [
+        {
+            "format": "torchscript",
+            "file": path.name,
+            "torch": torch.__version__,
+            "max_difference": diff,
+        }
+    ]
+
+
+EXPORTERS = {"vswarm": _vswarm, "onnx": _onnx, "darknet": _darknet, "torchscript": _torchscript}
+
+
+def file_is_legacy_pickle(path: Path) -> bool:
+    """True for torch's legacy (non-zip) format: the file does not start with the zip magic."""
+    with open(path, "rb") as f:
+        return f.read(2) != b"PK"
+
+
+def check_formats(names: str) -> tuple[str, ...]:
+    formats = tuple(n.strip() for n in names.split(",") if n.strip())
+    unknown = [f for f in formats if f not in FORMATS]
+    if unknown:
+        raise ExportError(f"unknown format {unknown[0]!r} (choose from {', '.join(FORMATS)})")
+    return formats
