@@ -37,8 +37,10 @@ demo: install
 		$(DEMO)/flights/flight_000/truth.json
 	$(BIN)/vswarm train --data $(DEMO)/dataset/data.yaml --epochs 2 --batch 16 --img 320 \
 		--workers 2 --name demo --exist-ok
+	$(BIN)/vswarm export --weights runs/train/demo/weights/last.pt --name demo --exist-ok
 	@echo "preview (contact sheets): $(DEMO)/dataset/report/flight_000.png $(DEMO)/dataset/report/flight_001.png"
 	@echo "training run (a 2-epoch smoke run, not a useful detector): runs/train/demo/"
+	@echo "flight-stack files, ONNX, Darknet, TorchScript: runs/export/demo/"
 
 bench: install
 	-$(BIN)/python bench/label_quality.py

@@ -176,6 +176,10 @@ def export(
             entries = EXPORTERS[fmt](model, fused, blocks, x, reference, reference_fused, tmp, ecfg)
             for e in entries:
                 log(f"{fmt}: {e['file']} verified, largest difference {e['max_difference']:.2e}")
+            if fmt == "torchscript":
+                log(
+                    f"warning: the TorchScript file loads only in torch {torch.__version__} or newer"
+                )
             manifest["files"] += entries
         for e in manifest["files"]:
             e["sha256"] = _sha256(tmp / e["file"])
@@ -296,11 +300,6 @@ def _darknet(model, fused, blocks, x, reference, reference_fused, tmp: Path, ecf
 def _torchscript(
     model, fused, blocks, x, reference, reference_fused, tmp: Path, ecfg
 ) -> list[dict]:
-    warnings.warn(
-        "TorchScript files load only in the same or a newer torch: "
-        f"this one is from torch {torch.__version__}",
-        stacklevel=2,
-    )
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore")
         traced = torch.jit.trace(fused, x)
