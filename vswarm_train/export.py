@@ -177,9 +177,7 @@ def export(
             for e in entries:
                 log(f"{fmt}: {e['file']} verified, largest difference {e['max_difference']:.2e}")
             if fmt == "torchscript":
-                log(
-                    f"warning: the TorchScript file loads only in torch {torch.__version__} or newer"
-                )
+                log(f"warning: the TorchScript file needs torch {torch.__version__} or newer")
             manifest["files"] += entries
         for e in manifest["files"]:
             e["sha256"] = _sha256(tmp / e["file"])
