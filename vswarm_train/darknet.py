@@ -256,3 +256,38 @@ def save_darknet_weights(model: Darknet, path: Path, seen: int = 0) -> None:
         for t in _darknet_order(model.module_list[spec.index]):
             arrays.append(t.detach().float().cpu().numpy().ravel())
     write_weights(path, arrays, seen)
+
+
+def load_model(weights: Path, cfg: Path) -> Darknet:
+    """A float32 eval model from our ``.pt`` (EMA weights when present) or a Darknet file.
+
+    A cfg that does not match names the first mismatched layer.
+    """
+    weights = Path(weights)
+    if not weights.exists():
+        raise FormatError(f"{weights}: weights file not found")
+    model = build_model(cfg)
+    if weights.suffix == ".weights":
+        load_darknet_weights(model, weights)
+        return model.eval()
+    try:
+        state = torch.load(weights, map_location="cpu", weights_only=True)
+    except Exception as e:
+        raise FormatError(f"{weights}: not a checkpoint ({e})") from e
+    sd = (state.get("ema") or state.get("model")) if isinstance(state, dict) else None
+    if not isinstance(sd, dict):
+        raise FormatError(f"{weights}: holds no 'model' or 'ema' state dict")
+    expected = model.state_dict()
+    for key, tensor in expected.items():
+        if key not in sd:
+            raise FormatError(f"{weights}: does not match {cfg}: {key} is missing")
+        if tuple(sd[key].shape) != tuple(tensor.shape):
+            raise FormatError(
+                f"{weights}: does not match {cfg}: {key} is {tuple(sd[key].shape)} "
+                f"in the file, {tuple(tensor.shape)} in the cfg"
+            )
+    extra = sorted(set(sd) - set(expected))
+    if extra:
+        raise FormatError(f"{weights}: does not match {cfg}: unexpected {extra[0]}")
+    model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in sd.items()})
+    return model.eval()

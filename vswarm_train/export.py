@@ -29,10 +29,16 @@ import numpy as np
 import torch
 from torch import nn
 
-from .darknet import build_model, cfg_text, load_darknet_weights, parse_cfg, save_darknet_weights
+from .darknet import (
+    build_model,
+    cfg_text,
+    load_darknet_weights,
+    load_model,
+    parse_cfg,
+    save_darknet_weights,
+)
 from .evaluate import DEPLOY_CONF, DEPLOY_IOU
-from .formats import atomic_write_bytes, atomic_write_text, write_json
-from .model import Darknet
+from .formats import FormatError, atomic_write_bytes, atomic_write_text, write_json
 
 FORMATS = ("vswarm", "onnx", "darknet", "torchscript")
 # What TensorRT 7/8 parse; the exported graph may hold nothing else. ConstantOfShape comes from
@@ -88,41 +94,6 @@ class ExportConfig:
     exist_ok: bool = False
 
 
-def load_model(weights: Path, cfg: Path) -> Darknet:
-    """A float32 eval model from our ``.pt`` (EMA weights when present) or a Darknet file.
-
-    A cfg that does not match names the first mismatched layer.
-    """
-    weights = Path(weights)
-    if not weights.exists():
-        raise ExportError(f"{weights}: weights file not found")
-    model = build_model(cfg)
-    if weights.suffix == ".weights":
-        load_darknet_weights(model, weights)
-        return model.eval()
-    try:
-        state = torch.load(weights, map_location="cpu", weights_only=True)
-    except Exception as e:
-        raise ExportError(f"{weights}: not a checkpoint ({e})") from e
-    sd = (state.get("ema") or state.get("model")) if isinstance(state, dict) else None
-    if not isinstance(sd, dict):
-        raise ExportError(f"{weights}: holds no 'model' or 'ema' state dict")
-    expected = model.state_dict()
-    for key, tensor in expected.items():
-        if key not in sd:
-            raise ExportError(f"{weights}: does not match {cfg}: {key} is missing")
-        if tuple(sd[key].shape) != tuple(tensor.shape):
-            raise ExportError(
-                f"{weights}: does not match {cfg}: {key} is {tuple(sd[key].shape)} "
-                f"in the file, {tuple(tensor.shape)} in the cfg"
-            )
-    extra = sorted(set(sd) - set(expected))
-    if extra:
-        raise ExportError(f"{weights}: does not match {cfg}: unexpected {extra[0]}")
-    model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in sd.items()})
-    return model.eval()
-
-
 def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
@@ -140,7 +111,10 @@ def export(
         raise ExportError(f"unknown format {unknown[0]!r} (choose from {', '.join(FORMATS)})")
     if not 7 <= ecfg.opset <= 17:
         raise ExportError(f"opset {ecfg.opset} cannot be honoured by the legacy exporter (7-17)")
-    model = load_model(weights, cfg)
+    try:
+        model = load_model(weights, cfg)
+    except FormatError as e:
+        raise ExportError(str(e)) from e
     blocks = parse_cfg(cfg)
     final = ecfg.project / ecfg.name
     if final.exists() and not ecfg.exist_ok:
