@@ -201,3 +201,20 @@ def test_export_passes_its_options(monkeypatch, tmp_path):
     assert (e.width, e.height, e.opset, e.half, e.name) == (320, 240, 13, True, "x")
     bad = runner.invoke(cli.app, ["export", "--weights", "best.pt", "--formats", "tflite"])
     assert bad.exit_code == 1 and "unknown format 'tflite'" in bad.output
+
+
+def test_eval_passes_its_options(monkeypatch, tmp_path):
+    seen = {}
+
+    def fake(weights, data, cfg, ecfg, log):
+        seen.update(weights=weights, data=data, ecfg=ecfg)
+        return {"run_dir": str(tmp_path)}
+
+    monkeypatch.setattr(cli, "run_eval", fake)
+    args = ["eval", "--weights", "w.onnx", "--data", "d.yaml", "--img", "416x320"]
+    args += ["--sizes", "320x240,640x480", "--split", "test", "--conf", "0.01"]
+    result = runner.invoke(cli.app, args)
+    assert result.exit_code == 0, result.output
+    e = seen["ecfg"]
+    assert seen["weights"] == Path("w.onnx") and (e.width, e.height, e.split) == (416, 320, "test")
+    assert e.sizes == ((320, 240), (640, 480)) and e.conf == 0.01

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -52,3 +54,64 @@ def test_half_missed_and_duplicates():
     assert coco_ap(TRUTH, found, SIZES)[0] == pytest.approx(1 / 3, abs=0.01)
     duplicate = _dets([[10, 10, 50, 40, 0.9], [11, 10, 51, 40, 0.8]], [])
     assert precision_recall(TRUTH, duplicate) == (0.5, pytest.approx(1 / 3))
+
+
+def test_eval_pt_and_its_onnx_agree(tmp_path):
+    """A checkpoint and its ONNX export scored on the same images: the same AP and the same
+    predictions to 1e-3; sizes.csv has one row per size (320x240 runs padded to 320x256)."""
+    import json
+
+    from vswarm_train.darknet import build_model
+    from vswarm_train.evaluate import EvalConfig, run_eval
+    from vswarm_train.export import ExportConfig, export
+    from vswarm_train.synth import FlightConfig, write_dataset
+
+    cfg = Path(__file__).resolve().parents[1] / "configs" / "yolov3-tiny.cfg"
+    data = write_dataset(tmp_path / "ds", 10, 4, FlightConfig(width=320, height=240))
+    torch.manual_seed(0)
+    torch.save({"model": build_model(cfg).state_dict()}, tmp_path / "w.pt")
+    export(
+        tmp_path / "w.pt",
+        cfg,
+        ExportConfig(formats=("onnx",), project=tmp_path, width=256, height=192),
+        log=lambda _: None,
+    )
+    common = {"width": 256, "height": 192, "project": tmp_path / "ev", "batch": 4}
+    a = run_eval(
+        tmp_path / "w.pt",
+        data,
+        cfg,
+        EvalConfig(**common, sizes=((320, 240), (256, 192))),
+        log=lambda _: None,
+    )
+    b = run_eval(
+        tmp_path / "exp" / "yolov3_tiny.onnx", data, cfg, EvalConfig(**common), log=lambda _: None
+    )
+    assert a["AP50"] == pytest.approx(b["AP50"], abs=1e-6) and a["images"] == 2
+    pa = json.loads((Path(a["run_dir"]) / "predictions.json").read_text())
+    pb = json.loads((Path(b["run_dir"]) / "predictions.json").read_text())
+    assert len(pa) == len(pb) > 0
+    assert max(abs(x["score"] - y["score"]) for x, y in zip(pa, pb, strict=True)) < 1e-3
+    rows = (Path(a["run_dir"]) / "sizes.csv").read_text().splitlines()
+    assert rows[0].startswith("size,AP50") and [r.split(",")[0] for r in rows[1:]] == [
+        "320x240",
+        "256x192",
+    ]
+
+
+def test_eval_without_predictions_scores_zero(tmp_path):
+    from vswarm_train.darknet import build_model
+    from vswarm_train.evaluate import EvalConfig, run_eval
+    from vswarm_train.synth import FlightConfig, write_dataset
+
+    cfg = Path(__file__).resolve().parents[1] / "configs" / "yolov3-tiny.cfg"
+    data = write_dataset(tmp_path / "ds", 6, 1, FlightConfig(width=160, height=120))
+    torch.save({"model": build_model(cfg).state_dict()}, tmp_path / "w.pt")
+    r = run_eval(
+        tmp_path / "w.pt",
+        data,
+        cfg,
+        EvalConfig(conf=0.999, width=160, height=128, project=tmp_path / "ev"),
+        log=lambda _: None,
+    )
+    assert r["AP50"] == 0.0 and r["P"] == 0.0

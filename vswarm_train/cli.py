@@ -24,6 +24,7 @@ from rich.progress import (
 from rich.table import Table
 from typer.core import TyperGroup
 
+from .evaluate import EvalConfig, run_eval
 from .export import FORMATS, ExportConfig, ExportError, check_formats
 from .export import export as run_export
 from .formats import FormatError
@@ -467,6 +468,42 @@ def train(
         raise fail(str(e)) from None
     if result["run_dir"]:  # None on the other processes of a distributed run
         console.print(f"run: {result['run_dir']}")
+
+
+# ---------------------------------------------------------------------------------------------
+# eval
+
+
+@app.command("eval")
+def eval_command(
+    weights: Annotated[Path, typer.Option(help="Our .pt, Darknet .weights or an exported .onnx.")],
+    data: Annotated[Path, typer.Option(help="Dataset YAML.")],
+    cfg: Annotated[
+        Path, typer.Option(help="Darknet model cfg (for .pt and .weights).")
+    ] = TrainConfig.cfg,
+    split: Annotated[str, typer.Option(help="val or test.")] = "val",
+    img: Annotated[
+        str, typer.Option(help="Input WIDTHxHEIGHT, px (plain resize, as onboard).")
+    ] = "512x384",
+    batch: Annotated[int, typer.Option(help="Images per batch (one per camera).")] = 4,
+    conf: Annotated[float, typer.Option(help="Confidence threshold for AP.")] = 0.001,
+    iou: Annotated[float, typer.Option(help="NMS IoU.")] = 0.6,
+    sizes: Annotated[
+        str, typer.Option(help="Speed/accuracy sweep, e.g. 320x240,416x320,512x384,640x480.")
+    ] = "",
+    name: Annotated[str, typer.Option(help="Folder under runs/eval/.")] = "exp",
+) -> None:
+    """AP@0.5, AP@.5:.95 and P/R/F1 at the deployment thresholds; optional size sweep."""
+    w, h = parse_size(img)
+    sweep = tuple(parse_size(t) for t in sizes.split(",") if t.strip())
+    try:
+        ecfg = EvalConfig(
+            split=split, width=w, height=h, batch=batch, conf=conf, iou=iou, sizes=sweep, name=name
+        )
+        result = run_eval(weights, data, cfg, ecfg, log=console.print)
+    except FormatError as e:
+        raise fail(str(e)) from None
+    console.print(f"eval: {result['run_dir']} (metrics.json, predictions.json)")
 
 
 # ---------------------------------------------------------------------------------------------

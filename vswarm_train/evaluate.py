@@ -8,16 +8,20 @@ from __future__ import annotations
 
 import contextlib
 import io
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 
-from .data import to_input
-from .formats import BoxXYXY, coco_document
+from .darknet import load_model
+from .data import PAD_VALUE, collate, load_split, read_gray, to_input
+from .formats import BoxXYXY, FormatError, atomic_write_text, coco_document, write_json
 
 EVAL_CONF = 0.001  # reference §6
 EVAL_IOU = 0.6
@@ -164,3 +168,195 @@ def evaluate(
     ap50, ap = coco_ap(truth, dets, sizes)
     p, r = precision_recall(truth, deploy)
     return Metrics(ap50, ap, p, r, len(truth), sum(len(t) for t in truth))
+
+
+# ---------------------------------------------------------------------------------------------
+# `vswarm eval`: a weights file on a dataset split, as the flight stack feeds it
+
+
+class PlainResize(torch.utils.data.Dataset):
+    """Images stretched to (width, height) like the flight stack's input; labels unchanged
+    (normalised cxcywh survives a stretch)."""
+
+    def __init__(self, split, width: int, height: int):
+        self.split, self.width, self.height = split, width, height
+
+    def __len__(self) -> int:
+        return len(self.split.images)
+
+    def __getitem__(self, i: int):
+        original = read_gray(self.split.images[i])
+        img = cv2.resize(original, (self.width, self.height), interpolation=cv2.INTER_AREA)
+        # YOLOv3-tiny needs multiples of 32 (its two scales must align at the route): pad
+        # right and bottom, so 320x240 runs as 320x256 with the image in the top rows.
+        ph, pw = padded(self.height), padded(self.width)
+        if (ph, pw) != img.shape:
+            img = cv2.copyMakeBorder(
+                img, 0, ph - self.height, 0, pw - self.width, cv2.BORDER_CONSTANT, value=PAD_VALUE
+            )
+        labels = self.split.labels[i].copy()
+        labels[:, [1, 3]] *= self.width / pw  # normalised to the padded input
+        labels[:, [2, 4]] *= self.height / ph
+        return img, labels, str(self.split.images[i]), original.shape
+
+
+def padded(side: int, stride: int = 32) -> int:
+    return -(-side // stride) * stride
+
+
+def onnx_predictor(path) -> Callable[[torch.Tensor], torch.Tensor]:
+    """A function from an input batch to decoded rows, running ``path`` with onnxruntime."""
+    import onnxruntime
+
+    session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    fixed = session.get_inputs()[0].shape[0]  # an int for a fixed-batch file
+
+    def predict(x: torch.Tensor) -> torch.Tensor:
+        n = len(x)
+        if isinstance(fixed, int) and n < fixed:  # a short last batch: pad, then drop the pad
+            x = torch.cat([x, x[-1:].expand(fixed - n, -1, -1, -1)])
+        return torch.from_numpy(session.run(None, {"images": x.cpu().numpy()})[0][:n])
+
+    return predict
+
+
+@torch.no_grad()
+def evaluate_split(predict, loader, conf: float = EVAL_CONF, iou: float = EVAL_IOU):
+    """(Metrics, COCO results with file names) of ``predict`` over a ``PlainResize`` loader."""
+    truth, dets, deploy, sizes, results = [], [], [], [], []
+    iw, ih = loader.dataset.width, loader.dataset.height  # the stretch, before padding
+    for images, targets, paths, shapes in loader:
+        rows = predict(to_input(images, "cpu")).float().cpu()
+        ph, pw = images.shape[-2:]
+        for k, ((h, w), d) in enumerate(zip(shapes, postprocess(rows, conf, iou), strict=True)):
+            lab = targets[targets[:, 0] == k, 2:].numpy() * [pw, ph, pw, ph]
+            lab = lab * [w / iw, h / ih, w / iw, h / ih]  # input px -> original px
+            truth.append([BoxXYXY.from_center_size(*row) for row in lab.tolist()])
+            sizes.append((h, w))
+            d = d.numpy().copy()
+            d[:, [0, 2]] *= w / iw  # input px -> original px
+            d[:, [1, 3]] *= h / ih
+            dets.append(d)
+            deploy.append(d[d[:, 4] > DEPLOY_CONF])
+            results += [
+                {
+                    "file_name": paths[k],
+                    "category_id": 0,
+                    "bbox": [
+                        round(float(b[0]), 2),
+                        round(float(b[1]), 2),
+                        round(float(b[2] - b[0]), 2),
+                        round(float(b[3] - b[1]), 2),
+                    ],
+                    "score": round(float(b[4]), 5),
+                }
+                for b in d
+            ]
+    ap50, ap = coco_ap(truth, dets, sizes)
+    p, r = precision_recall(truth, deploy)
+    return Metrics(ap50, ap, p, r, len(truth), sum(len(t) for t in truth)), results
+
+
+@dataclass
+class EvalConfig:
+    split: str = "val"
+    width: int = 512  # px, the flight stack's input
+    height: int = 384
+    batch: int = 4  # one image per camera
+    conf: float = EVAL_CONF
+    iou: float = EVAL_IOU
+    sizes: tuple[tuple[int, int], ...] = ()  # (width, height) for the speed/accuracy sweep
+    project: Path = Path("runs/eval")
+    name: str = "exp"
+
+
+def latency_ms(predict, batch: int, width: int, height: int, repeats: int = 10) -> list[float]:
+    """Per-batch latencies (ms) of ``predict`` on random input, after two warm-up runs."""
+    x = torch.rand(batch, 3, height, width)
+    for _ in range(2):
+        predict(x)
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        predict(x)
+        out.append((time.perf_counter() - t0) * 1000)
+    return out
+
+
+def run_eval(weights: Path, data: Path, cfg: Path, ecfg: EvalConfig, log=print) -> dict:
+    """Score ``weights`` (our .pt, Darknet .weights or .onnx) on a split; write metrics.json,
+    predictions.json and, with ``sizes``, sizes.csv. Returns the metrics."""
+    weights = Path(weights)
+    if weights.suffix == ".onnx":
+        if ecfg.sizes:
+            raise FormatError(f"{weights}: an ONNX file has one input size; sweep sizes with a .pt")
+        predict, runtime = onnx_predictor(weights), "onnxruntime"
+    else:
+        model = load_model(weights, cfg).fuse()
+        predict, runtime = model, "pytorch"
+    split = load_split(Path(data), ecfg.split, num_classes=1)
+    out = next_free(ecfg.project / ecfg.name)
+
+    def score(width: int, height: int):
+        loader = torch.utils.data.DataLoader(
+            PlainResize(split, width, height), batch_size=ecfg.batch, collate_fn=collate
+        )
+        with torch.no_grad():
+            return evaluate_split(predict, loader, ecfg.conf, ecfg.iou)
+
+    metrics, results = score(ecfg.width, ecfg.height)
+    f1 = 2 * metrics.precision * metrics.recall / max(metrics.precision + metrics.recall, 1e-9)
+    report = {
+        **metrics.as_dict(),
+        "F1": f1,
+        "runtime": runtime,
+        "weights": str(weights),
+        "input": f"{ecfg.width}x{ecfg.height}",
+        "conf": ecfg.conf,
+        "nms_iou": ecfg.iou,
+    }
+    out.mkdir(parents=True)
+    write_json(out / "metrics.json", report)
+    write_json(out / "predictions.json", results)
+    log(
+        f"{ecfg.split}: {metrics.images} images, {metrics.boxes} boxes: AP50 {metrics.ap50:.4f}  "
+        f"AP50-95 {metrics.ap:.4f}  P {metrics.precision:.3f}  R {metrics.recall:.3f}  F1 {f1:.3f} "
+        f"(P/R at confidence {DEPLOY_CONF}, NMS {DEPLOY_IOU})"
+    )
+    if ecfg.sizes:
+        rows = []
+        for w, h in ecfg.sizes:
+            m, _ = score(w, h)
+            with torch.no_grad():
+                times = sorted(latency_ms(predict, ecfg.batch, padded(w), padded(h)))
+            med, p90 = times[len(times) // 2], times[int(0.9 * (len(times) - 1))]
+            rows.append(
+                {
+                    "size": f"{w}x{h}",
+                    "AP50": m.ap50,
+                    "median_ms": med,
+                    "p90_ms": p90,
+                    "images_per_s": 1000 * ecfg.batch / med,
+                }
+            )
+            log(
+                f"{w}x{h}: AP50 {m.ap50:.4f}  {med:.1f} ms median, {p90:.1f} ms p90 per batch of "
+                f"{ecfg.batch}, {1000 * ecfg.batch / med:.1f} img/s ({runtime}, cpu)"
+            )
+        text = "size,AP50,median_ms,p90_ms,images_per_s\n" + "".join(
+            f"{r['size']},{r['AP50']:.5f},{r['median_ms']:.2f},{r['p90_ms']:.2f},{r['images_per_s']:.2f}\n"
+            for r in rows
+        )
+        atomic_write_text(out / "sizes.csv", text)
+        report["sizes"] = rows
+    return {**report, "run_dir": str(out)}
+
+
+def next_free(path: Path) -> Path:
+    """``path``, or ``path2``, ``path3``... if it exists: a run is never overwritten."""
+    if not path.exists():
+        return path
+    k = 2
+    while path.with_name(f"{path.name}{k}").exists():
+        k += 1
+    return path.with_name(f"{path.name}{k}")
