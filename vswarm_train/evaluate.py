@@ -21,7 +21,7 @@ from pycocotools.cocoeval import COCOeval
 
 from .darknet import load_model
 from .data import PAD_VALUE, collate, load_split, read_gray, to_input
-from .formats import BoxXYXY, FormatError, atomic_write_text, coco_document, write_json
+from .formats import BoxXYXY, FormatError, atomic_write_text, coco_document, next_free, write_json
 
 EVAL_CONF = 0.001  # reference §6
 EVAL_IOU = 0.6
@@ -295,7 +295,7 @@ def run_eval(weights: Path, data: Path, cfg: Path, ecfg: EvalConfig, log=print) 
         model = load_model(weights, cfg).fuse()
         predict, runtime = model, "pytorch"
     split = load_split(Path(data), ecfg.split, num_classes=1)
-    out = next_free(ecfg.project / ecfg.name)
+    out = next_free(ecfg.project / ecfg.name)  # runs/eval/exp, exp2, ...
 
     def score(width: int, height: int):
         loader = torch.utils.data.DataLoader(
@@ -350,13 +350,3 @@ def run_eval(weights: Path, data: Path, cfg: Path, ecfg: EvalConfig, log=print) 
         atomic_write_text(out / "sizes.csv", text)
         report["sizes"] = rows
     return {**report, "run_dir": str(out)}
-
-
-def next_free(path: Path) -> Path:
-    """``path``, or ``path2``, ``path3``... if it exists: a run is never overwritten."""
-    if not path.exists():
-        return path
-    k = 2
-    while path.with_name(f"{path.name}{k}").exists():
-        k += 1
-    return path.with_name(f"{path.name}{k}")

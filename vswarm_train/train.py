@@ -43,7 +43,7 @@ from .data import (
     to_input,
 )
 from .evaluate import Metrics, evaluate
-from .formats import FormatError, atomic_write_bytes, read_yaml, write_yaml
+from .formats import FormatError, atomic_write_bytes, next_free, read_yaml, write_yaml
 from .loss import build_targets, compute_loss
 from .plots import histogram_panels, line_panels
 
@@ -356,17 +356,6 @@ def initialise_weights(model: nn.Module, weights: Path, log: Callable[[str], Non
     log(f"weights: {weights}: {report.summary()}")
 
 
-def next_run_dir(project: Path, name: str, exist_ok: bool) -> Path:
-    """``project/name``, or ``name2``, ``name3``... if it exists (Ultralytics style)."""
-    path = project / name
-    if exist_ok or not path.exists():
-        return path
-    k = 2
-    while (project / f"{name}{k}").exists():
-        k += 1
-    return project / f"{name}{k}"
-
-
 # ---------------------------------------------------------------------------------------------
 # The run
 
@@ -383,7 +372,7 @@ def prepare_run(
         return run_dir, state, Hyp(**state["hyp"])
     if not main:
         return None, None, hyp
-    run_dir = next_run_dir(cfg.project, cfg.name, cfg.exist_ok)
+    run_dir = cfg.project / cfg.name if cfg.exist_ok else next_free(cfg.project / cfg.name)
     (run_dir / "weights").mkdir(parents=True, exist_ok=True)
     # Field by field: asdict() would deep-copy the log callable (a console with a lock).
     args = {
