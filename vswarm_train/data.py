@@ -206,18 +206,36 @@ def photometric(cfg: AugmentConfig) -> A.Compose:
     )
 
 
+def stride_multiple(side: int, stride: int = 32) -> int:
+    """The smallest multiple of ``stride`` >= ``side``: YOLOv3-tiny's two scales only align
+    at the route when the input is a multiple of 32."""
+    return math.ceil(side / stride) * stride
+
+
+def pad_to_stride(image: np.ndarray, stride: int = 32) -> np.ndarray:
+    """Pad right and bottom with ``PAD_VALUE`` to multiples of ``stride``."""
+    h, w = image.shape
+    out = np.full((stride_multiple(h, stride), stride_multiple(w, stride)), PAD_VALUE, np.uint8)
+    out[:h, :w] = image
+    return out
+
+
+def into_padded(labels: np.ndarray, inner: tuple[int, int], outer: tuple[int, int]) -> np.ndarray:
+    """Labels normalised to an image of (h, w) ``inner`` that fills the top-left corner of one of
+    ``outer``, normalised to ``outer`` instead."""
+    lab = labels.copy()
+    lab[:, [1, 3]] *= inner[1] / outer[1]
+    lab[:, [2, 4]] *= inner[0] / outer[0]
+    return lab
+
+
 def letterbox(image: np.ndarray, size: int, stride: int = 32) -> tuple[np.ndarray, tuple[int, int]]:
     """Resize the long side to ``size``, pad right and bottom to multiples of ``stride``.
 
     Returns the padded image and the (height, width) of the resized image inside it.
     """
     img = resize_long_side(image, size)
-    h, w = img.shape
-    out = np.full(
-        (math.ceil(h / stride) * stride, math.ceil(w / stride) * stride), PAD_VALUE, np.uint8
-    )
-    out[:h, :w] = img
-    return out, (h, w)
+    return pad_to_stride(img, stride), img.shape
 
 
 class YoloDataset(torch.utils.data.Dataset):
@@ -244,11 +262,13 @@ class YoloDataset(torch.utils.data.Dataset):
 
     def letterboxed(self, i: int, original: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The image letterboxed (aspect kept) and its labels normalised to the padded size."""
-        img, (h, w) = letterbox(original, self.size)
-        lab = self.split.labels[i].copy()
-        lab[:, [1, 3]] *= w / img.shape[1]  # the resized image fills the top-left corner
-        lab[:, [2, 4]] *= h / img.shape[0]
-        return img, lab
+        img, inner = letterbox(original, self.size)
+        return img, into_padded(self.split.labels[i], inner, img.shape)
+
+    def input_to_original(self, height: int, width: int) -> tuple[float, float]:
+        """(x, y) factors from input pixels to those of an original (height, width) image."""
+        s = self.size / max(height, width)  # the long side was resized to ``size``
+        return 1 / s, 1 / s
 
     def set_epoch(self, epoch: int) -> None:
         """Augmentation draws depend on (epoch, index) only: the same with any worker count,

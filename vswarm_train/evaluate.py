@@ -20,7 +20,15 @@ from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 
 from .darknet import load_model
-from .data import PAD_VALUE, collate, load_split, read_gray, to_input
+from .data import (
+    collate,
+    into_padded,
+    load_split,
+    pad_to_stride,
+    read_gray,
+    stride_multiple,
+    to_input,
+)
 from .formats import BoxXYXY, FormatError, atomic_write_text, coco_document, next_free, write_json
 
 EVAL_CONF = 0.001  # reference §6
@@ -147,27 +155,12 @@ def precision_recall(
 def evaluate(
     model: torch.nn.Module, loader, device, conf: float = EVAL_CONF, iou: float = EVAL_IOU
 ) -> Metrics:
-    """AP over a validation loader (letterboxed batches), boxes scored in original pixels."""
+    """AP of ``model`` over a validation loader (letterboxed batches), in original pixels."""
     was_training = model.training
     model.eval()
-    truth, dets, deploy, sizes = [], [], [], []
-    size = loader.dataset.size  # the long side every image was resized to
-    for images, targets, _, shapes in loader:
-        rows = model(to_input(images, device)).float().cpu()
-        ih, iw = images.shape[-2:]
-        for k, ((h, w), d) in enumerate(zip(shapes, postprocess(rows, conf, iou), strict=True)):
-            s = size / max(h, w)  # original px -> input px
-            lab = targets[targets[:, 0] == k, 2:].numpy() * [iw, ih, iw, ih] / s
-            truth.append([BoxXYXY.from_center_size(*row) for row in lab.tolist()])
-            sizes.append((h, w))
-            d = d.numpy().copy()
-            d[:, :4] /= s
-            dets.append(d)
-            deploy.append(d[d[:, 4] > DEPLOY_CONF])
+    metrics, _ = evaluate_split(lambda x: model(x.to(device)), loader, conf, iou)
     model.train(was_training)
-    ap50, ap = coco_ap(truth, dets, sizes)
-    p, r = precision_recall(truth, deploy)
-    return Metrics(ap50, ap, p, r, len(truth), sum(len(t) for t in truth))
+    return metrics
 
 
 # ---------------------------------------------------------------------------------------------
@@ -187,21 +180,14 @@ class PlainResize(torch.utils.data.Dataset):
     def __getitem__(self, i: int):
         original = read_gray(self.split.images[i])
         img = cv2.resize(original, (self.width, self.height), interpolation=cv2.INTER_AREA)
-        # YOLOv3-tiny needs multiples of 32 (its two scales must align at the route): pad
-        # right and bottom, so 320x240 runs as 320x256 with the image in the top rows.
-        ph, pw = padded(self.height), padded(self.width)
-        if (ph, pw) != img.shape:
-            img = cv2.copyMakeBorder(
-                img, 0, ph - self.height, 0, pw - self.width, cv2.BORDER_CONSTANT, value=PAD_VALUE
-            )
-        labels = self.split.labels[i].copy()
-        labels[:, [1, 3]] *= self.width / pw  # normalised to the padded input
-        labels[:, [2, 4]] *= self.height / ph
+        # Sides that are not multiples of 32 are padded: 320x240 runs as 320x256.
+        img = pad_to_stride(img)
+        labels = into_padded(self.split.labels[i], (self.height, self.width), img.shape)
         return img, labels, str(self.split.images[i]), original.shape
 
-
-def padded(side: int, stride: int = 32) -> int:
-    return -(-side // stride) * stride
+    def input_to_original(self, height: int, width: int) -> tuple[float, float]:
+        """(x, y) factors from input pixels to those of an original (height, width) image."""
+        return width / self.width, height / self.height
 
 
 def onnx_predictor(path) -> Callable[[torch.Tensor], torch.Tensor]:
@@ -222,20 +208,21 @@ def onnx_predictor(path) -> Callable[[torch.Tensor], torch.Tensor]:
 
 @torch.no_grad()
 def evaluate_split(predict, loader, conf: float = EVAL_CONF, iou: float = EVAL_IOU):
-    """(Metrics, COCO results with file names) of ``predict`` over a ``PlainResize`` loader."""
+    """(Metrics, COCO results with file names) of ``predict`` over a loader whose dataset maps
+    input pixels back to original ones (``input_to_original``): labels and detections are
+    scored in original pixels."""
     truth, dets, deploy, sizes, results = [], [], [], [], []
-    iw, ih = loader.dataset.width, loader.dataset.height  # the stretch, before padding
     for images, targets, paths, shapes in loader:
         rows = predict(to_input(images, "cpu")).float().cpu()
         ph, pw = images.shape[-2:]
         for k, ((h, w), d) in enumerate(zip(shapes, postprocess(rows, conf, iou), strict=True)):
-            lab = targets[targets[:, 0] == k, 2:].numpy() * [pw, ph, pw, ph]
-            lab = lab * [w / iw, h / ih, w / iw, h / ih]  # input px -> original px
+            sx, sy = loader.dataset.input_to_original(h, w)
+            lab = targets[targets[:, 0] == k, 2:].numpy() * [pw * sx, ph * sy, pw * sx, ph * sy]
             truth.append([BoxXYXY.from_center_size(*row) for row in lab.tolist()])
             sizes.append((h, w))
             d = d.numpy().copy()
-            d[:, [0, 2]] *= w / iw  # input px -> original px
-            d[:, [1, 3]] *= h / ih
+            d[:, [0, 2]] *= sx
+            d[:, [1, 3]] *= sy
             dets.append(d)
             deploy.append(d[d[:, 4] > DEPLOY_CONF])
             results += [
@@ -328,7 +315,9 @@ def run_eval(weights: Path, data: Path, cfg: Path, ecfg: EvalConfig, log=print) 
         for w, h in ecfg.sizes:
             m, _ = score(w, h)
             with torch.no_grad():
-                times = sorted(latency_ms(predict, ecfg.batch, padded(w), padded(h)))
+                times = sorted(
+                    latency_ms(predict, ecfg.batch, stride_multiple(w), stride_multiple(h))
+                )
             med, p90 = times[len(times) // 2], times[int(0.9 * (len(times) - 1))]
             rows.append(
                 {
