@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import yaml
 from isal import isal_zlib
@@ -200,6 +201,17 @@ def encode_png_gray(image: np.ndarray) -> bytes:
             _png_chunk(b"IEND", b""),
         )
     )
+
+
+def encode_image(image: np.ndarray, suffix: str = ".png") -> bytes:
+    """Encoded bytes of ``image`` for a file ending in ``suffix``: gray PNGs by
+    ``encode_png_gray``, everything else by OpenCV."""
+    if suffix.lower() == ".png" and image.ndim == 2 and image.dtype == np.uint8:
+        return encode_png_gray(image)
+    ok, data = cv2.imencode(suffix, image)
+    if not ok:
+        raise ValueError(f"OpenCV cannot encode a {image.dtype} {image.shape} image as {suffix}")
+    return data.tobytes()
 
 
 # ---------------------------------------------------------------------------------------------

@@ -9,7 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .formats import atomic_write_bytes
+from .formats import atomic_write_bytes, encode_image
 
 PANEL = (320, 200)  # width, height in px
 MARGIN = 30
@@ -36,10 +36,7 @@ def _grid(panels: Sequence[np.ndarray], columns: int = 4) -> np.ndarray:
 
 
 def _save(path: Path, image: np.ndarray) -> None:
-    ok, png = cv2.imencode(".png", image)
-    if not ok:
-        raise RuntimeError(f"{path}: PNG encoding failed")
-    atomic_write_bytes(path, png.tobytes())
+    atomic_write_bytes(path, encode_image(image, ".png"))
 
 
 def line_panels(path: Path, x: Sequence[float], series: dict[str, Sequence[float | None]]) -> None:

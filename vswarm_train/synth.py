@@ -24,7 +24,14 @@ import cv2
 import numpy as np
 
 from .camera import Camera
-from .formats import BoxXYXY, atomic_write_bytes, write_data_yaml, write_json, write_yolo
+from .formats import (
+    BoxXYXY,
+    atomic_write_bytes,
+    encode_image,
+    write_data_yaml,
+    write_json,
+    write_yolo,
+)
 
 TRUTH_ALPHA = 0.15  # opacity above which a drone pixel can count as visible in the truth box
 VISIBLE_CONTRAST = 8.0  # gray levels (4 sigma of sensor noise) a visible pixel differs by
@@ -485,10 +492,7 @@ def write_dataset(
         split = "val" if i >= images - n_val else "train"
         img, boxes = render_dataset_image(rng, cfg, cam)
         name = f"synth_{i:06d}"
-        ok, png = cv2.imencode(".png", img)
-        if not ok:
-            raise RuntimeError(f"could not encode image {name}")
-        atomic_write_bytes(root / "images" / split / f"{name}.png", png.tobytes())
+        atomic_write_bytes(root / "images" / split / f"{name}.png", encode_image(img, ".png"))
         write_yolo(root / "labels" / split / f"{name}.txt", boxes, cfg.width, cfg.height)
         if progress:
             progress()

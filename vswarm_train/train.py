@@ -43,7 +43,7 @@ from .data import (
     to_input,
 )
 from .evaluate import Metrics, evaluate
-from .formats import FormatError, atomic_write_bytes, next_free, read_yaml, write_yaml
+from .formats import FormatError, atomic_write_bytes, encode_image, next_free, read_yaml, write_yaml
 from .loss import build_targets, compute_loss
 from .plots import histogram_panels, line_panels
 
@@ -636,6 +636,4 @@ def write_batch_preview(path: Path, batch, columns: int = 4) -> None:
             )
         r, c = divmod(k, columns)
         sheet[r * h : (r + 1) * h, c * w : (c + 1) * w] = tile
-    ok, jpg = cv2.imencode(".jpg", sheet)
-    if ok:
-        atomic_write_bytes(path, jpg.tobytes())
+    atomic_write_bytes(path, encode_image(sheet, ".jpg"))

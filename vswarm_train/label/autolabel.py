@@ -36,7 +36,7 @@ from ..formats import (
     BoxXYXY,
     atomic_write_text,
     coco_document,
-    encode_png_gray,
+    encode_image,
     format_yolo_line,
     labelme_document,
     read_data_yaml,
@@ -121,14 +121,8 @@ def _prefetch(frames: Iterator[Frame], depth: int = 8) -> Iterator[Frame]:
 
 
 def _write_png(path: Path, image: np.ndarray) -> None:
-    path.write_bytes(encode_png_gray(image) if image.ndim == 2 else _encode_cv(path, image))
-
-
-def _encode_cv(path: Path, image: np.ndarray) -> bytes:
-    ok, png = cv2.imencode(".png", image)
-    if not ok:
-        raise RuntimeError(f"{path}: PNG encoding failed")
-    return png.tobytes()
+    # Plain write: the flight's temporary folder, moved into place whole, is the atomic unit.
+    path.write_bytes(encode_image(image, ".png"))
 
 
 def _write_frame(tmp: Path, flight: str, stem: str, image: np.ndarray, box: BoxXYXY) -> None:
