@@ -98,3 +98,20 @@ def test_wrong_size_is_refused(tmp_path):
     m = build_model(CFG)
     with pytest.raises(FormatError, match=r"bad\.weights: 12345 float32 values"):
         load_darknet_weights(m, tmp_path / "bad.weights")
+
+
+def test_load_weights_into_reads_checkpoints_and_darknet_files(tmp_path):
+    """Our .pt (EMA preferred over 'model') fills every tensor; the COCO .weights says which
+    heads it skipped; a missing file is named."""
+    from vswarm_train.darknet import load_weights_into
+
+    torch.manual_seed(3)
+    src, other = build_model(CFG), build_model(CFG)
+    torch.save({"ema": src.state_dict(), "model": other.state_dict()}, tmp_path / "c.pt")
+    dst = build_model(CFG)
+    assert load_weights_into(dst, tmp_path / "c.pt") == "all 70 tensors"
+    assert torch.equal(dst.module_list[0].Conv2d.weight, src.module_list[0].Conv2d.weight)
+    if WEIGHTS.exists():
+        assert "skipped by shape: 15" in load_weights_into(build_model(CFG), WEIGHTS)
+    with pytest.raises(FormatError, match=r"nope\.pt: weights file not found"):
+        load_weights_into(dst, tmp_path / "nope.pt")

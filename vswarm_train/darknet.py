@@ -258,18 +258,17 @@ def save_darknet_weights(model: Darknet, path: Path, seen: int = 0) -> None:
     write_weights(path, arrays, seen)
 
 
-def load_model(weights: Path, cfg: Path) -> Darknet:
-    """A float32 eval model from our ``.pt`` (EMA weights when present) or a Darknet file.
+def load_weights_into(model: Darknet, weights: Path, cfg_name: str = "the cfg") -> str:
+    """Fill ``model`` from our ``.pt`` (EMA weights when present, float32) or any other file as
+    Darknet ``.weights`` (``.weights``, ``.conv.15``...); returns what was loaded.
 
-    A cfg that does not match names the first mismatched layer.
+    A checkpoint that does not match names the first mismatched tensor.
     """
     weights = Path(weights)
     if not weights.exists():
         raise FormatError(f"{weights}: weights file not found")
-    model = build_model(cfg)
-    if weights.suffix == ".weights":
-        load_darknet_weights(model, weights)
-        return model.eval()
+    if weights.suffix != ".pt":
+        return load_darknet_weights(model, weights).summary()
     try:
         state = torch.load(weights, map_location="cpu", weights_only=True)
     except Exception as e:
@@ -280,14 +279,21 @@ def load_model(weights: Path, cfg: Path) -> Darknet:
     expected = model.state_dict()
     for key, tensor in expected.items():
         if key not in sd:
-            raise FormatError(f"{weights}: does not match {cfg}: {key} is missing")
+            raise FormatError(f"{weights}: does not match {cfg_name}: {key} is missing")
         if tuple(sd[key].shape) != tuple(tensor.shape):
             raise FormatError(
-                f"{weights}: does not match {cfg}: {key} is {tuple(sd[key].shape)} "
+                f"{weights}: does not match {cfg_name}: {key} is {tuple(sd[key].shape)} "
                 f"in the file, {tuple(tensor.shape)} in the cfg"
             )
     extra = sorted(set(sd) - set(expected))
     if extra:
-        raise FormatError(f"{weights}: does not match {cfg}: unexpected {extra[0]}")
+        raise FormatError(f"{weights}: does not match {cfg_name}: unexpected {extra[0]}")
     model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in sd.items()})
+    return f"all {len(sd)} tensors"
+
+
+def load_model(weights: Path, cfg: Path) -> Darknet:
+    """A float32 eval model built from ``cfg`` and filled by ``load_weights_into``."""
+    model = build_model(cfg)
+    load_weights_into(model, weights, str(cfg))
     return model.eval()

@@ -31,7 +31,7 @@ from torch import nn
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data.distributed import DistributedSampler
 
-from .darknet import build_model, load_darknet_weights
+from .darknet import build_model, load_weights_into
 from .data import (
     AugmentConfig,
     YoloDataset,
@@ -337,25 +337,6 @@ def load_checkpoint(path: Path) -> dict:
         raise FormatError(f"{path}: not a vswarm checkpoint ({e})") from e
 
 
-def initialise_weights(model: nn.Module, weights: Path, log: Callable[[str], None]) -> None:
-    """From our .pt (``model`` or ``ema`` state dict) or a Darknet .weights file."""
-    if weights.suffix == ".pt":
-        state = load_checkpoint(weights)
-        sd = state.get("ema") or state.get("model") if isinstance(state, dict) else None
-        if sd is None:
-            raise FormatError(f"{weights}: no 'model' or 'ema' state dict inside")
-        try:
-            model.load_state_dict(sd, strict=True)
-        except RuntimeError as e:
-            raise FormatError(
-                f"{weights}: does not match the cfg ({str(e).splitlines()[1].strip()})"
-            ) from e
-        log(f"weights: {weights} (all 70 tensors)")
-        return
-    report = load_darknet_weights(model, weights)
-    log(f"weights: {weights}: {report.summary()}")
-
-
 # ---------------------------------------------------------------------------------------------
 # The run
 
@@ -461,7 +442,7 @@ def train(cfg: TrainConfig, hyp: Hyp) -> dict:
     run_dir, resume_state, hyp = prepare_run(cfg, hyp, main)
     model = build_model(cfg.cfg).to(device)
     if cfg.weights and not resume_state:
-        initialise_weights(model, Path(cfg.weights), log)
+        log(f"weights: {cfg.weights}: {load_weights_into(model, Path(cfg.weights), str(cfg.cfg))}")
     train_ds, val_ds = make_datasets(
         dataclasses.replace(cfg, log=log), hyp, model.yolo_layers[0].no - 5
     )
