@@ -55,3 +55,12 @@ def test_wrong_model_is_refused(tmp_path):
     )
     with pytest.raises(FormatError, match=r"c\.yaml: distortion_model 'radtan'"):
         Camera.load(tmp_path / "c.yaml")
+
+
+def test_point_at_hand_worked():
+    """10 m at azimuth 90 deg is (10, 0, 0); at elevation 30 deg straight ahead, y is up:
+    (0, -10 sin 30, 10 cos 30) = (0, -5, 8.66)."""
+    from vswarm_train.camera import point_at
+
+    assert point_at(10, math.pi / 2, 0) == pytest.approx([10, 0, 0], abs=1e-9)
+    assert point_at(10, 0, math.radians(30)) == pytest.approx([0, -5, 8.660254], abs=1e-6)

@@ -16,12 +16,25 @@ theta = atan(r), theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from .formats import FormatError, read_yaml, write_yaml
+
+
+def point_at(range_m: float, azimuth: float, elevation: float) -> np.ndarray:
+    """Camera-frame point (X right, Y down, Z forward) at ``range_m`` metres, ``azimuth`` right of
+    the optical axis and ``elevation`` above it (radians)."""
+    return range_m * np.array(
+        [
+            math.cos(elevation) * math.sin(azimuth),
+            -math.sin(elevation),
+            math.cos(elevation) * math.cos(azimuth),
+        ]
+    )
 
 
 @dataclass(frozen=True)

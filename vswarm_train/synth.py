@@ -23,7 +23,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .camera import Camera
+from .camera import Camera, point_at
 from .formats import (
     BoxXYXY,
     atomic_write_bytes,
@@ -335,9 +335,7 @@ class SmoothPath:
         az = math.radians(c.max_azimuth * self._signal("azimuth", t))
         mid, half = (c.max_elevation + c.min_elevation) / 2, (c.max_elevation - c.min_elevation) / 2
         el = math.radians(mid + half * self._signal("elevation", t))
-        return rng_m * np.array(
-            [math.cos(el) * math.sin(az), -math.sin(el), math.cos(el) * math.cos(az)]
-        )
+        return point_at(rng_m, az, el)
 
     def rotation(self, t: float, dt: float) -> np.ndarray:
         acc = (self.position(t + dt) - 2 * self.position(t) + self.position(t - dt)) / dt**2
@@ -464,9 +462,7 @@ def render_dataset_image(
         rng_m = rng.uniform(cfg.min_range, cfg.max_range)
         az = math.radians(rng.uniform(-cfg.max_azimuth, cfg.max_azimuth))
         el = math.radians(rng.uniform(cfg.min_elevation, cfg.max_elevation))
-        pos = rng_m * np.array(
-            [math.cos(el) * math.sin(az), -math.sin(el), math.cos(el) * math.cos(az)]
-        )
+        pos = point_at(rng_m, az, el)
         rot = _rotation(rng.uniform(-np.pi, np.pi), rng.normal(0, 0.1), rng.normal(0, 0.1))
         m = render_drone_masks(cam, pos, rot, cfg.drone_size)
         box = composite_drone(img, [m]) if m is not None else None
