@@ -205,16 +205,27 @@ def test_export_passes_its_options(monkeypatch, tmp_path):
 
 def test_eval_passes_its_options(monkeypatch, tmp_path):
     seen = {}
+    result_row = {"AP50": 0.5, "AP50-95": 0.25, "P": 0.9, "R": 0.8, "F1": 0.85, "images": 3}
+    result_row |= {"boxes": 4, "split": "test", "input": "416x320", "runtime": "onnxruntime"}
+    result_row |= {"device": "cpu", "conf": 0.01, "nms_iou": 0.6, "run_dir": str(tmp_path)}
+    result_row["deploy"] = {"confidence": 0.5, "nms_iou": 0.6}
+    sweep = {"size": "320x240", "AP50": 0.4, "median_ms": 80.0, "p90_ms": 90.0}
+    result_row["sizes"] = [sweep | {"images_per_s": 50.0}]
 
-    def fake(weights, data, cfg, ecfg, log):
+    def fake(weights, data, cfg, ecfg, log, on_batch):
         seen.update(weights=weights, data=data, ecfg=ecfg)
-        return {"run_dir": str(tmp_path)}
+        return result_row
 
     monkeypatch.setattr(cli, "run_eval", fake)
     args = ["eval", "--weights", "w.onnx", "--data", "d.yaml", "--img", "416x320"]
     args += ["--sizes", "320x240,640x480", "--split", "test", "--conf", "0.01"]
+    args += ["--device", "cuda:1", "--runtime", "onnxruntime"]
     result = runner.invoke(cli.app, args)
     assert result.exit_code == 0, result.output
     e = seen["ecfg"]
     assert seen["weights"] == Path("w.onnx") and (e.width, e.height, e.split) == (416, 320, "test")
     assert e.sizes == ((320, 240), (640, 480)) and e.conf == 0.01
+    assert (e.device, e.runtime) == ("cuda:1", "onnxruntime")
+    # the terminal tables: the metrics row and one row per swept size
+    assert "0.5000" in result.output and "0.850" in result.output
+    assert "320x240" in result.output and "80.0" in result.output

@@ -2,13 +2,21 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from vswarm_train.evaluate import coco_ap, nms, postprocess, precision_recall
+from vswarm_train.evaluate import (
+    coco_ap,
+    coco_evaluation,
+    nms,
+    postprocess,
+    pr_curve,
+    precision_recall,
+)
 from vswarm_train.formats import BoxXYXY
 
 TRUTH = [[BoxXYXY(10, 10, 50, 40)], [BoxXYXY(100, 100, 130, 120), BoxXYXY(5, 5, 25, 25)]]
@@ -56,62 +64,229 @@ def test_half_missed_and_duplicates():
     assert precision_recall(TRUTH, duplicate) == (0.5, pytest.approx(1 / 3))
 
 
-def test_eval_pt_and_its_onnx_agree(tmp_path):
-    """A checkpoint and its ONNX export scored on the same images: the same AP and the same
-    predictions to 1e-3; sizes.csv has one row per size (320x240 runs padded to 320x256)."""
+def test_pr_curve_hand_worked():
+    """One of three boxes found, at the top score: precision 1 up to recall 1/3 (COCO's 101
+    recall levels 0, 0.01, ..., 0.33: 34 levels), 0 beyond; the curve's mean is AP@0.5 =
+    34 / 101."""
+    curve = pr_curve(coco_evaluation(TRUTH, _dets([10, 10, 50, 40, 0.9], []), SIZES))
+    assert curve.shape == (101, 2)
+    assert curve[:34, 1] == pytest.approx(np.ones(34)) and (curve[34:, 1] == 0).all()
+    assert curve[:, 1].mean() == pytest.approx(34 / 101)
+    assert coco_ap(TRUTH, _dets([10, 10, 50, 40, 0.9], []), SIZES)[0] == pytest.approx(34 / 101)
+    assert pr_curve(None).shape == (0, 2)
+
+
+def test_coco_ap_equals_pycocotools_run_on_files(tmp_path):
+    """Our in-memory evaluation against pycocotools reading a ground-truth file and a results
+    file from disk, the way its own examples run it, on a mixed case: a hit, a loose box, a
+    duplicate and a miss."""
+    import contextlib
+    import io
     import json
 
+    from pycocotools.coco import COCO
+    from pycocotools.cocoeval import COCOeval
+
+    from vswarm_train.formats import coco_document
+
+    dets = _dets(
+        [[11, 10, 50, 41, 0.9], [12, 12, 52, 42, 0.3]],
+        [[100, 104, 128, 124, 0.6], [200, 0, 220, 20, 0.5]],
+    )
+    doc = coco_document([(f"{i}", 300, 200, b) for i, b in enumerate(TRUTH)])
+    (tmp_path / "gt.json").write_text(json.dumps(doc))
+    results = [
+        {
+            "image_id": i + 1,
+            "category_id": 0,
+            "bbox": [d[0], d[1], d[2] - d[0], d[3] - d[1]],
+            "score": d[4],
+        }
+        for i, image in enumerate(dets)
+        for d in image.tolist()
+    ]
+    (tmp_path / "dt.json").write_text(json.dumps(results))
+    with contextlib.redirect_stdout(io.StringIO()):
+        gt = COCO(str(tmp_path / "gt.json"))
+        ev = COCOeval(gt, gt.loadRes(str(tmp_path / "dt.json")), "bbox")
+        ev.evaluate()
+        ev.accumulate()
+        ev.summarize()
+    ap50, ap = coco_ap(TRUTH, dets, SIZES)
+    assert 0 < ap50 < 1
+    assert (ap50, ap) == (pytest.approx(ev.stats[1]), pytest.approx(ev.stats[0]))
+
+
+def _random_checkpoint(path: Path) -> Path:
     from vswarm_train.darknet import build_model
+
+    torch.manual_seed(0)
+    torch.save({"model": build_model(CFG).state_dict()}, path)
+    return path
+
+
+CFG = Path(__file__).resolve().parents[1] / "configs" / "yolov3-tiny.cfg"
+QUIET = {"log": lambda _: None}
+
+
+def test_eval_scores_every_exported_format_alike(tmp_path):
+    """A checkpoint, its flight-stack .pt + .cfg, its Darknet .weights + .cfg and its ONNX file,
+    and the checkpoint run through onnxruntime, scored on the same images: the same AP and the
+    same predictions to 1e-3. sizes.csv has one row per size (320x240 runs padded to 320x256)."""
+    import json
+
     from vswarm_train.evaluate import EvalConfig, run_eval
     from vswarm_train.export import ExportConfig, export
     from vswarm_train.synth import FlightConfig, write_dataset
 
-    cfg = Path(__file__).resolve().parents[1] / "configs" / "yolov3-tiny.cfg"
     data = write_dataset(tmp_path / "ds", 10, 4, FlightConfig(width=320, height=240))
-    torch.manual_seed(0)
-    torch.save({"model": build_model(cfg).state_dict()}, tmp_path / "w.pt")
-    export(
-        tmp_path / "w.pt",
-        cfg,
-        ExportConfig(formats=("onnx",), project=tmp_path, width=256, height=192),
-        log=lambda _: None,
+    weights = _random_checkpoint(tmp_path / "w.pt")
+    ecfg = ExportConfig(
+        formats=("vswarm", "onnx", "darknet"), project=tmp_path, width=256, height=192
     )
+    export(weights, CFG, ecfg, **QUIET)
     common = {"width": 256, "height": 192, "project": tmp_path / "ev", "batch": 4}
-    a = run_eval(
-        tmp_path / "w.pt",
-        data,
-        cfg,
-        EvalConfig(**common, sizes=((320, 240), (256, 192))),
-        log=lambda _: None,
+    source = run_eval(
+        weights, data, CFG, EvalConfig(**common, sizes=((320, 240), (256, 192))), **QUIET
     )
-    b = run_eval(
-        tmp_path / "exp" / "yolov3_tiny.onnx", data, cfg, EvalConfig(**common), log=lambda _: None
-    )
-    assert a["AP50"] == pytest.approx(b["AP50"], abs=1e-6) and a["images"] == 2
-    pa = json.loads((Path(a["run_dir"]) / "predictions.json").read_text())
-    pb = json.loads((Path(b["run_dir"]) / "predictions.json").read_text())
-    assert len(pa) == len(pb) > 0
-    assert max(abs(x["score"] - y["score"]) for x, y in zip(pa, pb, strict=True)) < 1e-3
-    rows = (Path(a["run_dir"]) / "sizes.csv").read_text().splitlines()
+    runs = [
+        run_eval(tmp_path / "exp" / "yolov3_tiny.onnx", data, CFG, EvalConfig(**common), **QUIET),
+        run_eval(
+            tmp_path / "exp" / "yolov3_tiny.pt",
+            data,
+            tmp_path / "exp" / "yolov3_tiny.cfg",
+            EvalConfig(**common),
+            **QUIET,
+        ),
+        run_eval(
+            tmp_path / "exp" / "yolov3_tiny.weights",
+            data,
+            tmp_path / "exp" / "yolov3_tiny.cfg",
+            EvalConfig(**common),
+            **QUIET,
+        ),
+        run_eval(weights, data, CFG, EvalConfig(**common, runtime="onnxruntime"), **QUIET),
+    ]
+    assert [r["runtime"] for r in runs] == ["onnxruntime", "pytorch", "pytorch", "onnxruntime"]
+    assert source["images"] == 2
+    predictions = json.loads((Path(source["run_dir"]) / "predictions.json").read_text())
+    assert predictions
+    for run in runs:
+        assert run["AP50"] == pytest.approx(source["AP50"], abs=1e-6)
+        other = json.loads((Path(run["run_dir"]) / "predictions.json").read_text())
+        assert len(other) == len(predictions)
+        assert (
+            max(abs(x["score"] - y["score"]) for x, y in zip(predictions, other, strict=True))
+            < 1e-3
+        )
+    rows = (Path(source["run_dir"]) / "sizes.csv").read_text().splitlines()
     assert rows[0].startswith("size,AP50") and [r.split(",")[0] for r in rows[1:]] == [
         "320x240",
         "256x192",
     ]
+    assert [
+        r["size"]
+        for r in json.loads((Path(source["run_dir"]) / "metrics.json").read_text())["sizes"]
+    ] == ["320x240", "256x192"]
 
 
-def test_eval_without_predictions_scores_zero(tmp_path):
-    from vswarm_train.darknet import build_model
+def test_eval_writes_curve_and_previews_with_true_boxes(tmp_path):
+    """pr_curve.png and sizes.png open as images; val_batch0_pred.jpg is the first batch of 4
+    at the input size (two tiles across) with the true boxes drawn in green where the labels
+    put them."""
+    import cv2
+
+    from vswarm_train.data import load_split
     from vswarm_train.evaluate import EvalConfig, run_eval
     from vswarm_train.synth import FlightConfig, write_dataset
 
-    cfg = Path(__file__).resolve().parents[1] / "configs" / "yolov3-tiny.cfg"
-    data = write_dataset(tmp_path / "ds", 6, 1, FlightConfig(width=160, height=120))
-    torch.save({"model": build_model(cfg).state_dict()}, tmp_path / "w.pt")
+    data = write_dataset(tmp_path / "ds", 20, 2, FlightConfig(width=320, height=240))
     r = run_eval(
-        tmp_path / "w.pt",
+        _random_checkpoint(tmp_path / "w.pt"),
         data,
-        cfg,
+        CFG,
+        EvalConfig(width=320, height=256, project=tmp_path / "ev", sizes=((160, 128),), previews=1),
+        **QUIET,
+    )
+    run = Path(r["run_dir"])
+    for name in ("pr_curve.png", "sizes.png"):
+        assert cv2.imread(str(run / name)) is not None
+    assert not (run / "val_batch1_pred.jpg").exists()
+    sheet = cv2.imread(str(run / "val_batch0_pred.jpg"))
+    assert sheet.shape == (256, 4 * 320, 3)
+    labels = load_split(data, "val").labels[:4]
+    k, row = next((k, lab[0]) for k, lab in enumerate(labels) if len(lab))
+    _, cx, cy, w, _ = row
+    x1 = int((cx - w / 2) * 320) + 320 * k
+    y_mid = int(cy * 256)
+    edge = sheet[max(y_mid - 1, 0) : y_mid + 2, max(x1 - 1, 0) : x1 + 2].reshape(-1, 3).astype(int)
+    assert any(g > 150 and b < 100 and red < 100 for b, g, red in edge)  # JPEG: nearly green
+
+
+def test_eval_rejects_bad_input_with_one_line(tmp_path):
+    """A class id out of range names the label file and line; an ONNX file at another input
+    size, a runtime we do not have and a missing weights file each say what is wrong."""
+    from vswarm_train.evaluate import EvalConfig, EvalError, run_eval
+    from vswarm_train.formats import FormatError
+    from vswarm_train.synth import FlightConfig, write_dataset
+
+    data = write_dataset(tmp_path / "ds", 6, 1, FlightConfig(width=160, height=120))
+    weights = _random_checkpoint(tmp_path / "w.pt")
+    bad_label = sorted((tmp_path / "ds" / "labels" / "val").glob("*.txt"))[0]
+    good = bad_label.read_text()
+    bad_label.write_text("3 0.5 0.5 0.1 0.1\n")
+    config = EvalConfig(width=160, height=128, project=tmp_path / "ev")
+    with pytest.raises(FormatError, match=f"{bad_label}:1: class 3"):
+        run_eval(weights, data, CFG, config, **QUIET)
+    bad_label.write_text(good)
+    with pytest.raises(EvalError, match="unknown runtime 'tensorrt'"):
+        run_eval(weights, data, CFG, dataclasses.replace(config, runtime="tensorrt"), **QUIET)
+    with pytest.raises(EvalError, match=r"nope\.pt: no such file"):
+        run_eval(tmp_path / "nope.pt", data, CFG, config, **QUIET)
+    from vswarm_train.export import ExportConfig, export
+
+    export(
+        weights,
+        CFG,
+        ExportConfig(formats=("onnx",), project=tmp_path, width=160, height=128),
+        **QUIET,
+    )
+    with pytest.raises(EvalError, match="exported for 160x128 input, asked for 320x240"):
+        run_eval(
+            tmp_path / "exp" / "yolov3_tiny.onnx",
+            data,
+            CFG,
+            dataclasses.replace(config, width=320, height=240),
+            **QUIET,
+        )
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="the error is for machines without CUDA")
+def test_eval_on_missing_cuda_says_so(tmp_path):
+    from vswarm_train.evaluate import EvalConfig, EvalError, run_eval
+    from vswarm_train.synth import FlightConfig, write_dataset
+
+    data = write_dataset(tmp_path / "ds", 6, 1, FlightConfig(width=160, height=120))
+    config = EvalConfig(width=160, height=128, project=tmp_path / "ev", device="cuda:0")
+    with pytest.raises(EvalError, match="cuda:0: CUDA is not available"):
+        run_eval(_random_checkpoint(tmp_path / "w.pt"), data, CFG, config, **QUIET)
+
+
+def test_eval_without_predictions_scores_zero(tmp_path):
+    """A threshold no untrained detection reaches: AP 0, no crash, an empty predictions file;
+    the synthetic val split holds background images without boxes."""
+    import json
+
+    from vswarm_train.evaluate import EvalConfig, run_eval
+    from vswarm_train.synth import FlightConfig, write_dataset
+
+    data = write_dataset(tmp_path / "ds", 6, 1, FlightConfig(width=160, height=120))
+    r = run_eval(
+        _random_checkpoint(tmp_path / "w.pt"),
+        data,
+        CFG,
         EvalConfig(conf=0.999, width=160, height=128, project=tmp_path / "ev"),
-        log=lambda _: None,
+        **QUIET,
     )
     assert r["AP50"] == 0.0 and r["P"] == 0.0
+    assert json.loads((Path(r["run_dir"]) / "predictions.json").read_text()) == []

@@ -24,7 +24,7 @@ from rich.progress import (
 from rich.table import Table
 from typer.core import TyperGroup
 
-from .evaluate import EvalConfig, run_eval
+from .evaluate import EvalConfig, EvalError, run_eval
 from .export import FORMATS, ExportConfig, ExportError, check_formats
 from .export import export as run_export
 from .formats import FormatError
@@ -476,7 +476,10 @@ def train(
 
 @app.command("eval")
 def eval_command(
-    weights: Annotated[Path, typer.Option(help="Our .pt, Darknet .weights or an exported .onnx.")],
+    weights: Annotated[
+        Path,
+        typer.Option(help="Our .pt, the flight-stack .pt, Darknet .weights or an exported .onnx."),
+    ],
     data: Annotated[Path, typer.Option(help="Dataset YAML.")],
     cfg: Annotated[
         Path, typer.Option(help="Darknet model cfg (for .pt and .weights).")
@@ -491,19 +494,75 @@ def eval_command(
     sizes: Annotated[
         str, typer.Option(help="Speed/accuracy sweep, e.g. 320x240,416x320,512x384,640x480.")
     ] = "",
+    device: Annotated[str, typer.Option(help="cpu or cuda[:N].")] = "cpu",
+    runtime: Annotated[
+        str, typer.Option(help="pytorch or onnxruntime (a .pt is exported to ONNX per size).")
+    ] = "pytorch",
     name: Annotated[str, typer.Option(help="Folder under runs/eval/.")] = "exp",
 ) -> None:
     """AP@0.5, AP@.5:.95 and P/R/F1 at the deployment thresholds; optional size sweep."""
     w, h = parse_size(img)
     sweep = tuple(parse_size(t) for t in sizes.split(",") if t.strip())
+    ecfg = EvalConfig(
+        split=split,
+        width=w,
+        height=h,
+        batch=batch,
+        conf=conf,
+        iou=iou,
+        sizes=sweep,
+        device=device,
+        runtime=runtime,
+        name=name,
+    )
     try:
-        ecfg = EvalConfig(
-            split=split, width=w, height=h, batch=batch, conf=conf, iou=iou, sizes=sweep, name=name
-        )
-        result = run_eval(weights, data, cfg, ecfg, log=console.print)
-    except FormatError as e:
+        with _progress() as progress:
+            result = run_eval(
+                weights, data, cfg, ecfg, log=lambda _: None, on_batch=_Bars(progress, "batches")
+            )
+    except (FormatError, EvalError) as e:
         raise fail(str(e)) from None
-    console.print(f"eval: {result['run_dir']} (metrics.json, predictions.json)")
+    console.print(eval_table(result))
+    if result.get("sizes"):
+        console.print(sizes_table(result))
+    console.print(
+        f"eval: {result['run_dir']} (metrics.json, predictions.json, pr_curve.png, "
+        f"val_batch*_pred.jpg{', sizes.csv, sizes.png' if result.get('sizes') else ''})"
+    )
+
+
+def eval_table(result: dict) -> Table:
+    table = Table(
+        title=f"{result['split']} at {result['input']} ({result['runtime']}, {result['device']})"
+    )
+    for column in ("images", "boxes", "AP50", "AP50-95", "P", "R", "F1"):
+        table.add_column(column, justify="right")
+    table.add_row(
+        str(result["images"]),
+        str(result["boxes"]),
+        *(f"{result[k]:.4f}" for k in ("AP50", "AP50-95")),
+        *(f"{result[k]:.3f}" for k in ("P", "R", "F1")),
+    )
+    table.caption = (
+        f"AP at confidence {result['conf']}, NMS {result['nms_iou']}; P/R/F1 at confidence "
+        f"{result['deploy']['confidence']}, NMS {result['deploy']['nms_iou']}"
+    )
+    return table
+
+
+def sizes_table(result: dict) -> Table:
+    table = Table(title="speed/accuracy per input size (latency per batch, after warm-up)")
+    for column in ("size", "AP50", "median ms", "p90 ms", "images/s"):
+        table.add_column(column, justify="right")
+    for r in result["sizes"]:
+        table.add_row(
+            r["size"],
+            f"{r['AP50']:.4f}",
+            f"{r['median_ms']:.1f}",
+            f"{r['p90_ms']:.1f}",
+            f"{r['images_per_s']:.1f}",
+        )
+    return table
 
 
 # ---------------------------------------------------------------------------------------------

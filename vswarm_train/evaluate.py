@@ -7,7 +7,9 @@ Decoded rows are the model's eval output [cx, cy, w, h in input px, obj, cls]; d
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
+import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -29,7 +31,8 @@ from .data import (
     stride_multiple,
     to_input,
 )
-from .formats import BoxXYXY, FormatError, atomic_write_text, coco_document, next_free, write_json
+from .formats import BoxXYXY, atomic_write_text, coco_document, next_free, write_json
+from .plots import batch_sheet, xy_chart
 
 EVAL_CONF = 0.001  # reference §6
 EVAL_IOU = 0.6
@@ -94,15 +97,16 @@ class Metrics:
         }
 
 
-def coco_ap(
+def coco_evaluation(
     truth: Sequence[Sequence[BoxXYXY]],
     detections: Sequence[np.ndarray],
     sizes: Sequence[tuple[int, int]],
-) -> tuple[float, float]:
-    """(AP@0.5, AP@.5:.95) by pycocotools; 0 for no detections (pycocotools raises on them).
+) -> COCOeval | None:
+    """pycocotools' accumulated evaluation, or None where it cannot run (no detections or no
+    true boxes: pycocotools raises on an empty result list).
 
-    ``truth`` per image: pixel boxes; ``detections`` per image: (k, 5) [x1, y1, x2, y2, score];
-    ``sizes`` per image: (height, width).
+    ``truth`` per image: pixel xyxy boxes; ``detections`` per image: (k, 5) [x1, y1, x2, y2 in
+    pixels, score]; ``sizes`` per image: (height, width).
     """
     gt = COCO()
     gt.dataset = coco_document(
@@ -121,14 +125,33 @@ def coco_ap(
         for d in dets
     ]
     if not results or not gt.getAnnIds():
-        return 0.0, 0.0
+        return None
     with contextlib.redirect_stdout(io.StringIO()):
         dt = gt.loadRes(results)
         ev = COCOeval(gt, dt, "bbox")
         ev.evaluate()
         ev.accumulate()
         ev.summarize()
-    return float(ev.stats[1]), float(ev.stats[0])
+    return ev
+
+
+def coco_ap(
+    truth: Sequence[Sequence[BoxXYXY]],
+    detections: Sequence[np.ndarray],
+    sizes: Sequence[tuple[int, int]],
+) -> tuple[float, float]:
+    """(AP@0.5 = ``stats[1]``, AP@.5:.95 = ``stats[0]``); 0 for no detections."""
+    ev = coco_evaluation(truth, detections, sizes)
+    return (0.0, 0.0) if ev is None else (float(ev.stats[1]), float(ev.stats[0]))
+
+
+def pr_curve(ev: COCOeval | None) -> np.ndarray:
+    """(101, 2) [recall, precision] at IoU 0.5, all areas, 100 detections per image: the curve
+    whose mean is AP@0.5. Recall levels never reached have precision 0 (COCO stores -1)."""
+    if ev is None:
+        return np.zeros((0, 2))
+    precision = ev.eval["precision"][0, :, 0, 0, -1]  # [IoU, recall, class, area, max dets]
+    return np.stack([ev.params.recThrs, np.clip(precision, 0, None)], 1)
 
 
 def precision_recall(
@@ -158,9 +181,9 @@ def evaluate(
     """AP of ``model`` over a validation loader (letterboxed batches), in original pixels."""
     was_training = model.training
     model.eval()
-    metrics, _ = evaluate_split(lambda x: model(x.to(device)), loader, conf, iou)
+    scores = evaluate_split(lambda x: model(x.to(device)), loader, conf, iou)
     model.train(was_training)
-    return metrics
+    return scores.metrics
 
 
 # ---------------------------------------------------------------------------------------------
@@ -190,11 +213,22 @@ class PlainResize(torch.utils.data.Dataset):
         return width / self.width, height / self.height
 
 
-def onnx_predictor(path) -> Callable[[torch.Tensor], torch.Tensor]:
-    """A function from an input batch to decoded rows, running ``path`` with onnxruntime."""
+class EvalError(RuntimeError):
+    """Weights, runtime or device that cannot be evaluated; the message names the problem."""
+
+
+def onnx_predictor(path: Path, device: str = "cpu") -> Callable[[torch.Tensor], torch.Tensor]:
+    """A function from an input batch to decoded rows, running ``path`` with onnxruntime
+    (CUDAExecutionProvider for a ``cuda`` device)."""
     import onnxruntime
 
-    session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    provider = "CUDAExecutionProvider" if device.startswith("cuda") else "CPUExecutionProvider"
+    if provider not in onnxruntime.get_available_providers():
+        raise EvalError(f"{path}: onnxruntime here has no {provider} (device {device})")
+    try:
+        session = onnxruntime.InferenceSession(str(path), providers=[provider])
+    except Exception as e:  # onnxruntime raises its own exception types for a bad file
+        raise EvalError(f"{path}: onnxruntime cannot load it ({e})") from e
     fixed = session.get_inputs()[0].shape[0]  # an int for a fixed-batch file
 
     def predict(x: torch.Tensor) -> torch.Tensor:
@@ -203,19 +237,43 @@ def onnx_predictor(path) -> Callable[[torch.Tensor], torch.Tensor]:
             x = torch.cat([x, x[-1:].expand(fixed - n, -1, -1, -1)])
         return torch.from_numpy(session.run(None, {"images": x.cpu().numpy()})[0][:n])
 
+    predict.input_shape = tuple(session.get_inputs()[0].shape)
     return predict
 
 
+@dataclass
+class SplitScores:
+    metrics: Metrics
+    results: list[dict]  # COCO results, "file_name" instead of an id, bbox pixel xywh original
+    curve: np.ndarray  # (101, 2) [recall, precision] at IoU 0.5
+    previews: list[tuple[np.ndarray, np.ndarray, list[np.ndarray]]]  # see evaluate_split
+
+
 @torch.no_grad()
-def evaluate_split(predict, loader, conf: float = EVAL_CONF, iou: float = EVAL_IOU):
-    """(Metrics, COCO results with file names) of ``predict`` over a loader whose dataset maps
-    input pixels back to original ones (``input_to_original``): labels and detections are
-    scored in original pixels."""
-    truth, dets, deploy, sizes, results = [], [], [], [], []
-    for images, targets, paths, shapes in loader:
+def evaluate_split(
+    predict,
+    loader,
+    conf: float = EVAL_CONF,
+    iou: float = EVAL_IOU,
+    previews: int = 0,
+    on_batch: Callable[[int, int], None] | None = None,
+) -> SplitScores:
+    """Score ``predict`` over a loader whose dataset maps input pixels back to original ones
+    (``input_to_original``): labels and detections are scored in original pixels.
+
+    The first ``previews`` batches are kept as (images (N, 1, H, W) uint8, targets (M, 6)
+    normalised to the input, detections per image (k, 5) in input px at DEPLOY_CONF).
+    ``on_batch(done, total)`` reports progress.
+    """
+    truth, dets, deploy, sizes, results, kept = [], [], [], [], [], []
+    for step, (images, targets, paths, shapes) in enumerate(loader, start=1):
         rows = predict(to_input(images, "cpu")).float().cpu()
         ph, pw = images.shape[-2:]
-        for k, ((h, w), d) in enumerate(zip(shapes, postprocess(rows, conf, iou), strict=True)):
+        batch_dets = postprocess(rows, conf, iou)
+        if step <= previews:
+            shown = [d[d[:, 4] > DEPLOY_CONF].numpy() for d in batch_dets]
+            kept.append((images.numpy(), targets.numpy(), shown))
+        for k, ((h, w), d) in enumerate(zip(shapes, batch_dets, strict=True)):
             sx, sy = loader.dataset.input_to_original(h, w)
             lab = targets[targets[:, 0] == k, 2:].numpy() * [pw * sx, ph * sy, pw * sx, ph * sy]
             truth.append([BoxXYXY.from_center_size(*row) for row in lab.tolist()])
@@ -239,9 +297,13 @@ def evaluate_split(predict, loader, conf: float = EVAL_CONF, iou: float = EVAL_I
                 }
                 for b in d
             ]
-    ap50, ap = coco_ap(truth, dets, sizes)
+        if on_batch:
+            on_batch(step, len(loader))
+    ev = coco_evaluation(truth, dets, sizes)
+    ap50, ap = (0.0, 0.0) if ev is None else (float(ev.stats[1]), float(ev.stats[0]))
     p, r = precision_recall(truth, deploy)
-    return Metrics(ap50, ap, p, r, len(truth), sum(len(t) for t in truth)), results
+    metrics = Metrics(ap50, ap, p, r, len(truth), sum(len(t) for t in truth))
+    return SplitScores(metrics, results, pr_curve(ev), kept)
 
 
 @dataclass
@@ -253,89 +315,181 @@ class EvalConfig:
     conf: float = EVAL_CONF
     iou: float = EVAL_IOU
     sizes: tuple[tuple[int, int], ...] = ()  # (width, height) for the speed/accuracy sweep
+    device: str = "cpu"  # cpu or cuda[:N]
+    runtime: str = "pytorch"  # or onnxruntime (a .pt is exported to ONNX per size)
+    previews: int = 3  # val_batch<k>_pred.jpg sheets
     project: Path = Path("runs/eval")
     name: str = "exp"
 
 
+RUNTIMES = ("pytorch", "onnxruntime")
+
+
 def latency_ms(predict, batch: int, width: int, height: int, repeats: int = 10) -> list[float]:
-    """Per-batch latencies (ms) of ``predict`` on random input, after two warm-up runs."""
+    """Per-batch latencies (ms) of ``predict`` on random input, after two warm-up runs; the
+    output is copied to the host, so a CUDA run is timed to its end."""
     x = torch.rand(batch, 3, height, width)
     for _ in range(2):
-        predict(x)
+        predict(x).cpu()
     out = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        predict(x)
+        predict(x).cpu()
         out.append((time.perf_counter() - t0) * 1000)
     return out
 
 
-def run_eval(weights: Path, data: Path, cfg: Path, ecfg: EvalConfig, log=print) -> dict:
-    """Score ``weights`` (our .pt, Darknet .weights or .onnx) on a split; write metrics.json,
-    predictions.json and, with ``sizes``, sizes.csv. Returns the metrics."""
+def _torch_device(name: str) -> torch.device:
+    try:
+        device = torch.device(name)
+    except RuntimeError as e:
+        raise EvalError(f"--device {name!r}: {e}") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise EvalError(f"--device {name}: CUDA is not available (torch {torch.__version__})")
+    return device
+
+
+def make_predictor(weights: Path, cfg: Path, ecfg: EvalConfig, width: int, height: int, tmp: Path):
+    """A batch -> decoded rows function for ``weights`` on the configured device and runtime.
+
+    ``.onnx`` runs with onnxruntime and must have been exported at the padded input size; any
+    other file is loaded into a fused model and run by PyTorch, or exported to a temporary ONNX
+    file at (``width``, ``height``) in ``tmp`` for onnxruntime.
+    """
     weights = Path(weights)
+    if ecfg.runtime not in RUNTIMES:
+        raise EvalError(f"unknown runtime {ecfg.runtime!r} (choose from {', '.join(RUNTIMES)})")
+    if not weights.exists():
+        raise EvalError(f"{weights}: no such file")
+    padded = (stride_multiple(height), stride_multiple(width))
     if weights.suffix == ".onnx":
-        if ecfg.sizes:
-            raise FormatError(f"{weights}: an ONNX file has one input size; sweep sizes with a .pt")
-        predict, runtime = onnx_predictor(weights), "onnxruntime"
-    else:
-        model = load_model(weights, cfg).fuse()
-        predict, runtime = model, "pytorch"
+        predict = onnx_predictor(weights, ecfg.device)
+        if tuple(predict.input_shape[2:]) != padded:
+            h, w = predict.input_shape[2:]
+            raise EvalError(
+                f"{weights}: exported for {w}x{h} input, asked for {width}x{height} (runs as "
+                f"{padded[1]}x{padded[0]}); an ONNX file has one input size"
+            )
+        return predict
+    model = load_model(weights, cfg).fuse()
+    if ecfg.runtime == "onnxruntime":
+        from .export import write_onnx  # export imports this module's thresholds
+
+        path = tmp / f"{weights.stem}_{padded[1]}x{padded[0]}.onnx"
+        write_onnx(model, torch.rand(ecfg.batch, 3, *padded), path)
+        return onnx_predictor(path, ecfg.device)
+    device = _torch_device(ecfg.device)
+    model.to(device)
+    return lambda x: model(x.to(device))
+
+
+def run_eval(
+    weights: Path,
+    data: Path,
+    cfg: Path,
+    ecfg: EvalConfig,
+    log: Callable[[str], None] = print,
+    on_batch: Callable[[str, int, int], None] | None = None,
+) -> dict:
+    """Score ``weights`` (our .pt, the flight-stack .pt, Darknet .weights or .onnx) on a split.
+
+    Writes ``metrics.json``, ``predictions.json`` (COCO results), ``pr_curve.png`` and
+    ``val_batch<k>_pred.jpg``; with ``sizes`` also ``sizes.csv`` and ``sizes.png``. Returns the
+    metrics (with ``sizes`` rows and ``run_dir``). ``on_batch(task, done, total)`` reports
+    progress per scored size.
+    """
+    weights = Path(weights)
+    runtime = "onnxruntime" if weights.suffix == ".onnx" else ecfg.runtime
+    ecfg = dataclasses.replace(ecfg, runtime=runtime)
     split = load_split(Path(data), ecfg.split, num_classes=1)
+    if not split.images:
+        raise EvalError(f"{data}: the {ecfg.split} split has no images")
     out = next_free(ecfg.project / ecfg.name)  # runs/eval/exp, exp2, ...
 
-    def score(width: int, height: int):
+    def score(width: int, height: int, tmp: Path, previews: int = 0):
+        predict = make_predictor(weights, cfg, ecfg, width, height, tmp)
         loader = torch.utils.data.DataLoader(
             PlainResize(split, width, height), batch_size=ecfg.batch, collate_fn=collate
         )
+        task = f"{ecfg.split} {width}x{height}"
+        progress = (lambda done, total: on_batch(task, done, total)) if on_batch else None
         with torch.no_grad():
-            return evaluate_split(predict, loader, ecfg.conf, ecfg.iou)
+            return predict, evaluate_split(predict, loader, ecfg.conf, ecfg.iou, previews, progress)
 
-    metrics, results = score(ecfg.width, ecfg.height)
-    f1 = 2 * metrics.precision * metrics.recall / max(metrics.precision + metrics.recall, 1e-9)
-    report = {
-        **metrics.as_dict(),
-        "F1": f1,
-        "runtime": runtime,
-        "weights": str(weights),
-        "input": f"{ecfg.width}x{ecfg.height}",
-        "conf": ecfg.conf,
-        "nms_iou": ecfg.iou,
-    }
+    with tempfile.TemporaryDirectory() as tmp:
+        _, scores = score(ecfg.width, ecfg.height, Path(tmp), ecfg.previews)
+        m = scores.metrics
+        f1 = 2 * m.precision * m.recall / max(m.precision + m.recall, 1e-9)
+        report = {
+            **m.as_dict(),
+            "F1": f1,
+            "runtime": runtime,
+            "device": ecfg.device,
+            "weights": str(weights),
+            "split": ecfg.split,
+            "input": f"{ecfg.width}x{ecfg.height}",
+            "conf": ecfg.conf,
+            "nms_iou": ecfg.iou,
+            "deploy": {"confidence": DEPLOY_CONF, "nms_iou": DEPLOY_IOU},
+        }
+        rows = [_sweep_row(w, h, score, ecfg, Path(tmp)) for w, h in ecfg.sizes]
     out.mkdir(parents=True)
-    write_json(out / "metrics.json", report)
-    write_json(out / "predictions.json", results)
+    write_json(out / "predictions.json", scores.results)
+    _write_figures(out, scores, m, f1)
     log(
-        f"{ecfg.split}: {metrics.images} images, {metrics.boxes} boxes: AP50 {metrics.ap50:.4f}  "
-        f"AP50-95 {metrics.ap:.4f}  P {metrics.precision:.3f}  R {metrics.recall:.3f}  F1 {f1:.3f} "
-        f"(P/R at confidence {DEPLOY_CONF}, NMS {DEPLOY_IOU})"
+        f"{ecfg.split}: {m.images} images, {m.boxes} boxes: AP50 {m.ap50:.4f}  AP50-95 "
+        f"{m.ap:.4f}  P {m.precision:.3f}  R {m.recall:.3f}  F1 {f1:.3f} (P/R at confidence "
+        f"{DEPLOY_CONF}, NMS {DEPLOY_IOU}; {runtime} on {ecfg.device})"
     )
-    if ecfg.sizes:
-        rows = []
-        for w, h in ecfg.sizes:
-            m, _ = score(w, h)
-            with torch.no_grad():
-                times = sorted(
-                    latency_ms(predict, ecfg.batch, stride_multiple(w), stride_multiple(h))
-                )
-            med, p90 = times[len(times) // 2], times[int(0.9 * (len(times) - 1))]
-            rows.append(
-                {
-                    "size": f"{w}x{h}",
-                    "AP50": m.ap50,
-                    "median_ms": med,
-                    "p90_ms": p90,
-                    "images_per_s": 1000 * ecfg.batch / med,
-                }
-            )
-            log(
-                f"{w}x{h}: AP50 {m.ap50:.4f}  {med:.1f} ms median, {p90:.1f} ms p90 per batch of "
-                f"{ecfg.batch}, {1000 * ecfg.batch / med:.1f} img/s ({runtime}, cpu)"
-            )
-        text = "size,AP50,median_ms,p90_ms,images_per_s\n" + "".join(
-            f"{r['size']},{r['AP50']:.5f},{r['median_ms']:.2f},{r['p90_ms']:.2f},{r['images_per_s']:.2f}\n"
-            for r in rows
-        )
-        atomic_write_text(out / "sizes.csv", text)
+    if rows:
         report["sizes"] = rows
+        _write_sizes(out, rows, ecfg)
+    write_json(out / "metrics.json", report)
     return {**report, "run_dir": str(out)}
+
+
+def _sweep_row(width: int, height: int, score, ecfg: EvalConfig, tmp: Path) -> dict:
+    """AP@0.5 and latency per batch at one input size of the speed/accuracy study."""
+    predict, scores = score(width, height, tmp)
+    with torch.no_grad():
+        times = sorted(
+            latency_ms(predict, ecfg.batch, stride_multiple(width), stride_multiple(height))
+        )
+    median, p90 = times[len(times) // 2], times[int(0.9 * (len(times) - 1))]
+    return {
+        "size": f"{width}x{height}",
+        "AP50": scores.metrics.ap50,
+        "median_ms": median,
+        "p90_ms": p90,
+        "images_per_s": 1000 * ecfg.batch / median,
+    }
+
+
+def _write_figures(out: Path, scores: SplitScores, m: Metrics, f1: float) -> None:
+    xy_chart(
+        out / "pr_curve.png",
+        f"PR at IoU 0.5: AP50 {m.ap50:.3f}; o = conf {DEPLOY_CONF} (P {m.precision:.2f}, "
+        f"R {m.recall:.2f})",
+        ("recall", "precision"),
+        [tuple(p) for p in scores.curve.tolist()],
+        limits=(0, 1, 0, 1.02),
+        marker=(m.recall, m.precision),
+    )
+    for k, (images, targets, dets) in enumerate(scores.previews):
+        batch_sheet(out / f"val_batch{k}_pred.jpg", images, targets, dets)
+
+
+def _write_sizes(out: Path, rows: list[dict], ecfg: EvalConfig) -> None:
+    text = "size,AP50,median_ms,p90_ms,images_per_s\n" + "".join(
+        f"{r['size']},{r['AP50']:.5f},{r['median_ms']:.2f},{r['p90_ms']:.2f},"
+        f"{r['images_per_s']:.2f}\n"
+        for r in rows
+    )
+    atomic_write_text(out / "sizes.csv", text)
+    xy_chart(
+        out / "sizes.png",
+        f"AP50 vs latency per batch of {ecfg.batch} ({ecfg.runtime}, {ecfg.device})",
+        ("median ms per batch", "AP50"),
+        [(r["median_ms"], r["AP50"]) for r in rows],
+        labels=[r["size"] for r in rows],
+    )

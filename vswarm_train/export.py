@@ -202,25 +202,33 @@ class _Half(nn.Module):
         return self.model(x.half()).float()
 
 
-def _onnx(model, fused, blocks, x, reference, reference_fused, tmp: Path, ecfg) -> list[dict]:
-    import onnx
-    import onnxruntime
-
-    path = tmp / "yolov3_tiny.onnx"
-    net = _Half(copy.deepcopy(fused)) if ecfg.half else fused
-    dynamic = {"images": {0: "batch"}, "detections": {0: "batch"}} if ecfg.dynamic else None
+def write_onnx(
+    net: nn.Module, x: torch.Tensor, path: Path, opset: int = 11, dynamic_batch: bool = False
+) -> None:
+    """``net`` traced on ``x`` by the legacy exporter (TensorRT-friendly): input ``images``,
+    output ``detections``, a fixed spatial size (the decode grids are constants)."""
+    dynamic = {"images": {0: "batch"}, "detections": {0: "batch"}} if dynamic_batch else None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         torch.onnx.export(
             net,
             (x,),
             str(path),
-            opset_version=ecfg.opset,
+            opset_version=opset,
             input_names=["images"],
             output_names=["detections"],
             dynamic_axes=dynamic,
             dynamo=False,
         )
+
+
+def _onnx(model, fused, blocks, x, reference, reference_fused, tmp: Path, ecfg) -> list[dict]:
+    import onnx
+    import onnxruntime
+
+    path = tmp / "yolov3_tiny.onnx"
+    net = _Half(copy.deepcopy(fused)) if ecfg.half else fused
+    write_onnx(net, x, path, ecfg.opset, ecfg.dynamic)
     graph = onnx.load(str(path))
     onnx.checker.check_model(graph)
     opset = max(o.version for o in graph.opset_import if o.domain in ("", "ai.onnx"))

@@ -1,4 +1,5 @@
-"""Small PNG charts drawn with OpenCV (no plotting dependency): line panels and histograms."""
+"""Small charts drawn with OpenCV (no plotting dependency): line panels, histograms, an x-y chart
+(PR curve, speed/accuracy) and image sheets with boxes."""
 
 from __future__ import annotations
 
@@ -90,3 +91,97 @@ def histogram_panels(path: Path, values: dict[str, np.ndarray], bins: int = 30) 
         _label(img, "1", PANEL[0] - 20, PANEL[1] - 10)
         panels.append(img)
     _save(path, _grid(panels))
+
+
+def xy_chart(
+    path: Path,
+    title: str,
+    axes: tuple[str, str],
+    points: Sequence[tuple[float, float]],
+    labels: Sequence[str] = (),
+    limits: tuple[float, float, float, float] | None = None,
+    marker: tuple[float, float] | None = None,
+    size: tuple[int, int] = (480, 360),
+) -> None:
+    """One polyline through ``points`` (x, y), each optionally labelled, on axes named
+    ``axes`` = (x, y) over ``limits`` = (x0, x1, y0, y1) (default: the points' range), with an
+    optional highlighted ``marker`` point (e.g. the deployment threshold on a PR curve)."""
+    w, h = size
+    img = np.full((h, w, 3), 255, np.uint8)
+    left, right, top, bottom = 50, 20, 30, 40
+    if limits is None:
+        xs = [p[0] for p in points] or [0.0, 1.0]
+        ys = [p[1] for p in points] or [0.0, 1.0]
+        pad_x = (max(xs) - min(xs)) * 0.1 or 1.0
+        pad_y = (max(ys) - min(ys)) * 0.1 or 0.1
+        limits = (min(xs) - pad_x, max(xs) + pad_x, min(ys) - pad_y, max(ys) + pad_y)
+    x0, x1, y0, y1 = limits
+
+    def to_px(x: float, y: float) -> tuple[int, int]:
+        u = left + (x - x0) / max(x1 - x0, 1e-12) * (w - left - right)
+        v = h - bottom - (y - y0) / max(y1 - y0, 1e-12) * (h - top - bottom)
+        return round(u), round(v)
+
+    cv2.rectangle(img, (left, top), (w - right, h - bottom), (200, 200, 200), 1)
+    cv2.putText(img, title, (left, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (40, 40, 40), 1, cv2.LINE_AA)
+    _label(img, axes[0], w // 2 - 30, h - 8)
+    _label(img, axes[1], 4, top - 6)
+    _label(img, f"{x0:.3g}", left - 10, h - bottom + 14)
+    _label(img, f"{x1:.3g}", w - right - 30, h - bottom + 14)
+    _label(img, f"{y0:.3g}", 4, h - bottom)
+    _label(img, f"{y1:.3g}", 4, top + 8)
+    if points:
+        pts = np.array([to_px(x, y) for x, y in points], np.int32)
+        cv2.polylines(img, [pts], False, (200, 80, 20), 2, cv2.LINE_AA)
+        for k, p in enumerate(pts):
+            cv2.circle(img, (int(p[0]), int(p[1])), 3, (200, 80, 20), -1)
+            if k < len(labels):
+                _label(img, labels[k], int(p[0]) + 5, int(p[1]) - 5)
+    if marker is not None:
+        cv2.circle(img, to_px(*marker), 6, (30, 30, 220), 2, cv2.LINE_AA)
+    _save(path, img)
+
+
+TRUE_COLOUR = (0, 220, 0)  # BGR
+PREDICTED_COLOUR = (40, 40, 255)
+
+
+def batch_sheet(
+    path: Path,
+    images: np.ndarray,
+    targets: np.ndarray,
+    predictions: Sequence[np.ndarray] | None = None,
+    columns: int = 4,
+) -> None:
+    """A grid of up to 16 images of a batch with their boxes, as a JPEG.
+
+    ``images``: (N, 1, H, W) uint8; ``targets``: (M, 6) [image index, class, cx, cy, w, h]
+    normalised to H, W (drawn green); ``predictions``: per image (k, 5) [x1, y1, x2, y2 in
+    input px, score] (drawn red with the score).
+    """
+    n = min(len(images), 16)
+    h, w = images.shape[-2:]
+    rows = math.ceil(n / columns)
+    sheet = np.full((rows * h, min(n, columns) * w, 3), 40, np.uint8)
+    for k in range(n):
+        tile = cv2.cvtColor(np.ascontiguousarray(images[k, 0]), cv2.COLOR_GRAY2BGR)
+        for _, _, cx, cy, bw, bh in targets[targets[:, 0] == k].tolist():
+            top_left = (int((cx - bw / 2) * w), int((cy - bh / 2) * h))
+            cv2.rectangle(
+                tile, top_left, (int((cx + bw / 2) * w), int((cy + bh / 2) * h)), TRUE_COLOUR, 1
+            )
+        for x1, y1, x2, y2, score in predictions[k].tolist() if predictions is not None else []:
+            cv2.rectangle(tile, (int(x1), int(y1)), (int(x2), int(y2)), PREDICTED_COLOUR, 1)
+            cv2.putText(
+                tile,
+                f"{score:.2f}",
+                (int(x1), max(int(y1) - 3, 9)),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.35,
+                PREDICTED_COLOUR,
+                1,
+                cv2.LINE_AA,
+            )
+        r, c = divmod(k, columns)
+        sheet[r * h : (r + 1) * h, c * w : (c + 1) * w] = tile
+    atomic_write_bytes(path, encode_image(sheet, ".jpg"))

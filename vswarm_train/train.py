@@ -22,7 +22,6 @@ from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 import yaml
@@ -43,9 +42,9 @@ from .data import (
     to_input,
 )
 from .evaluate import Metrics, evaluate
-from .formats import FormatError, atomic_write_bytes, encode_image, next_free, read_yaml, write_yaml
+from .formats import FormatError, atomic_write_bytes, next_free, read_yaml, write_yaml
 from .loss import build_targets, compute_loss
-from .plots import histogram_panels, line_panels
+from .plots import batch_sheet, histogram_panels, line_panels
 
 RESULTS_COLUMNS = [
     "epoch",
@@ -518,7 +517,8 @@ def train(cfg: TrainConfig, hyp: Hyp) -> dict:
             if not main:
                 continue
             if epoch == 0:
-                write_batch_preview(run_dir / "train_batch0.jpg", next(iter(loader)))
+                images, targets, _, _ = next(iter(loader))
+                batch_sheet(run_dir / "train_batch0.jpg", images.numpy(), targets.numpy())
                 plot_labels(run_dir / "labels.png", train_ds.split.labels)
             last = epoch + 1 == cfg.epochs
             validate = (
@@ -596,25 +596,3 @@ def plot_labels(path: Path, labels: list[np.ndarray]) -> None:
             "height": boxes[:, 4],
         },
     )
-
-
-def write_batch_preview(path: Path, batch, columns: int = 4) -> None:
-    """The first training batch with its boxes: proof that mosaics keep boxes on drones."""
-    images, targets, _, _ = batch
-    n = min(len(images), 16)
-    h, w = images.shape[-2:]
-    rows = math.ceil(n / columns)
-    sheet = np.full((rows * h, min(n, columns) * w, 3), 40, np.uint8)
-    for k in range(n):
-        tile = cv2.cvtColor(images[k, 0].numpy(), cv2.COLOR_GRAY2BGR)
-        for _, _, cx, cy, bw, bh in targets[targets[:, 0] == k].tolist():
-            cv2.rectangle(
-                tile,
-                (int((cx - bw / 2) * w), int((cy - bh / 2) * h)),
-                (int((cx + bw / 2) * w), int((cy + bh / 2) * h)),
-                (0, 220, 0),
-                1,
-            )
-        r, c = divmod(k, columns)
-        sheet[r * h : (r + 1) * h, c * w : (c + 1) * w] = tile
-    atomic_write_bytes(path, encode_image(sheet, ".jpg"))
