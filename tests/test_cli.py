@@ -229,3 +229,40 @@ def test_eval_passes_its_options(monkeypatch, tmp_path):
     # the terminal tables: the metrics row and one row per swept size
     assert "0.5000" in result.output and "0.850" in result.output
     assert "320x240" in result.output and "80.0" in result.output
+
+
+def test_detect_passes_its_options(monkeypatch, tmp_path):
+    from vswarm_train.detect import SourceSummary
+
+    seen = {}
+
+    def fake(sources, weights, cfg, dcfg, on_frames, on_warning):
+        seen.update(sources=sources, weights=weights, dcfg=dcfg)
+        return tmp_path, [SourceSummary("clip", frames=8, detections=3, seconds=2.0)]
+
+    monkeypatch.setattr(cli, "run_detect", fake)
+    args = ["detect", "a.mp4", "frames/", "--weights", "best.onnx", "--conf", "0.4"]
+    args += ["--img", "320x240", "--batch", "2", "--runtime", "onnxruntime", "--topic", "/cam"]
+    args += ["--out", str(tmp_path / "out"), "--no-save-media", "--show-fps"]
+    result = runner.invoke(cli.app, args)
+    assert result.exit_code == 0, result.output
+    d = seen["dcfg"]
+    assert seen["sources"] == [Path("a.mp4"), Path("frames")] and seen["weights"] == Path(
+        "best.onnx"
+    )
+    assert (d.conf, d.width, d.height, d.batch, d.runtime, d.topic) == (
+        0.4,
+        320,
+        240,
+        2,
+        "onnxruntime",
+        "/cam",
+    )
+    assert (d.project, d.name, d.save_media) == (tmp_path, "out", False)
+    assert "4.0 frames/s" in result.output  # 8 frames in 2 s, from --show-fps
+
+
+def test_detect_bad_source_is_one_line(tmp_path):
+    result = runner.invoke(cli.app, ["detect", str(tmp_path / "gone.mp4"), "--weights", "w.pt"])
+    assert result.exit_code == 1
+    assert "gone.mp4: no such file or folder" in result.output and "Traceback" not in result.output

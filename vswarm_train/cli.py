@@ -24,6 +24,7 @@ from rich.progress import (
 from rich.table import Table
 from typer.core import TyperGroup
 
+from .detect import DetectConfig, run_detect
 from .evaluate import EvalConfig, EvalError, run_eval
 from .export import FORMATS, ExportConfig, ExportError, check_formats
 from .export import export as run_export
@@ -563,6 +564,92 @@ def sizes_table(result: dict) -> Table:
             f"{r['images_per_s']:.1f}",
         )
     return table
+
+
+# ---------------------------------------------------------------------------------------------
+# detect
+
+
+@app.command()
+def detect(
+    sources: Annotated[
+        list[Path], typer.Argument(help="Images, image folders, videos or ROS1/ROS2 bags.")
+    ],
+    weights: Annotated[
+        Path,
+        typer.Option(help="Our .pt, the flight-stack .pt, Darknet .weights or an exported .onnx."),
+    ],
+    cfg: Annotated[
+        Path, typer.Option(help="Darknet model cfg (for .pt and .weights).")
+    ] = TrainConfig.cfg,
+    conf: Annotated[float, typer.Option(help="Confidence threshold (deployment: 0.5).")] = 0.5,
+    iou: Annotated[float, typer.Option(help="NMS IoU (deployment: 0.6).")] = 0.6,
+    img: Annotated[
+        str, typer.Option(help="Input WIDTHxHEIGHT, px (plain resize, as onboard).")
+    ] = "512x384",
+    batch: Annotated[int, typer.Option(help="Frames per forward pass.")] = 4,
+    device: Annotated[str, typer.Option(help="cpu or cuda[:N].")] = "cpu",
+    runtime: Annotated[str, typer.Option(help="pytorch or onnxruntime.")] = "pytorch",
+    topic: Annotated[str | None, typer.Option(help="Image topic of a ROS bag.")] = None,
+    save_media: Annotated[
+        bool, typer.Option(help="Write annotated images or video (labels and JSONL always).")
+    ] = True,
+    out: Annotated[
+        Path | None, typer.Option(help="Output folder (default runs/detect/NAME).")
+    ] = None,
+    name: Annotated[str, typer.Option(help="Folder under runs/detect/.")] = "exp",
+    exist_ok: Annotated[bool, typer.Option(help="Replace an existing output folder.")] = False,
+    show_fps: Annotated[bool, typer.Option(help="Print throughput per source.")] = False,
+) -> None:
+    """Detect drones in footage: annotated images or video, YOLO txt with scores, JSON lines."""
+    w, h = parse_size(img)
+    dcfg = DetectConfig(
+        conf=conf,
+        iou=iou,
+        width=w,
+        height=h,
+        batch=batch,
+        device=device,
+        runtime=runtime,
+        topic=topic,
+        save_media=save_media,
+        project=out.parent if out else DetectConfig.project,
+        name=out.name if out else name,
+        exist_ok=exist_ok,
+    )
+    try:
+        with _progress() as progress:
+            folder, summaries = run_detect(
+                sources,
+                weights,
+                cfg,
+                dcfg,
+                on_frames=_Bars(progress),
+                on_warning=lambda m: err_console.print(f"[yellow]warning:[/] {m}", highlight=False),
+            )
+    except (SourceError, FormatError, EvalError) as e:
+        raise fail(str(e)) from None
+    table = Table(title=f"detections at confidence {conf}, NMS {iou}")
+    for column in ("source", "frames", "with drones", "boxes", "corrupt", "frames/s"):
+        table.add_column(column, justify="right")
+    for s in summaries:
+        table.add_row(
+            s.name,
+            str(s.frames),
+            str(s.frames_with_detections),
+            str(s.detections),
+            str(s.corrupt_frames),
+            f"{s.fps:.1f}",
+        )
+    console.print(table)
+    if show_fps:
+        for s in summaries:
+            per_batch = 1000 * s.inference_seconds / max(math.ceil(s.frames / batch), 1)
+            console.print(
+                f"{s.name}: {s.fps:.1f} frames/s end to end; inference {per_batch:.1f} ms per "
+                f"batch of {batch} ({runtime} on {device})"
+            )
+    console.print(f"detect: {folder} (detections.jsonl, labels/, annotated output)")
 
 
 # ---------------------------------------------------------------------------------------------

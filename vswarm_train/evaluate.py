@@ -190,6 +190,12 @@ def evaluate(
 # `vswarm eval`: a weights file on a dataset split, as the flight stack feeds it
 
 
+def flight_input(gray: np.ndarray, width: int, height: int) -> np.ndarray:
+    """A gray frame stretched to (``width``, ``height``) as the flight stack feeds its model,
+    padded right and bottom to multiples of 32 (320x240 runs as 320x256)."""
+    return pad_to_stride(cv2.resize(gray, (width, height), interpolation=cv2.INTER_AREA))
+
+
 class PlainResize(torch.utils.data.Dataset):
     """Images stretched to (width, height) like the flight stack's input; labels unchanged
     (normalised cxcywh survives a stretch)."""
@@ -202,9 +208,7 @@ class PlainResize(torch.utils.data.Dataset):
 
     def __getitem__(self, i: int):
         original = read_gray(self.split.images[i])
-        img = cv2.resize(original, (self.width, self.height), interpolation=cv2.INTER_AREA)
-        # Sides that are not multiples of 32 are padded: 320x240 runs as 320x256.
-        img = pad_to_stride(img)
+        img = flight_input(original, self.width, self.height)
         labels = into_padded(self.split.labels[i], (self.height, self.width), img.shape)
         return img, labels, str(self.split.images[i]), original.shape
 

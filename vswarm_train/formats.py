@@ -390,3 +390,18 @@ def resolve_inside(root: Path, relative: str, source: Path) -> Path:
     if root != target and root not in target.parents:
         raise FormatError(f"{source}: path {relative!r} escapes its dataset folder {root}")
     return target
+
+
+def open_video_writer(
+    folder: Path, fps: float, size: tuple[int, int], stem: str = "flight"
+) -> tuple[cv2.VideoWriter, Path]:
+    """A ``<stem>.mp4`` writer of (width, height) ``size`` frames, or MJPG ``<stem>.avi`` where
+    this OpenCV has no mp4 encoder."""
+    for suffix, fourcc in ((".mp4", "mp4v"), (".avi", "MJPG")):
+        path = folder / f"{stem}{suffix}"
+        writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), fps, size)
+        if writer.isOpened():
+            return writer, path
+        writer.release()
+        path.unlink(missing_ok=True)
+    raise RuntimeError(f"{folder}: OpenCV can write neither mp4 nor MJPG video")

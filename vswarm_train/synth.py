@@ -28,6 +28,7 @@ from .formats import (
     BoxXYXY,
     atomic_write_bytes,
     encode_image,
+    open_video_writer,
     write_data_yaml,
     write_json,
     write_yolo,
@@ -351,20 +352,6 @@ class SmoothPath:
 def _finish_frame(img: np.ndarray, rng: np.random.Generator, gain: float, sigma: float):
     out = img * gain + rng.normal(0, sigma, img.shape).astype(np.float32)
     return np.clip(out, 0, 255).astype(np.uint8)
-
-
-def open_video_writer(
-    folder: Path, fps: float, size: tuple[int, int]
-) -> tuple[cv2.VideoWriter, Path]:
-    """An mp4 writer, or MJPG .avi where this OpenCV has no mp4 encoder."""
-    for name, fourcc in (("flight.mp4", "mp4v"), ("flight.avi", "MJPG")):
-        path = folder / name
-        writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), fps, size)
-        if writer.isOpened():
-            return writer, path
-        writer.release()
-        path.unlink(missing_ok=True)
-    raise RuntimeError(f"{folder}: OpenCV can write neither mp4 nor MJPG video")
 
 
 def render_flight_frames(cfg: FlightConfig, seed: int, camera: Camera | None = None):

@@ -132,14 +132,26 @@ class VideoSource(FrameSource):
 
 
 class FolderSource(FrameSource):
-    """A folder of images in natural sort order."""
+    """A folder of images in natural sort order, or one image file. Frames must share one size
+    (a flight) unless ``same_size`` is False."""
 
-    def __init__(self, path: Path, name: str | None = None, fps: float | None = None):
+    def __init__(
+        self,
+        path: Path,
+        name: str | None = None,
+        fps: float | None = None,
+        same_size: bool = True,
+    ):
         super().__init__(path, name)
         self.fps = fps
-        self.files = sorted(
-            (p for p in self.path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES), key=natural_key
-        )
+        self.same_size = same_size
+        if self.path.is_file():
+            self.files = [self.path]
+        else:
+            self.files = sorted(
+                (p for p in self.path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES),
+                key=natural_key,
+            )
         if not self.files:
             raise SourceError(f"{self.path}: folder holds no images ({', '.join(IMAGE_SUFFIXES)})")
 
@@ -155,7 +167,8 @@ class FolderSource(FrameSource):
                 self._corrupt(file.name)
                 continue
             gray = to_gray(image)
-            shape = check_size(gray, shape, f"{file}: image", "earlier images")
+            if self.same_size:
+                shape = check_size(gray, shape, f"{file}: image", "earlier images")
             yield Frame(index, index / fps, gray)
 
 
@@ -250,18 +263,25 @@ class BagSource(FrameSource):
 
 
 def open_source(
-    path: Path, topic: str | None = None, name: str | None = None, fps: float | None = None
+    path: Path,
+    topic: str | None = None,
+    name: str | None = None,
+    fps: float | None = None,
+    same_size: bool = True,
 ) -> FrameSource:
-    """Pick the reader for ``path``: a folder of images, a ROS bag, or a video file."""
+    """Pick the reader for ``path``: a folder of images (or one image), a ROS bag, or a video
+    file. ``same_size`` False lets a folder's images differ in size."""
     path = Path(path)
     if not path.exists():
         raise SourceError(f"{path}: no such file or folder")
     if path.is_dir():
         if (path / "metadata.yaml").exists():
             return BagSource(path, topic, name)
-        return FolderSource(path, name, fps)
+        return FolderSource(path, name, fps, same_size)
     if path.suffix.lower() in BAG_SUFFIXES:
         return BagSource(path, topic, name)
+    if path.suffix.lower() in IMAGE_SUFFIXES:
+        return FolderSource(path, name, fps, same_size)
     try:
         with open(path, "rb") as f:
             f.read(1)

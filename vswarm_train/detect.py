@@ -1,0 +1,240 @@
+"""`vswarm detect`: a detector run over footage, as the flight stack would see it.
+
+Sources are the ones ``vswarm label`` reads (videos, image folders or single images, ROS1/ROS2
+bags). Frames go in batches through the same input preparation as ``vswarm eval`` (gray, plain
+resize, [0, 1]) and the deployment thresholds. The run folder ``runs/detect/<name>/`` holds:
+
+- ``<source>.mp4`` (a video or a bag; MJPG ``.avi`` without an mp4 encoder) or
+  ``<source>/frame_<index:06d>.jpg`` (images): each frame with its boxes and scores;
+- ``labels/<source>/frame_<index:06d>.txt``: YOLO lines ``class cx cy w h score``, normalised
+  to the original frame (an empty file: nothing detected);
+- ``detections.jsonl``: one line per frame ``{source, frame, time, boxes_xyxy_px, scores}``,
+  boxes in original pixels.
+
+The folder is assembled as ``.tmp-<name>`` (so files inside are written plainly) and moved into
+place when every source is done.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from .data import to_input
+from .evaluate import (
+    DEPLOY_CONF,
+    DEPLOY_IOU,
+    EvalConfig,
+    flight_input,
+    make_predictor,
+    postprocess,
+)
+from .formats import (
+    FormatError,
+    atomic_write_bytes,
+    encode_image,
+    open_video_writer,
+)
+from .label.sources import FolderSource, Frame, FrameSource, open_source
+
+BOX_COLOUR = (40, 40, 255)  # BGR
+
+
+@dataclass
+class DetectConfig:
+    conf: float = DEPLOY_CONF  # the paper's deployment thresholds
+    iou: float = DEPLOY_IOU
+    width: int = 512  # px, input size (plain resize)
+    height: int = 384
+    batch: int = 4  # frames per forward pass (one per camera onboard)
+    device: str = "cpu"
+    runtime: str = "pytorch"  # or onnxruntime
+    topic: str | None = None  # image topic of a ROS bag
+    save_media: bool = True  # annotated images or video
+    project: Path = Path("runs/detect")
+    name: str = "exp"
+    exist_ok: bool = False
+
+
+@dataclass
+class SourceSummary:
+    name: str
+    frames: int = 0
+    frames_with_detections: int = 0
+    detections: int = 0
+    corrupt_frames: int = 0
+    seconds: float = 0.0  # wall clock, reading to writing
+    inference_seconds: float = 0.0  # the model's forward passes alone
+    outputs: list[str] = field(default_factory=list)
+
+    @property
+    def fps(self) -> float:
+        return self.frames / self.seconds if self.seconds else 0.0
+
+
+@torch.no_grad()
+def detect_frames(
+    predict, frames: Sequence[np.ndarray], width: int, height: int, conf: float, iou: float
+) -> list[np.ndarray]:
+    """Per gray frame: (k, 5) [x1, y1, x2, y2 in the frame's pixels, score], clipped to it."""
+    inputs = np.stack([flight_input(f, width, height) for f in frames])[:, None]
+    rows = predict(to_input(torch.from_numpy(inputs), "cpu")).float().cpu()
+    out = []
+    for frame, d in zip(frames, postprocess(rows, conf, iou), strict=True):
+        h, w = frame.shape
+        d = d.numpy().astype(np.float64)
+        d[:, [0, 2]] = np.clip(d[:, [0, 2]] * (w / width), 0, w)
+        d[:, [1, 3]] = np.clip(d[:, [1, 3]] * (h / height), 0, h)
+        out.append(d[(d[:, 2] > d[:, 0]) & (d[:, 3] > d[:, 1])])
+    return out
+
+
+def yolo_lines(dets: np.ndarray, width: int, height: int) -> str:
+    """Detections as YOLO txt with a score column: ``0 cx cy w h score``, normalised."""
+    lines = []
+    for x1, y1, x2, y2, score in dets.tolist():
+        cx, cy = (x1 + x2) / 2 / width, (y1 + y2) / 2 / height
+        bw, bh = (x2 - x1) / width, (y2 - y1) / height
+        lines.append(f"0 {cx:.6f} {cy:.6f} {bw:.6f} {bh:.6f} {score:.5f}\n")
+    return "".join(lines)
+
+
+def annotate(frame: np.ndarray, dets: np.ndarray) -> np.ndarray:
+    """The gray frame in colour with each box and its score."""
+    out = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
+    for x1, y1, x2, y2, score in dets.tolist():
+        cv2.rectangle(out, (round(x1), round(y1)), (round(x2), round(y2)), BOX_COLOUR, 2)
+        cv2.putText(
+            out,
+            f"drone {score:.2f}",
+            (round(x1), max(round(y1) - 4, 12)),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.45,
+            BOX_COLOUR,
+            1,
+            cv2.LINE_AA,
+        )
+    return out
+
+
+def _batches(frames: Iterator[Frame], size: int) -> Iterator[list[Frame]]:
+    batch: list[Frame] = []
+    for frame in frames:
+        batch.append(frame)
+        if len(batch) == size:
+            yield batch
+            batch = []
+    if batch:
+        yield batch
+
+
+def detect_source(
+    source: FrameSource,
+    predict,
+    dcfg: DetectConfig,
+    out: Path,
+    jsonl,
+    on_frames: Callable[[str, int, int], None] | None = None,
+) -> SourceSummary:
+    """Run ``predict`` over every frame of ``source``, writing into ``out`` (see the module)."""
+    summary = SourceSummary(source.name)
+    labels = out / "labels" / source.name
+    labels.mkdir(parents=True)
+    as_video = not isinstance(source, FolderSource)
+    if dcfg.save_media and not as_video:
+        (out / source.name).mkdir()
+    writer = None
+    t0 = time.perf_counter()
+    try:
+        for batch in _batches(source.frames(), dcfg.batch):
+            t_inference = time.perf_counter()
+            dets = detect_frames(
+                predict, [f.image for f in batch], dcfg.width, dcfg.height, dcfg.conf, dcfg.iou
+            )
+            summary.inference_seconds += time.perf_counter() - t_inference
+            for frame, d in zip(batch, dets, strict=True):
+                h, w = frame.image.shape
+                stem = f"frame_{frame.index:06d}"
+                (labels / f"{stem}.txt").write_text(yolo_lines(d, w, h))
+                record = {
+                    "source": source.name,
+                    "frame": frame.index,
+                    "time": round(frame.time, 6),
+                    "boxes_xyxy_px": [[round(v, 2) for v in b[:4]] for b in d.tolist()],
+                    "scores": [round(float(s), 5) for s in d[:, 4]],
+                }
+                jsonl.write(json.dumps(record) + "\n")
+                summary.frames += 1
+                summary.detections += len(d)
+                summary.frames_with_detections += bool(len(d))
+                if not dcfg.save_media:
+                    continue
+                picture = annotate(frame.image, d)
+                if not as_video:
+                    atomic_write_bytes(
+                        out / source.name / f"{stem}.jpg", encode_image(picture, ".jpg")
+                    )
+                    continue
+                if writer is None:
+                    writer, video = open_video_writer(out, source.fps or 10.0, (w, h), source.name)
+                    summary.outputs.append(video.name)
+                writer.write(picture)
+            if on_frames:
+                on_frames(source.name, summary.frames, len(source))
+    finally:
+        if writer is not None:
+            writer.release()
+    summary.seconds = time.perf_counter() - t0
+    summary.corrupt_frames = source.corrupt_frames
+    if dcfg.save_media and not as_video:
+        summary.outputs.append(f"{source.name}/")
+    return summary
+
+
+def run_detect(
+    sources: Sequence[Path],
+    weights: Path,
+    cfg: Path,
+    dcfg: DetectConfig,
+    on_frames: Callable[[str, int, int], None] | None = None,
+    on_warning: Callable[[str], None] = lambda msg: None,
+) -> tuple[Path, list[SourceSummary]]:
+    """Detect in every source; returns the run folder and a summary per source.
+
+    Every source is opened (and so checked) before any frame is processed; a source that
+    cannot be read raises SourceError naming it, an existing run folder FormatError.
+    """
+    final = dcfg.project / dcfg.name
+    if final.exists() and not dcfg.exist_ok:
+        raise FormatError(f"{final}: exists already (pass --exist-ok or another --name)")
+    opened = [open_source(Path(s), topic=dcfg.topic, same_size=False) for s in sources]
+    names = [s.name for s in opened]
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise FormatError(f"two sources are both named {repeated[0]!r}: rename one of the files")
+    for source in opened:
+        source.on_warning = on_warning
+    ecfg = EvalConfig(device=dcfg.device, runtime=dcfg.runtime, batch=dcfg.batch)
+    tmp = dcfg.project / f".tmp-{dcfg.name}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    try:
+        predict = make_predictor(weights, cfg, ecfg, dcfg.width, dcfg.height, tmp)
+        with open(tmp / "detections.jsonl", "w") as jsonl:
+            summaries = [detect_source(s, predict, dcfg, tmp, jsonl, on_frames) for s in opened]
+        for leftover in tmp.glob("*.onnx"):  # the runtime's temporary export
+            leftover.unlink()
+        if final.exists():
+            shutil.rmtree(final)
+        tmp.rename(final)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return final, summaries
