@@ -38,42 +38,55 @@ EVAL_CONF = 0.001  # reference §6
 EVAL_IOU = 0.6
 DEPLOY_CONF = 0.5  # the paper's deployment thresholds
 DEPLOY_IOU = 0.6
+COCO_MAX_DETS = 100  # pycocotools scores AP on the 100 best detections per image: keep no more
 
 
-def nms(boxes: torch.Tensor, scores: torch.Tensor, iou: float) -> torch.Tensor:
-    """Greedy non-maximum suppression of pixel xyxy ``boxes``; indices kept, best first."""
-    order = scores.argsort(descending=True)
-    boxes = boxes[order]
-    area = (boxes[:, 2] - boxes[:, 0]).clamp(0) * (boxes[:, 3] - boxes[:, 1]).clamp(0)
-    lt = torch.max(boxes[:, None, :2], boxes[None, :, :2])
-    rb = torch.min(boxes[:, None, 2:], boxes[None, :, 2:])
-    inter = (rb - lt).clamp(0).prod(2)
-    overlap = inter / (area[:, None] + area[None] - inter + 1e-9)
-    suppressed = torch.zeros(len(boxes), dtype=torch.bool)
+def nms(
+    boxes: torch.Tensor, scores: torch.Tensor, iou: float, max_keep: int | None = None
+) -> torch.Tensor:
+    """Greedy non-maximum suppression of pixel xyxy ``boxes``: indices kept, best first, at
+    most ``max_keep``."""
+    keep = _nms(boxes.detach().cpu().numpy(), scores.detach().cpu().numpy(), iou, max_keep)
+    return torch.as_tensor(keep, device=boxes.device)
+
+
+def _nms(boxes: np.ndarray, scores: np.ndarray, iou: float, max_keep: int | None) -> np.ndarray:
+    """Each step keeps the best remaining box and drops the rest that overlap it by more than
+    ``iou``, so the work grows with the boxes kept, not with all pairs."""
+    order = np.argsort(-scores, kind="stable")
+    x1, y1, x2, y2 = boxes.astype(np.float64).T
+    area = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
     keep = []
-    overlap = overlap.cpu()
-    for k in range(len(boxes)):
-        if suppressed[k]:
-            continue
-        keep.append(k)
-        suppressed |= overlap[k] > iou
-    return order[torch.tensor(keep, dtype=torch.long, device=order.device)]
+    while order.size and (max_keep is None or len(keep) < max_keep):
+        best, rest = order[0], order[1:]
+        keep.append(best)
+        w = np.clip(np.minimum(x2[best], x2[rest]) - np.maximum(x1[best], x1[rest]), 0, None)
+        h = np.clip(np.minimum(y2[best], y2[rest]) - np.maximum(y1[best], y1[rest]), 0, None)
+        inter = w * h
+        order = rest[inter / (area[best] + area[rest] - inter + 1e-9) <= iou]
+    return np.array(keep, np.int64)
+
+
+PRE_NMS_LIMIT = 3000  # an untrained model passes most rows at 0.001: bound the NMS work
 
 
 def postprocess(
     rows: torch.Tensor, conf: float, iou: float, max_det: int = 300
 ) -> list[torch.Tensor]:
-    """Per image: (k, 5) [x1, y1, x2, y2 (input px), score] after thresholding and NMS."""
+    """Per image: (k, 5) [x1, y1, x2, y2 (input px), score] after thresholding and NMS, best
+    first. (Numpy inside: on a few thousand rows its per-call cost is far below torch's.)"""
+    rows = rows.detach().cpu().float().numpy()
+    scores = rows[..., 4] * rows[..., 5:].max(-1)
+    centre, size = rows[..., :2], rows[..., 2:4]
+    xyxy = np.concatenate((centre - size / 2, centre + size / 2), -1)
     out = []
-    for r in rows:
-        score = r[:, 4] * r[:, 5:].max(1).values
-        r, score = r[score > conf], score[score > conf]
-        xyxy = torch.cat((r[:, :2] - r[:, 2:4] / 2, r[:, :2] + r[:, 2:4] / 2), 1)
-        if len(r) > 3000:  # bound the quadratic NMS on an untrained model
-            top = score.topk(3000).indices
-            xyxy, score = xyxy[top], score[top]
-        keep = nms(xyxy, score, iou)[:max_det] if len(r) else torch.zeros(0, dtype=torch.long)
-        out.append(torch.cat((xyxy[keep], score[keep, None]), 1))
+    for boxes, score in zip(xyxy, scores, strict=True):
+        passing = np.flatnonzero(score > conf)
+        if len(passing) > PRE_NMS_LIMIT:
+            passing = passing[np.argpartition(-score[passing], PRE_NMS_LIMIT)[:PRE_NMS_LIMIT]]
+        boxes, score = boxes[passing], score[passing]
+        keep = _nms(boxes, score, iou, max_det)
+        out.append(torch.from_numpy(np.concatenate((boxes[keep], score[keep, None]), 1)))
     return out
 
 
@@ -273,7 +286,7 @@ def evaluate_split(
     for step, (images, targets, paths, shapes) in enumerate(loader, start=1):
         rows = predict(to_input(images, "cpu")).float().cpu()
         ph, pw = images.shape[-2:]
-        batch_dets = postprocess(rows, conf, iou)
+        batch_dets = postprocess(rows, conf, iou, COCO_MAX_DETS)
         if step <= previews:
             shown = [d[d[:, 4] > DEPLOY_CONF].numpy() for d in batch_dets]
             kept.append((images.numpy(), targets.numpy(), shown))
