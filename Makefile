@@ -37,9 +37,15 @@ demo: install
 		$(DEMO)/flights/flight_000/truth.json
 	$(BIN)/vswarm train --data $(DEMO)/dataset/data.yaml --epochs 2 --batch 16 --img 320 \
 		--workers 2 --name demo --exist-ok
+	$(BIN)/vswarm eval --weights runs/train/demo/weights/last.pt --data $(DEMO)/dataset/data.yaml \
+		--img 320x240 --sizes 320x240,512x384 --name demo --exist-ok
+	$(BIN)/vswarm detect $(DEMO)/flights/flight_001/flight.* --weights runs/train/demo/weights/last.pt \
+		--img 320x240 --conf 0.01 --name demo --exist-ok --show-fps
 	$(BIN)/vswarm export --weights runs/train/demo/weights/last.pt --name demo --exist-ok
 	@echo "preview (contact sheets): $(DEMO)/dataset/report/flight_000.png $(DEMO)/dataset/report/flight_001.png"
 	@echo "training run (a 2-epoch smoke run, not a useful detector): runs/train/demo/"
+	@echo "evaluation (metrics, PR curve, previews, sizes): runs/eval/demo/"
+	@echo "detections on the val flight (video, YOLO txt, JSON lines): runs/detect/demo/"
 	@echo "flight-stack files, ONNX, Darknet, TorchScript: runs/export/demo/"
 
 bench: install

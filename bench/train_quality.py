@@ -1,54 +1,164 @@
-"""Learning: train from scratch on a synthetic dataset at 320 px on this CPU for a fixed number
-of epochs; report AP@0.5 on held-out images and the wall-clock time.
+"""Learning: AP@0.5 on held-out images after a fixed number of epochs at 320 px on this CPU,
+for our trainer and, beside it on the same images, Ultralytics' yolov3-tiny.yaml; wall-clock
+time of each.
 
-    .venv/bin/python bench/train_quality.py [--images 600] [--epochs 10] [--batch 16]
+    .venv/bin/python bench/train_quality.py [--data synthetic|real] [--epochs 10] [--batch 16]
+        [--img 320] [--images 600] [--every 5] [--weights COCO.weights]
+        [--ultralytics /path/to/throwaway-venv/bin/python] [--no-ours]
 
-Issue 3 asks for the same run of Ultralytics' yolov3-tiny.yaml beside it (in a throwaway venv)
-and for the same comparison on real Halmstad frames, plus fine-tuning from the COCO weights;
-this script measures our side only (see the session note).
+- ``synthetic``: ``--images`` images from ``write_dataset`` (80 % train, 20 % val).
+- ``real``: every ``--every``-th frame of the Halmstad clips with their hand-drawn boxes,
+  split by clip (VAL_CLIPS held out, one per distance bin and drone size).
+- ``--weights``: our run starts from that file (e.g. ../shared/weights/yolov3-tiny.weights,
+  the paper's way) instead of from scratch; Ultralytics always runs from scratch.
+- ``--ultralytics``: a Python with ``ultralytics`` installed (never a dependency of ours), e.g.
+  ``python3 -m venv /tmp/ultra && /tmp/ultra/bin/pip install torch==2.14.1 torchvision==0.29.1
+  ultralytics``. Its detections on the val images (confidence 0.001, NMS 0.6, at ``--img``)
+  are scored by our pycocotools code, so both sides meet one evaluator; Ultralytics' own
+  mAP50 is printed too.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import subprocess
 import tempfile
 import time
 from pathlib import Path
 
+import cv2
+import numpy as np
+
+from vswarm_train.data import load_split, read_gray
+from vswarm_train.evaluate import coco_ap
+from vswarm_train.formats import BoxXYXY, encode_image, write_data_yaml
 from vswarm_train.synth import FlightConfig, write_dataset
 from vswarm_train.train import Hyp, TrainConfig, train
+
+ROOT = Path(__file__).resolve().parents[1]
+REAL = ROOT.parent / "shared" / "real" / "halmstad-dev"
+VAL_CLIPS = ("V_DRONE_010", "V_DRONE_042", "V_DRONE_075", "V_DRONE_091")
+
+ULTRALYTICS_RUN = r"""
+import json, sys, time
+from pathlib import Path
+from ultralytics import YOLO
+data, epochs, batch, img, workers, project, val_list, out = sys.argv[1:]
+t0 = time.time()
+model = YOLO("yolov3-tiny.yaml")
+result = model.train(data=data, epochs=int(epochs), batch=int(batch), imgsz=int(img),
+                     workers=int(workers), device="cpu", project=project, name="u",
+                     exist_ok=True, pretrained=False, amp=False, plots=False, val=False,
+                     verbose=False)
+minutes = (time.time() - t0) / 60
+best = YOLO(str(Path(project) / "u" / "weights" / "best.pt"))
+detections = {}
+for path in Path(val_list).read_text().split():
+    r = best.predict(path, imgsz=int(img), conf=0.001, iou=0.6, device="cpu", verbose=False)[0]
+    boxes = r.boxes
+    detections[path] = [[*b, s] for b, s in zip(boxes.xyxy.tolist(), boxes.conf.tolist())]
+Path(out).write_text(json.dumps({"minutes": minutes, "map50": float(result.box.map50),
+                                 "detections": detections}))
+"""
+
+
+def real_dataset(root: Path, every: int) -> Path:
+    """Every ``every``-th frame of each Halmstad clip with its hand box, split by clip."""
+    train, val = [], []
+    for video in sorted((REAL / "videos").glob("*.mp4")):
+        clip = video.stem
+        cap = cv2.VideoCapture(str(video))
+        index = 0
+        while True:
+            ok, frame = cap.read()
+            if not ok:
+                break
+            label = REAL / "yolo" / clip / f"frame_{index:06d}.txt"
+            if index % every == 0 and label.exists():
+                stem = f"frame_{index:06d}"
+                gray = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+                (root / "images" / clip).mkdir(parents=True, exist_ok=True)
+                (root / "labels" / clip).mkdir(parents=True, exist_ok=True)
+                (root / "images" / clip / f"{stem}.png").write_bytes(encode_image(gray, ".png"))
+                (root / "labels" / clip / f"{stem}.txt").write_text(label.read_text())
+            index += 1
+        cap.release()
+        (val if clip in VAL_CLIPS else train).append(f"images/{clip}")
+    write_data_yaml(root / "data.yaml", root.resolve(), train, val)
+    return root / "data.yaml"
+
+
+def ultralytics_ap(python: str, data: Path, args, tmp: Path) -> tuple[float, float, float]:
+    """(AP@0.5 by our evaluator, Ultralytics' own mAP50, minutes) of Ultralytics' run."""
+    split = load_split(data, "val")
+    val_list = tmp / "val.txt"
+    val_list.write_text("\n".join(str(p) for p in split.images))
+    out = tmp / "ultralytics.json"
+    env = dict(os.environ, YOLO_OFFLINE="true", YOLO_CONFIG_DIR=str(tmp / "cfg"))
+    cmd = [python, "-c", ULTRALYTICS_RUN, str(data), str(args.epochs), str(args.batch)]
+    cmd += [str(args.img), str(args.workers), str(tmp / "ultra"), str(val_list), str(out)]
+    subprocess.run(cmd, check=True, env=env, cwd=tmp)
+    result = json.loads(out.read_text())
+    truth, dets, sizes = [], [], []
+    for image, labels in zip(split.images, split.labels, strict=True):
+        h, w = read_gray(image).shape
+        truth.append([BoxXYXY.from_center_size(*(r[1:] * [w, h, w, h])) for r in labels])
+        dets.append(np.array(result["detections"][str(image)], np.float64).reshape(-1, 5))
+        sizes.append((h, w))
+    return coco_ap(truth, dets, sizes)[0], result["map50"], result["minutes"]
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--images", type=int, default=600)
+    parser.add_argument("--data", choices=("synthetic", "real"), default="synthetic")
+    parser.add_argument("--images", type=int, default=600, help="synthetic images")
+    parser.add_argument("--every", type=int, default=5, help="real: every n-th frame")
     parser.add_argument("--epochs", type=int, default=10)
     parser.add_argument("--batch", type=int, default=16)
     parser.add_argument("--img", type=int, default=320)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--weights", type=Path, default=None, help="e.g. the COCO .weights")
+    parser.add_argument("--ultralytics", default=None, help="a Python with ultralytics")
+    parser.add_argument("--no-ours", action="store_true", help="run only Ultralytics")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        data = write_dataset(Path(tmp) / "ds", args.images, 0, FlightConfig())
-        t0 = time.time()
-        cfg = TrainConfig(
-            data=data,
-            epochs=args.epochs,
-            batch=args.batch,
-            img=args.img,
-            workers=args.workers,
-            weights=args.weights,
-            project=Path(tmp) / "runs",
-            val_every=args.epochs,
+        tmp = Path(tmp)
+        if args.data == "real":
+            data = real_dataset(tmp / "ds", args.every)
+        else:
+            data = write_dataset(tmp / "ds", args.images, 0, FlightConfig())
+        n_train, n_val = (len(load_split(data, s).images) for s in ("train", "val"))
+        setting = (
+            f"{args.data}: {n_train} train / {n_val} val images, {args.epochs} epochs at "
+            f"{args.img} px, batch {args.batch}"
         )
-        result = train(cfg, Hyp())
-        minutes = (time.time() - t0) / 60
-    print(
-        f"{args.images} synthetic images ({round(args.images * 0.8)} train), {args.epochs} "
-        f"epochs at {args.img} px, batch {args.batch}, from "
-        f"{args.weights or 'scratch'}: AP@0.5 {result['val/AP50']:.3f} on held-out images, "
-        f"{minutes:.1f} min"
-    )
+        if not args.no_ours:
+            t0 = time.time()
+            cfg = TrainConfig(
+                data=data,
+                epochs=args.epochs,
+                batch=args.batch,
+                img=args.img,
+                workers=args.workers,
+                weights=args.weights,
+                project=tmp / "runs",
+                val_every=args.epochs,
+            )
+            result = train(cfg, Hyp())
+            print(
+                f"ours, {setting}, from {args.weights or 'scratch'}: AP@0.5 "
+                f"{result['val/AP50']:.3f}, {(time.time() - t0) / 60:.1f} min",
+                flush=True,
+            )
+        if args.ultralytics:
+            ap50, own, minutes = ultralytics_ap(args.ultralytics, data, args, tmp)
+            print(
+                f"Ultralytics yolov3-tiny.yaml, {setting}, from scratch: AP@0.5 {ap50:.3f} "
+                f"(its own mAP50 {own:.3f}), {minutes:.1f} min (training and its final val)",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

@@ -500,6 +500,9 @@ def eval_command(
         str, typer.Option(help="pytorch or onnxruntime (a .pt is exported to ONNX per size).")
     ] = "pytorch",
     name: Annotated[str, typer.Option(help="Folder under runs/eval/.")] = "exp",
+    exist_ok: Annotated[
+        bool, typer.Option(help="Write into an existing runs/eval/NAME (else NAME2, ...).")
+    ] = False,
 ) -> None:
     """AP@0.5, AP@.5:.95 and P/R/F1 at the deployment thresholds; optional size sweep."""
     w, h = parse_size(img)
@@ -515,6 +518,7 @@ def eval_command(
         device=device,
         runtime=runtime,
         name=name,
+        exist_ok=exist_ok,
     )
     try:
         with _progress() as progress:

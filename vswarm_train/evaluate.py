@@ -38,6 +38,7 @@ EVAL_CONF = 0.001  # reference §6
 EVAL_IOU = 0.6
 DEPLOY_CONF = 0.5  # the paper's deployment thresholds
 DEPLOY_IOU = 0.6
+PREVIEW_CONF = 0.1  # val_batch<k>_pred.jpg also shows weaker detections, in another colour
 COCO_MAX_DETS = 100  # pycocotools scores AP on the 100 best detections per image: keep no more
 
 
@@ -205,8 +206,12 @@ def evaluate(
 
 def flight_input(gray: np.ndarray, width: int, height: int) -> np.ndarray:
     """A gray frame stretched to (``width``, ``height``) as the flight stack feeds its model,
-    padded right and bottom to multiples of 32 (320x240 runs as 320x256)."""
-    return pad_to_stride(cv2.resize(gray, (width, height), interpolation=cv2.INTER_AREA))
+    padded right and bottom to multiples of 32 (320x240 runs as 320x256).
+
+    Bilinear, because the flight stack's ``YoloDetector.detect_multi`` calls ``cv.resize``
+    with OpenCV's default interpolation: the pixels scored here are the ones flown with.
+    """
+    return pad_to_stride(cv2.resize(gray, (width, height), interpolation=cv2.INTER_LINEAR))
 
 
 class PlainResize(torch.utils.data.Dataset):
@@ -279,7 +284,7 @@ def evaluate_split(
     (``input_to_original``): labels and detections are scored in original pixels.
 
     The first ``previews`` batches are kept as (images (N, 1, H, W) uint8, targets (M, 6)
-    normalised to the input, detections per image (k, 5) in input px at DEPLOY_CONF).
+    normalised to the input, detections per image (k, 5) in input px above PREVIEW_CONF).
     ``on_batch(done, total)`` reports progress.
     """
     truth, dets, deploy, sizes, results, kept = [], [], [], [], [], []
@@ -288,7 +293,7 @@ def evaluate_split(
         ph, pw = images.shape[-2:]
         batch_dets = postprocess(rows, conf, iou, COCO_MAX_DETS)
         if step <= previews:
-            shown = [d[d[:, 4] > DEPLOY_CONF].numpy() for d in batch_dets]
+            shown = [d[d[:, 4] > PREVIEW_CONF].numpy() for d in batch_dets]
             kept.append((images.numpy(), targets.numpy(), shown))
         for k, ((h, w), d) in enumerate(zip(shapes, batch_dets, strict=True)):
             sx, sy = loader.dataset.input_to_original(h, w)
@@ -337,6 +342,7 @@ class EvalConfig:
     previews: int = 3  # val_batch<k>_pred.jpg sheets
     project: Path = Path("runs/eval")
     name: str = "exp"
+    exist_ok: bool = False  # write into an existing runs/eval/<name> instead of <name>2, ...
 
 
 RUNTIMES = ("pytorch", "onnxruntime")
@@ -421,7 +427,9 @@ def run_eval(
     split = load_split(Path(data), ecfg.split, num_classes=1)
     if not split.images:
         raise EvalError(f"{data}: the {ecfg.split} split has no images")
-    out = next_free(ecfg.project / ecfg.name)  # runs/eval/exp, exp2, ...
+    out = ecfg.project / ecfg.name
+    if not ecfg.exist_ok:
+        out = next_free(out)  # runs/eval/exp, exp2, ...
 
     def score(width: int, height: int, tmp: Path, previews: int = 0):
         predict = make_predictor(weights, cfg, ecfg, width, height, tmp)
@@ -450,7 +458,7 @@ def run_eval(
             "deploy": {"confidence": DEPLOY_CONF, "nms_iou": DEPLOY_IOU},
         }
         rows = [_sweep_row(w, h, score, ecfg, Path(tmp)) for w, h in ecfg.sizes]
-    out.mkdir(parents=True)
+    out.mkdir(parents=True, exist_ok=ecfg.exist_ok)
     write_json(out / "predictions.json", scores.results)
     _write_figures(out, scores, m, f1)
     log(
@@ -493,7 +501,7 @@ def _write_figures(out: Path, scores: SplitScores, m: Metrics, f1: float) -> Non
         marker=(m.recall, m.precision),
     )
     for k, (images, targets, dets) in enumerate(scores.previews):
-        batch_sheet(out / f"val_batch{k}_pred.jpg", images, targets, dets)
+        batch_sheet(out / f"val_batch{k}_pred.jpg", images, targets, dets, strong=DEPLOY_CONF)
 
 
 def _write_sizes(out: Path, rows: list[dict], ecfg: EvalConfig) -> None:

@@ -143,7 +143,8 @@ def xy_chart(
 
 
 TRUE_COLOUR = (0, 220, 0)  # BGR
-PREDICTED_COLOUR = (40, 40, 255)
+PREDICTED_COLOUR = (40, 40, 255)  # at or above the deployment threshold
+WEAK_COLOUR = (0, 160, 255)  # below it
 
 
 def batch_sheet(
@@ -151,13 +152,14 @@ def batch_sheet(
     images: np.ndarray,
     targets: np.ndarray,
     predictions: Sequence[np.ndarray] | None = None,
+    strong: float = 0.5,
     columns: int = 4,
 ) -> None:
     """A grid of up to 16 images of a batch with their boxes, as a JPEG.
 
     ``images``: (N, 1, H, W) uint8; ``targets``: (M, 6) [image index, class, cx, cy, w, h]
     normalised to H, W (drawn green); ``predictions``: per image (k, 5) [x1, y1, x2, y2 in
-    input px, score] (drawn red with the score).
+    input px, score] (drawn with the score: red at or above ``strong``, orange below).
     """
     n = min(len(images), 16)
     h, w = images.shape[-2:]
@@ -171,14 +173,15 @@ def batch_sheet(
                 tile, top_left, (int((cx + bw / 2) * w), int((cy + bh / 2) * h)), TRUE_COLOUR, 1
             )
         for x1, y1, x2, y2, score in predictions[k].tolist() if predictions is not None else []:
-            cv2.rectangle(tile, (int(x1), int(y1)), (int(x2), int(y2)), PREDICTED_COLOUR, 1)
+            colour = PREDICTED_COLOUR if score >= strong else WEAK_COLOUR
+            cv2.rectangle(tile, (int(x1), int(y1)), (int(x2), int(y2)), colour, 1)
             cv2.putText(
                 tile,
                 f"{score:.2f}",
                 (int(x1), max(int(y1) - 3, 9)),
                 cv2.FONT_HERSHEY_SIMPLEX,
                 0.35,
-                PREDICTED_COLOUR,
+                colour,
                 1,
                 cv2.LINE_AA,
             )
