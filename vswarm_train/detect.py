@@ -44,8 +44,7 @@ from .formats import (
     open_video_writer,
 )
 from .label.sources import FolderSource, Frame, FrameSource, open_source
-
-BOX_COLOUR = (40, 40, 255)  # BGR
+from .plots import draw_scored_boxes
 
 
 @dataclass
@@ -110,18 +109,7 @@ def yolo_lines(dets: np.ndarray, width: int, height: int) -> str:
 def annotate(frame: np.ndarray, dets: np.ndarray) -> np.ndarray:
     """The gray frame in colour with each box and its score."""
     out = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
-    for x1, y1, x2, y2, score in dets.tolist():
-        cv2.rectangle(out, (round(x1), round(y1)), (round(x2), round(y2)), BOX_COLOUR, 2)
-        cv2.putText(
-            out,
-            f"drone {score:.2f}",
-            (round(x1), max(round(y1) - 4, 12)),
-            cv2.FONT_HERSHEY_SIMPLEX,
-            0.45,
-            BOX_COLOUR,
-            1,
-            cv2.LINE_AA,
-        )
+    draw_scored_boxes(out, dets, thickness=2, prefix="drone ")
     return out
 
 

@@ -147,6 +147,30 @@ PREDICTED_COLOUR = (40, 40, 255)  # at or above the deployment threshold
 WEAK_COLOUR = (0, 160, 255)  # below it
 
 
+def draw_scored_boxes(
+    image: np.ndarray,
+    dets: np.ndarray,
+    colour: tuple[int, int, int] = PREDICTED_COLOUR,
+    thickness: int = 1,
+    prefix: str = "",
+) -> None:
+    """Draw (k, 5) [x1, y1, x2, y2 in px, score] boxes on a BGR ``image``, each with
+    ``prefix`` and its score above it."""
+    scale = 0.35 if thickness == 1 else 0.45
+    for x1, y1, x2, y2, score in np.asarray(dets, np.float64).reshape(-1, 5).tolist():
+        cv2.rectangle(image, (round(x1), round(y1)), (round(x2), round(y2)), colour, thickness)
+        cv2.putText(
+            image,
+            f"{prefix}{score:.2f}",
+            (round(x1), max(round(y1) - 4, 10)),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            scale,
+            colour,
+            1,
+            cv2.LINE_AA,
+        )
+
+
 def batch_sheet(
     path: Path,
     images: np.ndarray,
@@ -172,19 +196,10 @@ def batch_sheet(
             cv2.rectangle(
                 tile, top_left, (int((cx + bw / 2) * w), int((cy + bh / 2) * h)), TRUE_COLOUR, 1
             )
-        for x1, y1, x2, y2, score in predictions[k].tolist() if predictions is not None else []:
-            colour = PREDICTED_COLOUR if score >= strong else WEAK_COLOUR
-            cv2.rectangle(tile, (int(x1), int(y1)), (int(x2), int(y2)), colour, 1)
-            cv2.putText(
-                tile,
-                f"{score:.2f}",
-                (int(x1), max(int(y1) - 3, 9)),
-                cv2.FONT_HERSHEY_SIMPLEX,
-                0.35,
-                colour,
-                1,
-                cv2.LINE_AA,
-            )
+        if predictions is not None:
+            for row in predictions[k]:
+                colour = PREDICTED_COLOUR if row[4] >= strong else WEAK_COLOUR
+                draw_scored_boxes(tile, row[None], colour)
         r, c = divmod(k, columns)
         sheet[r * h : (r + 1) * h, c * w : (c + 1) * w] = tile
     atomic_write_bytes(path, encode_image(sheet, ".jpg"))
