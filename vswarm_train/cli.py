@@ -648,10 +648,10 @@ def detect(
     console.print(table)
     if show_fps:
         for s in summaries:
-            per_batch = 1000 * s.inference_seconds / max(math.ceil(s.frames / batch), 1)
+            per_batch = 1000 * s.detect_seconds / max(math.ceil(s.frames / batch), 1)
             console.print(
-                f"{s.name}: {s.fps:.1f} frames/s end to end; inference {per_batch:.1f} ms per "
-                f"batch of {batch} ({runtime} on {device})"
+                f"{s.name}: {s.fps:.1f} frames/s end to end; detection (resize, model, NMS) "
+                f"{per_batch:.1f} ms per batch of {batch} ({runtime} on {device})"
             )
     console.print(f"detect: {folder} (detections.jsonl, labels/, annotated output)")
 

@@ -39,7 +39,6 @@ from .evaluate import (
 )
 from .formats import (
     FormatError,
-    atomic_write_bytes,
     encode_image,
     open_video_writer,
 )
@@ -71,7 +70,7 @@ class SourceSummary:
     detections: int = 0
     corrupt_frames: int = 0
     seconds: float = 0.0  # wall clock, reading to writing
-    inference_seconds: float = 0.0  # the model's forward passes alone
+    detect_seconds: float = 0.0  # resizing, the forward passes and NMS alone
     outputs: list[str] = field(default_factory=list)
 
     @property
@@ -143,11 +142,11 @@ def detect_source(
     t0 = time.perf_counter()
     try:
         for batch in _batches(source.frames(), dcfg.batch):
-            t_inference = time.perf_counter()
+            t_detect = time.perf_counter()
             dets = detect_frames(
                 predict, [f.image for f in batch], dcfg.width, dcfg.height, dcfg.conf, dcfg.iou
             )
-            summary.inference_seconds += time.perf_counter() - t_inference
+            summary.detect_seconds += time.perf_counter() - t_detect
             for frame, d in zip(batch, dets, strict=True):
                 h, w = frame.image.shape
                 stem = f"frame_{frame.index:06d}"
@@ -167,9 +166,7 @@ def detect_source(
                     continue
                 picture = annotate(frame.image, d)
                 if not as_video:
-                    atomic_write_bytes(
-                        out / source.name / f"{stem}.jpg", encode_image(picture, ".jpg")
-                    )
+                    (out / source.name / f"{stem}.jpg").write_bytes(encode_image(picture, ".jpg"))
                     continue
                 if writer is None:
                     writer, video = open_video_writer(out, source.fps or 10.0, (w, h), source.name)
