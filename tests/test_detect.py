@@ -136,3 +136,14 @@ def test_detect_bad_input_fails_before_writing(tmp_path, weights):
     with pytest.raises(FormatError, match="exists already"):
         run_detect([tmp_path / "a"], weights, CFG, dcfg)
     assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == ["d"]
+
+
+def test_bag_video_rate_comes_from_time_stamps():
+    """Frames 0.04 s apart play at 25 frames/s; one frame or equal stamps fall back to 10."""
+    from vswarm_train.detect import _rate
+    from vswarm_train.label.sources import Frame
+
+    blank = np.zeros((2, 2), np.uint8)
+    assert _rate([Frame(k, 0.04 * k, blank) for k in range(4)]) == pytest.approx(25.0)
+    assert _rate([Frame(0, 0.0, blank)]) == 10.0
+    assert _rate([Frame(0, 1.0, blank), Frame(1, 1.0, blank)]) == 10.0

@@ -112,6 +112,12 @@ def annotate(frame: np.ndarray, dets: np.ndarray) -> np.ndarray:
     return out
 
 
+def _rate(frames: Sequence[Frame], default: float = 10.0) -> float:
+    """Frames per second from the time stamps (a bag has no nominal rate)."""
+    span = frames[-1].time - frames[0].time if len(frames) > 1 else 0.0
+    return (len(frames) - 1) / span if span > 0 else default
+
+
 def _batches(frames: Iterator[Frame], size: int) -> Iterator[list[Frame]]:
     batch: list[Frame] = []
     for frame in frames:
@@ -169,7 +175,8 @@ def detect_source(
                     (out / source.name / f"{stem}.jpg").write_bytes(encode_image(picture, ".jpg"))
                     continue
                 if writer is None:
-                    writer, video = open_video_writer(out, source.fps or 10.0, (w, h), source.name)
+                    fps = source.fps or _rate(batch)
+                    writer, video = open_video_writer(out, fps, (w, h), source.name)
                     summary.outputs.append(video.name)
                 writer.write(picture)
             if on_frames:
