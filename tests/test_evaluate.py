@@ -251,6 +251,9 @@ def test_eval_rejects_bad_input_with_one_line(tmp_path):
         ExportConfig(formats=("onnx",), project=tmp_path, width=160, height=128),
         **QUIET,
     )
+    onnx_file = tmp_path / "exp" / "yolov3_tiny.onnx"
+    with pytest.raises(EvalError, match=r"cannot sweep 320x240; sweep with the \.pt"):
+        run_eval(onnx_file, data, CFG, dataclasses.replace(config, sizes=((320, 240),)), **QUIET)
     with pytest.raises(EvalError, match="exported for 160x128 input, asked for 320x240"):
         run_eval(
             tmp_path / "exp" / "yolov3_tiny.onnx",

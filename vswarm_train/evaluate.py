@@ -424,6 +424,13 @@ def run_eval(
     weights = Path(weights)
     runtime = "onnxruntime" if weights.suffix == ".onnx" else ecfg.runtime
     ecfg = dataclasses.replace(ecfg, runtime=runtime)
+    main_input = (stride_multiple(ecfg.height), stride_multiple(ecfg.width))
+    for w, h in ecfg.sizes if weights.suffix == ".onnx" else ():
+        if (stride_multiple(h), stride_multiple(w)) != main_input:
+            raise EvalError(
+                f"{weights}: an ONNX file has one input size, so it cannot sweep {w}x{h}; "
+                "sweep with the .pt and --runtime onnxruntime"
+            )
     split = load_split(Path(data), ecfg.split, num_classes=1)
     if not split.images:
         raise EvalError(f"{data}: the {ecfg.split} split has no images")
@@ -460,7 +467,7 @@ def run_eval(
         rows = [_sweep_row(w, h, score, ecfg, Path(tmp)) for w, h in ecfg.sizes]
     out.mkdir(parents=True, exist_ok=ecfg.exist_ok)
     write_json(out / "predictions.json", scores.results)
-    _write_figures(out, scores, m, f1)
+    _write_figures(out, scores, m)
     log(
         f"{ecfg.split}: {m.images} images, {m.boxes} boxes: AP50 {m.ap50:.4f}  AP50-95 "
         f"{m.ap:.4f}  P {m.precision:.3f}  R {m.recall:.3f}  F1 {f1:.3f} (P/R at confidence "
@@ -490,7 +497,7 @@ def _sweep_row(width: int, height: int, score, ecfg: EvalConfig, tmp: Path) -> d
     }
 
 
-def _write_figures(out: Path, scores: SplitScores, m: Metrics, f1: float) -> None:
+def _write_figures(out: Path, scores: SplitScores, m: Metrics) -> None:
     xy_chart(
         out / "pr_curve.png",
         f"PR at IoU 0.5: AP50 {m.ap50:.3f}; o = conf {DEPLOY_CONF} (P {m.precision:.2f}, "
