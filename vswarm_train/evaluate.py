@@ -52,19 +52,35 @@ def nms(
 
 
 def _nms(boxes: np.ndarray, scores: np.ndarray, iou: float, max_keep: int | None) -> np.ndarray:
-    """Each step keeps the best remaining box and drops the rest that overlap it by more than
-    ``iou``, so the work grows with the boxes kept, not with all pairs."""
+    """Greedy NMS, exact, with two economies.
+
+    Whether a box survives depends only on the boxes scored above it, so with ``max_keep`` the
+    best ``4 * max_keep`` boxes are tried first: if they yield ``max_keep`` survivors, those are
+    the answer; else the prefix grows fourfold. And each step compares the best remaining box
+    with views of one (6, n) table [x1, y1, x2, y2, area, index] and compresses it once.
+    """
     order = np.argsort(-scores, kind="stable")
-    x1, y1, x2, y2 = boxes.astype(np.float64).T
-    area = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
+    x1, y1, x2, y2 = boxes[order].astype(np.float64).T
+    area = np.maximum(x2 - x1, 0) * np.maximum(y2 - y1, 0)
+    table = np.stack((x1, y1, x2, y2, area, order.astype(np.float64)))
+    n = table.shape[1]
+    prefix = n if max_keep is None else min(n, 4 * max_keep)
+    while True:
+        keep = _greedy(table[:, :prefix], iou, max_keep)
+        if prefix == n or len(keep) == max_keep:
+            return keep
+        prefix = min(n, 4 * prefix)
+
+
+def _greedy(table: np.ndarray, iou: float, max_keep: int | None) -> np.ndarray:
     keep = []
-    while order.size and (max_keep is None or len(keep) < max_keep):
-        best, rest = order[0], order[1:]
-        keep.append(best)
-        w = np.clip(np.minimum(x2[best], x2[rest]) - np.maximum(x1[best], x1[rest]), 0, None)
-        h = np.clip(np.minimum(y2[best], y2[rest]) - np.maximum(y1[best], y1[rest]), 0, None)
-        inter = w * h
-        order = rest[inter / (area[best] + area[rest] - inter + 1e-9) <= iou]
+    while table.shape[1] and (max_keep is None or len(keep) < max_keep):
+        best, rest = table[:, 0], table[:, 1:]
+        keep.append(int(best[5]))
+        w = np.minimum(best[2], rest[2]) - np.maximum(best[0], rest[0])
+        h = np.minimum(best[3], rest[3]) - np.maximum(best[1], rest[1])
+        inter = np.maximum(w, 0) * np.maximum(h, 0)
+        table = rest[:, inter <= iou * (best[4] + rest[4] - inter + 1e-9)]  # IoU <= iou
     return np.array(keep, np.int64)
 
 
@@ -143,6 +159,9 @@ def coco_evaluation(
     with contextlib.redirect_stdout(io.StringIO()):
         dt = gt.loadRes(results)
         ev = COCOeval(gt, dt, "bbox")
+        # Only the "all" area range: stats[0] and stats[1] use nothing else, and the small /
+        # medium / large ranges would triple pycocotools' per-image matching (they read -1).
+        ev.params.areaRng, ev.params.areaRngLbl = [[0, 1e10]], ["all"]
         ev.evaluate()
         ev.accumulate()
         ev.summarize()
@@ -348,11 +367,14 @@ class EvalConfig:
 RUNTIMES = ("pytorch", "onnxruntime")
 
 
-def latency_ms(predict, batch: int, width: int, height: int, repeats: int = 10) -> list[float]:
-    """Per-batch latencies (ms) of ``predict`` on random input, after two warm-up runs; the
-    output is copied to the host, so a CUDA run is timed to its end."""
+def latency_ms(
+    predict, batch: int, width: int, height: int, repeats: int = 20, warmup: int = 5
+) -> list[float]:
+    """Per-batch latencies (ms) of ``predict`` on random input, after ``warmup`` runs (a fresh
+    onnxruntime session is slow on its first few); the output is copied to the host, so a CUDA
+    run is timed to its end."""
     x = torch.rand(batch, 3, height, width)
-    for _ in range(2):
+    for _ in range(warmup):
         predict(x).cpu()
     out = []
     for _ in range(repeats):
