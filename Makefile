@@ -40,7 +40,7 @@ demo: install
 	$(BIN)/vswarm eval --weights runs/train/demo/weights/last.pt --data $(DEMO)/dataset/data.yaml \
 		--img 320x240 --sizes 320x240,512x384 --name demo --exist-ok
 	$(BIN)/vswarm detect $(DEMO)/flights/flight_001/flight.* --weights runs/train/demo/weights/last.pt \
-		--img 320x240 --conf 0.01 --name demo --exist-ok --show-fps
+		--img 320x240 --name demo --exist-ok --show-fps
 	$(BIN)/vswarm export --weights runs/train/demo/weights/last.pt --name demo --exist-ok
 	@echo "preview (contact sheets): $(DEMO)/dataset/report/flight_000.png $(DEMO)/dataset/report/flight_001.png"
 	@echo "training run (a 2-epoch smoke run, not a useful detector): runs/train/demo/"
