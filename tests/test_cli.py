@@ -236,14 +236,15 @@ def test_detect_passes_its_options(monkeypatch, tmp_path):
 
     seen = {}
 
-    def fake(sources, weights, cfg, dcfg, on_frames, on_warning):
-        seen.update(sources=sources, weights=weights, dcfg=dcfg)
+    def fake(sources, weights, cfg, dcfg, on_frames, on_warning, names):
+        seen.update(sources=sources, weights=weights, dcfg=dcfg, names=names)
         return tmp_path, [SourceSummary("clip", frames=8, detections=3, seconds=2.0)]
 
     monkeypatch.setattr(cli, "run_detect", fake)
     args = ["detect", "a.mp4", "frames/", "--weights", "best.onnx", "--conf", "0.4"]
     args += ["--img", "320x240", "--batch", "2", "--runtime", "onnxruntime", "--topic", "/cam"]
     args += ["--out", str(tmp_path / "out"), "--no-save-media", "--show-fps"]
+    args += ["--source-name", "left", "--source-name", "right"]
     result = runner.invoke(cli.app, args)
     assert result.exit_code == 0, result.output
     d = seen["dcfg"]
@@ -259,6 +260,7 @@ def test_detect_passes_its_options(monkeypatch, tmp_path):
         "/cam",
     )
     assert (d.project, d.name, d.save_media) == (tmp_path, "out", False)
+    assert seen["names"] == ["left", "right"]
     assert "4.0 frames/s" in result.output  # 8 frames in 2 s, from --show-fps
 
 

@@ -118,6 +118,10 @@ def test_detect_on_every_source_kind_writes_what_it_reports(tmp_path, weights):
     ]
     assert cv2.imread(str(out / "one" / "frame_000000.jpg")).shape == (60, 80, 3)
     assert not list((tmp_path / "runs").glob(".tmp-*"))
+    renamed = DetectConfig(conf=0.5, width=128, height=96, project=tmp_path / "runs", name="n")
+    out, summaries = run_detect([single, single], weights, CFG, renamed, names=["left", "right"])
+    assert [s.name for s in summaries] == ["left", "right"]
+    assert sorted(p.name for p in (out / "labels").iterdir()) == ["left", "right"]
 
 
 def test_detect_bad_input_fails_before_writing(tmp_path, weights):
@@ -130,8 +134,11 @@ def test_detect_bad_input_fails_before_writing(tmp_path, weights):
     (tmp_path / "b").mkdir()
     for sub in ("a", "b"):
         cv2.imwrite(str(tmp_path / sub / "same.png"), np.zeros((32, 32), np.uint8))
-    with pytest.raises(FormatError, match="both named 'same'"):
-        run_detect([tmp_path / "a" / "same.png", tmp_path / "b" / "same.png"], weights, CFG, dcfg)
+    twins = [tmp_path / "a" / "same.png", tmp_path / "b" / "same.png"]
+    with pytest.raises(FormatError, match="both named 'same': give each a --source-name"):
+        run_detect(twins, weights, CFG, dcfg)
+    with pytest.raises(FormatError, match="1 source names for 2 sources"):
+        run_detect(twins, weights, CFG, dcfg, names=["a"])
     (tmp_path / "runs" / "d").mkdir(parents=True)
     with pytest.raises(FormatError, match="exists already"):
         run_detect([tmp_path / "a"], weights, CFG, dcfg)

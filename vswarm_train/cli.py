@@ -595,6 +595,9 @@ def detect(
     device: Annotated[str, typer.Option(help="cpu or cuda[:N].")] = "cpu",
     runtime: Annotated[str, typer.Option(help="pytorch or onnxruntime.")] = "pytorch",
     topic: Annotated[str | None, typer.Option(help="Image topic of a ROS bag.")] = None,
+    source_name: Annotated[
+        list[str] | None, typer.Option(help="Output name per source (default: file stem).")
+    ] = None,
     save_media: Annotated[
         bool, typer.Option(help="Write annotated images or video (labels and JSONL always).")
     ] = True,
@@ -630,6 +633,7 @@ def detect(
                 dcfg,
                 on_frames=_Bars(progress),
                 on_warning=lambda m: err_console.print(f"[yellow]warning:[/] {m}", highlight=False),
+                names=source_name,
             )
     except (SourceError, FormatError, EvalError) as e:
         raise fail(str(e)) from None

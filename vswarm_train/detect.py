@@ -198,8 +198,10 @@ def run_detect(
     dcfg: DetectConfig,
     on_frames: Callable[[str, int, int], None] | None = None,
     on_warning: Callable[[str], None] = lambda msg: None,
+    names: Sequence[str] | None = None,
 ) -> tuple[Path, list[SourceSummary]]:
-    """Detect in every source; returns the run folder and a summary per source.
+    """Detect in every source; returns the run folder and a summary per source. Outputs are
+    named after each source's file stem, or after ``names`` (one per source).
 
     Every source is opened (and so checked) before any frame is processed; a source that
     cannot be read raises SourceError naming it, an existing run folder FormatError.
@@ -207,11 +209,16 @@ def run_detect(
     final = dcfg.project / dcfg.name
     if final.exists() and not dcfg.exist_ok:
         raise FormatError(f"{final}: exists already (pass --exist-ok or another --name)")
-    opened = [open_source(Path(s), topic=dcfg.topic, same_size=False) for s in sources]
-    names = [s.name for s in opened]
-    repeated = sorted({n for n in names if names.count(n) > 1})
+    if names and len(names) != len(sources):
+        raise FormatError(f"{len(names)} source names for {len(sources)} sources")
+    opened = [
+        open_source(Path(s), topic=dcfg.topic, name=names[k] if names else None, same_size=False)
+        for k, s in enumerate(sources)
+    ]
+    taken = [s.name for s in opened]
+    repeated = sorted({n for n in taken if taken.count(n) > 1})
     if repeated:
-        raise FormatError(f"two sources are both named {repeated[0]!r}: rename one of the files")
+        raise FormatError(f"two sources are both named {repeated[0]!r}: give each a --source-name")
     for source in opened:
         source.on_warning = on_warning
     ecfg = EvalConfig(device=dcfg.device, runtime=dcfg.runtime, batch=dcfg.batch)
