@@ -173,8 +173,12 @@ def coco_ap(
     detections: Sequence[np.ndarray],
     sizes: Sequence[tuple[int, int]],
 ) -> tuple[float, float]:
-    """(AP@0.5 = ``stats[1]``, AP@.5:.95 = ``stats[0]``); 0 for no detections."""
-    ev = coco_evaluation(truth, detections, sizes)
+    """(AP@0.5, AP@.5:.95) of the detections; 0 for none."""
+    return ap_of(coco_evaluation(truth, detections, sizes))
+
+
+def ap_of(ev: COCOeval | None) -> tuple[float, float]:
+    """(AP@0.5 = ``stats[1]``, AP@.5:.95 = ``stats[0]``) of an evaluation; 0 without one."""
     return (0.0, 0.0) if ev is None else (float(ev.stats[1]), float(ev.stats[0]))
 
 
@@ -341,7 +345,7 @@ def evaluate_split(
         if on_batch:
             on_batch(step, len(loader))
     ev = coco_evaluation(truth, dets, sizes)
-    ap50, ap = (0.0, 0.0) if ev is None else (float(ev.stats[1]), float(ev.stats[0]))
+    ap50, ap = ap_of(ev)
     p, r = precision_recall(truth, deploy)
     metrics = Metrics(ap50, ap, p, r, len(truth), sum(len(t) for t in truth))
     return SplitScores(metrics, results, pr_curve(ev), kept)
