@@ -38,8 +38,10 @@ from .evaluate import (
     postprocess,
 )
 from .formats import (
+    BoxXYXY,
     FormatError,
     encode_image,
+    format_yolo_line,
     open_video_writer,
 )
 from .label.sources import FolderSource, Frame, FrameSource, open_source
@@ -97,12 +99,10 @@ def detect_frames(
 
 def yolo_lines(dets: np.ndarray, width: int, height: int) -> str:
     """Detections as YOLO txt with a score column: ``0 cx cy w h score``, normalised."""
-    lines = []
-    for x1, y1, x2, y2, score in dets.tolist():
-        cx, cy = (x1 + x2) / 2 / width, (y1 + y2) / 2 / height
-        bw, bh = (x2 - x1) / width, (y2 - y1) / height
-        lines.append(f"0 {cx:.6f} {cy:.6f} {bw:.6f} {bh:.6f} {score:.5f}\n")
-    return "".join(lines)
+    return "".join(
+        f"{format_yolo_line(0, BoxXYXY(*box), width, height)} {score:.5f}\n"
+        for *box, score in dets.tolist()
+    )
 
 
 def annotate(frame: np.ndarray, dets: np.ndarray) -> np.ndarray:
