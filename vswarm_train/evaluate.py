@@ -475,7 +475,7 @@ def run_eval(
             return predict, evaluate_split(predict, loader, ecfg.conf, ecfg.iou, previews, progress)
 
     with tempfile.TemporaryDirectory() as tmp:
-        _, scores = score(ecfg.width, ecfg.height, Path(tmp), ecfg.previews)
+        main_predict, scores = score(ecfg.width, ecfg.height, Path(tmp), ecfg.previews)
         m = scores.metrics
         f1 = 2 * m.precision * m.recall / max(m.precision + m.recall, 1e-9)
         report = {
@@ -490,7 +490,11 @@ def run_eval(
             "nms_iou": ecfg.iou,
             "deploy": {"confidence": DEPLOY_CONF, "nms_iou": DEPLOY_IOU},
         }
-        rows = [_sweep_row(w, h, score, ecfg, Path(tmp)) for w, h in ecfg.sizes]
+        rows = []
+        for w, h in ecfg.sizes:  # the main size is scored once, not again in the sweep
+            is_main = (w, h) == (ecfg.width, ecfg.height)
+            predict, sized = (main_predict, scores) if is_main else score(w, h, Path(tmp))
+            rows.append(_sweep_row(w, h, predict, sized.metrics.ap50, ecfg))
     out.mkdir(parents=True, exist_ok=ecfg.exist_ok)
     write_json(out / "predictions.json", scores.results)
     _write_figures(out, scores, m)
@@ -506,9 +510,8 @@ def run_eval(
     return {**report, "run_dir": str(out)}
 
 
-def _sweep_row(width: int, height: int, score, ecfg: EvalConfig, tmp: Path) -> dict:
+def _sweep_row(width: int, height: int, predict, ap50: float, ecfg: EvalConfig) -> dict:
     """AP@0.5 and latency per batch at one input size of the speed/accuracy study."""
-    predict, scores = score(width, height, tmp)
     with torch.no_grad():
         times = sorted(
             latency_ms(predict, ecfg.batch, stride_multiple(width), stride_multiple(height))
@@ -516,7 +519,7 @@ def _sweep_row(width: int, height: int, score, ecfg: EvalConfig, tmp: Path) -> d
     median, p90 = times[len(times) // 2], times[int(0.9 * (len(times) - 1))]
     return {
         "size": f"{width}x{height}",
-        "AP50": scores.metrics.ap50,
+        "AP50": ap50,
         "median_ms": median,
         "p90_ms": p90,
         "images_per_s": 1000 * ecfg.batch / median,
