@@ -28,12 +28,12 @@ import tempfile
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from vswarm_train.data import load_split, read_gray
 from vswarm_train.evaluate import coco_ap
 from vswarm_train.formats import BoxXYXY, encode_image, write_data_yaml
+from vswarm_train.label.sources import VideoSource
 from vswarm_train.synth import FlightConfig, write_dataset
 from vswarm_train.train import Hyp, TrainConfig, train
 
@@ -69,22 +69,15 @@ def real_dataset(root: Path, every: int) -> Path:
     train, val = [], []
     for video in sorted((REAL / "videos").glob("*.mp4")):
         clip = video.stem
-        cap = cv2.VideoCapture(str(video))
-        index = 0
-        while True:
-            ok, frame = cap.read()
-            if not ok:
-                break
-            label = REAL / "yolo" / clip / f"frame_{index:06d}.txt"
-            if index % every == 0 and label.exists():
-                stem = f"frame_{index:06d}"
-                gray = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
-                (root / "images" / clip).mkdir(parents=True, exist_ok=True)
-                (root / "labels" / clip).mkdir(parents=True, exist_ok=True)
-                (root / "images" / clip / f"{stem}.png").write_bytes(encode_image(gray, ".png"))
-                (root / "labels" / clip / f"{stem}.txt").write_text(label.read_text())
-            index += 1
-        cap.release()
+        for frame in VideoSource(video).frames():  # the labeller's reader: same frame indices
+            label = REAL / "yolo" / clip / f"frame_{frame.index:06d}.txt"
+            if frame.index % every or not label.exists():
+                continue
+            stem = f"frame_{frame.index:06d}"
+            (root / "images" / clip).mkdir(parents=True, exist_ok=True)
+            (root / "labels" / clip).mkdir(parents=True, exist_ok=True)
+            (root / "images" / clip / f"{stem}.png").write_bytes(encode_image(frame.image, ".png"))
+            (root / "labels" / clip / f"{stem}.txt").write_text(label.read_text())
         (val if clip in VAL_CLIPS else train).append(f"images/{clip}")
     write_data_yaml(root / "data.yaml", root.resolve(), train, val)
     return root / "data.yaml"
