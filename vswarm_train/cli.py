@@ -475,30 +475,36 @@ def train(
 # eval
 
 
+# Options `eval` and `detect` share: how a weights file is loaded, fed and run.
+WeightsOpt = Annotated[
+    Path, typer.Option(help="Our .pt, the flight-stack .pt, Darknet .weights or an exported .onnx.")
+]
+ModelCfgOpt = Annotated[Path, typer.Option(help="Darknet model cfg (for .pt and .weights).")]
+InputSizeOpt = Annotated[
+    str, typer.Option(help="Input WIDTHxHEIGHT, px (plain resize, as onboard).")
+]
+InferenceDeviceOpt = Annotated[str, typer.Option(help="cpu or cuda[:N].")]
+RuntimeOpt = Annotated[
+    str,
+    typer.Option(help="pytorch or onnxruntime (a .pt is exported to ONNX for each input size)."),
+]
+
+
 @app.command("eval")
 def eval_command(
-    weights: Annotated[
-        Path,
-        typer.Option(help="Our .pt, the flight-stack .pt, Darknet .weights or an exported .onnx."),
-    ],
+    weights: WeightsOpt,
     data: Annotated[Path, typer.Option(help="Dataset YAML.")],
-    cfg: Annotated[
-        Path, typer.Option(help="Darknet model cfg (for .pt and .weights).")
-    ] = TrainConfig.cfg,
+    cfg: ModelCfgOpt = TrainConfig.cfg,
     split: Annotated[str, typer.Option(help="val or test.")] = "val",
-    img: Annotated[
-        str, typer.Option(help="Input WIDTHxHEIGHT, px (plain resize, as onboard).")
-    ] = "512x384",
+    img: InputSizeOpt = "512x384",
     batch: Annotated[int, typer.Option(help="Images per batch (one per camera).")] = 4,
     conf: Annotated[float, typer.Option(help="Confidence threshold for AP.")] = 0.001,
     iou: Annotated[float, typer.Option(help="NMS IoU.")] = 0.6,
     sizes: Annotated[
         str, typer.Option(help="Speed/accuracy sweep, e.g. 320x240,416x320,512x384,640x480.")
     ] = "",
-    device: Annotated[str, typer.Option(help="cpu or cuda[:N].")] = "cpu",
-    runtime: Annotated[
-        str, typer.Option(help="pytorch or onnxruntime (a .pt is exported to ONNX per size).")
-    ] = "pytorch",
+    device: InferenceDeviceOpt = "cpu",
+    runtime: RuntimeOpt = "pytorch",
     name: Annotated[str, typer.Option(help="Folder under runs/eval/.")] = "exp",
     exist_ok: Annotated[
         bool, typer.Option(help="Write into an existing runs/eval/NAME (else NAME2, ...).")
@@ -579,21 +585,14 @@ def detect(
     sources: Annotated[
         list[Path], typer.Argument(help="Images, image folders, videos or ROS1/ROS2 bags.")
     ],
-    weights: Annotated[
-        Path,
-        typer.Option(help="Our .pt, the flight-stack .pt, Darknet .weights or an exported .onnx."),
-    ],
-    cfg: Annotated[
-        Path, typer.Option(help="Darknet model cfg (for .pt and .weights).")
-    ] = TrainConfig.cfg,
+    weights: WeightsOpt,
+    cfg: ModelCfgOpt = TrainConfig.cfg,
     conf: Annotated[float, typer.Option(help="Confidence threshold (deployment: 0.5).")] = 0.5,
     iou: Annotated[float, typer.Option(help="NMS IoU (deployment: 0.6).")] = 0.6,
-    img: Annotated[
-        str, typer.Option(help="Input WIDTHxHEIGHT, px (plain resize, as onboard).")
-    ] = "512x384",
+    img: InputSizeOpt = "512x384",
     batch: Annotated[int, typer.Option(help="Frames per forward pass.")] = 4,
-    device: Annotated[str, typer.Option(help="cpu or cuda[:N].")] = "cpu",
-    runtime: Annotated[str, typer.Option(help="pytorch or onnxruntime.")] = "pytorch",
+    device: InferenceDeviceOpt = "cpu",
+    runtime: RuntimeOpt = "pytorch",
     topic: Annotated[str | None, typer.Option(help="Image topic of a ROS bag.")] = None,
     source_name: Annotated[
         list[str] | None, typer.Option(help="Output name per source (default: file stem).")
