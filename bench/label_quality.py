@@ -25,12 +25,15 @@ from vswarm_train.label.sources import open_source
 from vswarm_train.synth import FlightConfig, write_flight
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "real" / "halmstad-dev"
+HAND_FRAMES = 10  # hand-corrected frames per clip in the per-clip calibration
 
 
-def score(result, truth: dict, size: tuple[int, int], size_map: SizeMap | None = None):
+def score(result, truth: dict, size: tuple[int, int], size_map: SizeMap | None = None, off=None):
     """(frames with truth, matched, labels, good labels, IoUs) for one flight.
 
-    ``truth`` maps frame stem to normalised boxes (empty: no drone to find).
+    ``truth`` maps frame stem to normalised boxes (empty: no drone to find). ``off``, a list,
+    collects the labels whose centre lies outside every true box: on something else, rather than
+    on the drone with another idea of its size.
     """
     w, h = size
     labels = {i: d for i, _, d in result.decisions if d.labelled}
@@ -47,6 +50,9 @@ def score(result, truth: dict, size: tuple[int, int], size_map: SizeMap | None =
             continue
         iou = max((box.iou(r) for r in ref), default=0.0)
         ious.append(iou)
+        cx, cy = box.center
+        if off is not None and not any(r.x1 <= cx <= r.x2 and r.y1 <= cy <= r.y2 for r in ref):
+            off.append(index)
         good += iou >= 0.5
         matched += bool(ref) and iou >= 0.5
     return frames, matched, len(ious), good, ious
@@ -97,19 +103,26 @@ def real(cfg: LabelConfig) -> bool:
     def fit(subset):
         return calibrate([runs[n][0] for n in subset], [runs[n][1] for n in subset]).size_map
 
-    def table(title, size_map, scored):
+    def table(title, size_maps, scored, truths=None):
+        """``size_maps``: one map for every clip, or a dict of one per clip; ``truths`` replaces
+        a clip's reference frames (to leave out those a map was fitted on)."""
         print(title)
         ps, rs = [], []
         pooled = np.zeros(4)  # frames with a drone, matched, labels, good labels
         for n in scored:
             result, truth, size = runs[n]
-            f, m, labels, good, _ = score(result, truth, size, size_map)
+            size_map = size_maps[n] if isinstance(size_maps, dict) else size_maps
+            off: list[int] = []
+            f, m, labels, good, _ = score(result, (truths or {}).get(n, truth), size, size_map, off)
             pooled += (f, m, labels, good)
             p = good / labels if labels else float("nan")
             r = m / f
             ps.append(p)
             rs.append(r)
-            print(f"  {n}: labels {labels:4d}  precision {p:.3f}  recall {r:.3f}")
+            print(
+                f"  {n}: labels {labels:4d}  precision {p:.3f}  recall {r:.3f}  "
+                f"centre off the hand box {len(off)}"
+            )
         print(
             f"  mean precision {np.nanmean(ps):.3f}  mean recall {np.mean(rs):.3f}  "
             f"(clips with no label: {sum(np.isnan(ps))}); all labels pooled: precision "
@@ -127,7 +140,36 @@ def real(cfg: LabelConfig) -> bool:
     table(
         f"real clips, size map calibrated on {half_b}, scored on the others:", fit(half_b), half_a
     )
-    return all(p >= 0.95 and r >= 0.6 for p, r in zip(ps, rs, strict=True))
+    # The user's workflow: hand-correct a few frames of each flight and fit its own map. The
+    # hand boxes here keep a near-constant size per clip whatever the drone's, which no single
+    # linear map for all clips follows.
+    own, rest = {}, {}
+    for n in names:
+        result, truth, _ = runs[n]
+        firsts = [f"frame_{i:06d}" for i, _, d in result.decisions if d.labelled][:HAND_FRAMES]
+        firsts = [s for s in firsts if truth.get(s)]
+        if len(firsts) < 2:
+            own[n] = all_map
+        else:
+            own[n] = calibrate([result], [{s: truth[s] for s in firsts}]).size_map
+        rest[n] = {s: b for s, b in truth.items() if s not in firsts}
+    own_ps, own_rs = table(
+        f"real clips, each with a size map fitted on its first {HAND_FRAMES} labelled frames, "
+        "scored on the rest:",
+        own,
+        names,
+        rest,
+    )
+    shared = all(p >= 0.95 and r >= 0.6 for p, r in zip(ps, rs, strict=True))
+    per_clip = all(p >= 0.95 and r >= 0.6 for p, r in zip(own_ps, own_rs, strict=True))
+    mean_ok = np.nanmean(ps) >= 0.95 and np.mean(rs) >= 0.6
+    print(
+        f"real targets (precision >= 0.95, recall >= 0.6): on average with the shared map "
+        f"{'met' if mean_ok else 'NOT met'}; every clip with the shared map "
+        f"{'met' if shared else 'NOT met'}; every clip with its own map "
+        f"{'met' if per_clip else 'NOT met'}"
+    )
+    return shared
 
 
 def main() -> int:

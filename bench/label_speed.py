@@ -67,9 +67,11 @@ def main() -> int:
 
 
 def new_knn(cfg: LabelConfig):
-    return cv2.createBackgroundSubtractorKNN(
+    knn = cv2.createBackgroundSubtractorKNN(
         history=cfg.history, dist2Threshold=cfg.dist2_threshold, detectShadows=True
     )
+    knn.setShadowThreshold(cfg.shadow_threshold)  # as the labeller's
+    return knn
 
 
 if __name__ == "__main__":

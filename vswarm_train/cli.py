@@ -210,6 +210,10 @@ def label_run(
         float | None, typer.Option(help="Background history in seconds (overrides --history).")
     ] = None,
     dist2_threshold: Dist2Opt = _L.dist2_threshold,
+    shadow_threshold: Annotated[
+        float,
+        typer.Option(help="KNN shadow ratio: darker by at most 1/this is shadow (OpenCV: 0.5)."),
+    ] = _L.shadow_threshold,
     dilate_iterations: DilateOpt = _L.dilate_iterations,
     min_area: Annotated[
         float, typer.Option(help="Smallest dilated blob, fraction of frame.")
@@ -268,6 +272,10 @@ def label_run(
     clutter_share: Annotated[
         float, typer.Option(help="Share of the window a cell may be busy before it is clutter.")
     ] = _L.clutter_share,
+    clutter_spill: Annotated[
+        float,
+        typer.Option(help="Share of both limits that makes a clutter cell's neighbour clutter."),
+    ] = _L.clutter_spill,
     size_map: Annotated[
         Path | None, typer.Option(help="Size map YAML from `vswarm label calibrate`.")
     ] = None,

@@ -196,3 +196,92 @@ def test_tie_between_rivals_goes_to_the_one_that_follows_the_track():
     near_second = BoxXYXY(198, 119, 209, 127)
     blob, reason = choose_blob(blobs, 300, 200, cfg, near_second)
     assert reason == "" and blob.box == BoxXYXY(200, 120, 211, 128)
+
+
+def test_walker_beside_the_drone_neither_wins_nor_makes_it_ambiguous():
+    """A walker (4 x 30 px, larger than the drone in dilated area and pixels) and a drone
+    (16 x 8 px): the walker is not drone-shaped, so it drops out and the drone is chosen. Alone,
+    the walker is skipped as upright."""
+    cfg = LabelConfig(dilate_iterations=4)
+    walker, drone = (50, 40, 54, 70), (200, 120, 216, 128)
+    blobs = find_blobs(_mask(rects=[walker, drone]), 4)
+    assert blobs[0].box == BoxXYXY(*walker)  # the walker is the largest blob
+    blob, reason = choose_blob(blobs, 300, 200, cfg, None)
+    assert reason == "" and blob.box == BoxXYXY(*drone)
+    assert choose_blob(find_blobs(_mask(rects=[walker]), 4), 300, 200, cfg, None)[1] == B.UPRIGHT
+
+
+def test_clutter_cells_spill_into_neighbours_only_next_to_clutter():
+    """Limits 7 onsets / 0.5 share, spill 0.5: cell (1, 1) flickers 8 times (clutter); its
+    neighbour (1, 2) 4 times (>= 3.5: spill, so clutter); cell (1, 4), as busy as that neighbour
+    but two cells from clutter, is not; nor is (3, 0), busy 30 % of the window (< 0.5 and
+    >= 0.25, but no clutter next to it)."""
+    onsets = np.zeros((4, 5))
+    share = np.zeros((4, 5))
+    onsets[1, 1], onsets[1, 2], onsets[1, 4] = 8, 4, 4
+    share[3, 0] = 0.3
+    cells = B.clutter_cells(onsets, share, LabelConfig())
+    expected = np.zeros((4, 5), np.uint8)
+    expected[1, 1] = expected[1, 2] = 1
+    np.testing.assert_array_equal(cells, expected)
+
+
+def test_clear_cells_and_touches_work_in_frame_pixels():
+    """A 40 x 40 crop at frame (20, 10) over 16-px cells: cell (row 1, col 2) covers frame
+    x 32..47, y 16..31, i.e. crop x 12..27, y 6..21; only those pixels are zeroed. A box ending
+    2 px left of that cell touches it within the 3 px margin, one 5 px away does not."""
+    crop = np.full((40, 40), 255, np.uint8)
+    cells = np.zeros((4, 5), np.uint8)
+    cells[1, 2] = 1
+    out = B.clear_cells(crop, (20, 10), cells)
+    assert crop.min() == 255  # a copy
+    assert (out == 0).sum() == 16 * 16 and not out[6:22, 12:28].any()
+    cleared = (crop > 0) & (out == 0)
+    assert B.touches(BoxXYXY(20, 20, 30, 25), (20, 10), cleared)  # x2 = 30, cell from 32
+    assert not B.touches(BoxXYXY(20, 20, 27, 25), (20, 10), cleared)  # 5 px away
+
+
+def _sky_frames(n: int, drone_gray: int):
+    """A bright, faintly noisy sky (200) with a 12 x 8 px square of ``drone_gray`` flying right."""
+    rng = np.random.default_rng(2)
+    for i in range(n):
+        img = np.full((240, 320), 200, np.uint8) + rng.integers(0, 3, (240, 320), dtype=np.uint8)
+        x = 40 + 4 * i
+        img[100:108, x : x + 12] = drone_gray
+        yield i, img, BoxXYXY(x, 100, x + 12, 108)
+
+
+def test_small_dark_drone_against_the_sky_is_not_shadow():
+    """A drone at 0.7 of the sky's brightness (140 vs 200: 60 gray levels, far above the
+    distance threshold) is "shadow" to KNN with OpenCV's tau = 0.5 (darker by less than 2x), so
+    nothing is labelled; with the default tau = 0.9 it is foreground and labelled."""
+    base = dict(dilate_iterations=4, min_area=0.0)
+    default = label_all(FrameLabeller(LabelConfig(**base), fps=10), _sky_frames(50, 140))
+    labelled = [(d, t) for _, d, t in default if d.labelled]
+    assert len(labelled) >= 30 and all(d.box.iou(t) >= 0.5 for d, t in labelled)
+    opencv = LabelConfig(**base, shadow_threshold=0.5)
+    plain = label_all(FrameLabeller(opencv, fps=10), _sky_frames(50, 140))
+    assert not any(d.labelled for _, d, _ in plain)
+    assert {d.reason for _, d, _ in plain if d.reason not in (B.WARMUP, B.FLOOD)} == {B.NO_BLOB}
+
+
+def test_drone_crossing_clutter_is_skipped_not_cut():
+    """The square flies through the flickering patch's rows: while it overlaps cleared clutter
+    its visible part would give a cut box, so those frames are skipped as touching clutter, and
+    every label written still matches the square."""
+    rng = np.random.default_rng(3)
+    cfg = LabelConfig(dilate_iterations=4, min_area=0.0, clutter_seconds=3.0)
+
+    def crossing(n):
+        for i, img, _ in _frames(n, True, rng):
+            x = 40 + 3 * i
+            img[100:112] = img[100:112].clip(170, None)  # undo the square drawn by _frames
+            img[185:197, x : x + 12] = 40  # through the patch at y 180..215, x 250..290
+            yield i, img, BoxXYXY(x, 185, x + 12, 197)
+
+    results = label_all(FrameLabeller(cfg, fps=30), crossing(90))
+    reasons = {d.reason for _, d, _ in results}
+    assert B.CLUTTER in reasons
+    labelled = [(d, t) for _, d, t in results if d.labelled]
+    assert len(labelled) >= 30
+    assert all(d.box.iou(t) >= 0.5 for d, t in labelled)

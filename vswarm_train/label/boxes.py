@@ -6,14 +6,19 @@ its area lies in the limits. The box is the extent of the *undilated* foreground
 (the dilation only groups fragments), widened over faint pixels connected to it, optionally
 passed through a linear size map.
 
-Precision first: a frame is skipped, with its reason, when the blob touches the border, a second
-blob is comparable (in dilated area and in pixels) and track continuity cannot settle it, the
-blob is scattered specks or upright like a walker, the box jumps or changes size from the
-previous frame's blob, the blob is not continued by the frames before and after it, or
-foreground floods the frame. Motion that persists in place (trees in the wind, compression
-shimmer) is found in a *clutter map* over a window centred on each frame and removed before
-blobs are formed, so swaying foliage cannot win "largest blob" while a drone, which moves on,
-passes through.
+Precision first: blobs scattered into specks or upright like a walker are not drones and drop
+out before the largest is taken; a frame is skipped, with its reason, when the blob touches the
+border or cleared clutter, a second blob is comparable (in dilated area and in pixels) and track
+continuity cannot settle it, the box jumps or changes size from the previous frame's blob, the
+blob is not continued by the frames before and after it, or foreground floods the frame. Motion
+that persists in place (trees in the wind, compression shimmer) is found in a *clutter map* over
+a window centred on each frame and removed before blobs are formed, so swaying foliage cannot win
+"largest blob" while a drone, which moves on, passes through.
+
+One deviation from the reference's subtractor: its shadow ratio (``shadow_threshold``). On gray
+frames KNN calls any pixel darker than the background by at most 1 / tau a shadow, and with
+OpenCV's tau = 0.5 a small dark drone against a bright sky is all shadow: on the Halmstad clips
+three of twelve got no label at all. tau = 0.9 keeps only a dimming of up to 10 % as shadow.
 """
 
 from __future__ import annotations
@@ -40,14 +45,15 @@ SCATTERED = "scattered"
 UPRIGHT = "upright"
 UNCONFIRMED = "unconfirmed"
 BORDER = "border"
+CLUTTER = "touches_clutter"
 JUMP = "jump"
 SIZE_CHANGE = "size_change"
 CLUTTER_CELL = 16  # px, side of a clutter-map cell
 BACKGROUND_RATE = 0.05  # running-average rate of the background used for the box's extent
 CLUTTER_BIN_SECONDS = 0.1  # time bins in which a cell's turning busy (onset) is counted
 REASONS = (
-    WARMUP, FLOOD, NO_BLOB, TOO_SMALL, TOO_LARGE, AMBIGUOUS, SCATTERED, UPRIGHT, BORDER, JUMP,
-    SIZE_CHANGE, UNCONFIRMED,
+    WARMUP, FLOOD, NO_BLOB, TOO_SMALL, TOO_LARGE, AMBIGUOUS, SCATTERED, UPRIGHT, BORDER, CLUTTER,
+    JUMP, SIZE_CHANGE, UNCONFIRMED,
 )  # fmt: skip
 
 
@@ -58,6 +64,9 @@ class LabelConfig:
     history: int = 10  # frames in the KNN background model (paper: 10)
     history_seconds: float | None = None  # alternative to `history`, converted with the fps
     dist2_threshold: float = 500.0  # KNN squared-distance threshold (paper: 500)
+    # KNN's shadow test on gray frames: darker than the background by at most 1 / tau is shadow.
+    # OpenCV's 0.5 makes a small dark drone against the sky "shadow"; 0.9 keeps a 10 % dimming.
+    shadow_threshold: float = 0.9
     dilate_iterations: int = 20  # 3x3 ellipse dilations joining arms and rotors (paper: 20)
     min_area: float = 0.001  # smallest dilated blob, fraction of the frame (paper: 0.1 %)
     max_area: float = 0.9  # largest dilated blob, fraction of the frame (paper: 90 %)
@@ -79,6 +88,7 @@ class LabelConfig:
     clutter_seconds: float = 10.0  # clutter window centred on each frame (decisions lag half)
     clutter_onsets: float = 7.0  # a cell turning busy this often per window is clutter (flicker)
     clutter_share: float = 0.5  # so is a cell busy for more than this share of the window
+    clutter_spill: float = 0.5  # a clutter cell's neighbour above this share of both limits is too
 
     def resolved_history(self, fps: float | None) -> int:
         if self.history_seconds is not None:
@@ -189,6 +199,31 @@ def continuity(box: BoxXYXY, previous: BoxXYXY, cfg: LabelConfig) -> str:
     return ""
 
 
+def shape_reason(blob: Blob, cfg: LabelConfig) -> str:
+    """ "" if ``blob`` is shaped like a drone, else SCATTERED (specks joined by the dilation) or
+    UPRIGHT (taller than wide, like a walker)."""
+    b = blob.box
+    if blob.foreground_px < cfg.min_fill * max(1.0, b.area):
+        return SCATTERED
+    if b.height > cfg.max_height_ratio * max(1.0, b.width):
+        return UPRIGHT
+    return ""
+
+
+def candidates(blobs: Sequence[Blob], cfg: LabelConfig) -> tuple[list[Blob], str]:
+    """The blobs that could be a drone, largest first, and why the largest blob is not one.
+
+    Noise (fewer than ``min_foreground_px`` pixels) and blobs not shaped like a drone drop out
+    before the largest is taken, so a walker beside the drone neither wins nor makes the frame
+    ambiguous. The reason is "" when the largest blob is a candidate.
+    """
+    blobs = [b for b in blobs if b.foreground_px >= cfg.min_foreground_px]
+    if not blobs:
+        return [], NO_BLOB
+    kept = [b for b in blobs if not shape_reason(b, cfg)]
+    return kept, shape_reason(blobs[0], cfg)
+
+
 def choose_blob(
     blobs: Sequence[Blob],
     image_w: int,
@@ -202,9 +237,9 @@ def choose_blob(
     checks; it also settles a tie between two comparable blobs when exactly one of them could
     follow it (a drone and a walker in the distance, say).
     """
-    blobs = [b for b in blobs if b.foreground_px >= cfg.min_foreground_px]
+    blobs, shape = candidates(blobs, cfg)
     if not blobs:
-        return None, NO_BLOB
+        return None, shape
     frame_area = image_w * image_h
     best = blobs[0]
     if (
@@ -227,10 +262,6 @@ def choose_blob(
                 return None, AMBIGUOUS
             best = followers[0]
     b = best.box
-    if best.foreground_px < cfg.min_fill * max(1.0, b.area):
-        return None, SCATTERED
-    if b.height > cfg.max_height_ratio * max(1.0, b.width):
-        return None, UPRIGHT
     m = cfg.border_margin
     if b.x1 < m or b.y1 < m or b.x2 > image_w - m or b.y2 > image_h - m:
         return None, BORDER
@@ -247,6 +278,43 @@ def _cell_grid(h: int, w: int) -> tuple[int, int]:
 def _cells(pixels: np.ndarray, n: int) -> np.ndarray:
     """Clutter-grid index of pixel coordinates along one axis."""
     return np.minimum(pixels // CLUTTER_CELL, n - 1)
+
+
+def clutter_cells(onsets: np.ndarray, share: np.ndarray, cfg: LabelConfig) -> np.ndarray:
+    """Clutter-grid cells (uint8 0/1) that hold motion persisting in place.
+
+    ``onsets``: per cell, how often it turned busy in the window (flicker); ``share``: the share
+    of the window it was busy. A cell is clutter at ``clutter_onsets`` onsets or above
+    ``clutter_share``; a neighbour of a clutter cell already at ``clutter_spill`` of either limit
+    is too (hysteresis: foliage spills into the cells around it at a lower rate, while a drone
+    passing by turns a cell busy once or twice).
+    """
+    clutter = (onsets >= cfg.clutter_onsets) | (share > cfg.clutter_share)
+    f = cfg.clutter_spill
+    spill = (onsets >= f * cfg.clutter_onsets) | (share > f * cfg.clutter_share)
+    near = cv2.dilate(clutter.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    return (clutter | (near & spill)).astype(np.uint8)
+
+
+def clear_cells(crop: np.ndarray, origin: tuple[int, int], cells: np.ndarray) -> np.ndarray:
+    """A copy of ``crop`` (top-left pixel at ``origin`` in the frame) zeroed in the clutter-grid
+    ``cells`` that are non-zero."""
+    (x, y), (ny, nx) = origin, cells.shape
+    ch, cw = crop.shape
+    inside = cells[np.ix_(_cells(np.arange(ch) + y, ny), _cells(np.arange(cw) + x, nx))] > 0
+    out = crop.copy()
+    out[inside] = 0
+    return out
+
+
+def touches(box: BoxXYXY, origin: tuple[int, int], pixels: np.ndarray, margin: int = 3) -> bool:
+    """Whether any of the bool crop ``pixels`` (top-left at ``origin``) lies within ``margin``
+    px of ``box`` (pixel xyxy)."""
+    ox, oy = origin
+    ch, cw = pixels.shape
+    x0, y0 = max(0, math.floor(box.x1) - margin - ox), max(0, math.floor(box.y1) - margin - oy)
+    x1, y1 = min(cw, math.ceil(box.x2) + margin - ox), min(ch, math.ceil(box.y2) + margin - oy)
+    return x0 < x1 and y0 < y1 and bool(pixels[y0:y1, x0:x1].any())
 
 
 def widen_to_contrast(
@@ -321,6 +389,7 @@ class FrameLabeller:
             history=cfg.resolved_history(fps), dist2Threshold=cfg.dist2_threshold,
             detectShadows=True,
         )  # fmt: skip
+        self.subtractor.setShadowThreshold(cfg.shadow_threshold)
         self.size_map = size_map
         self.lookahead = max(0, round(cfg.clutter_seconds * self.fps / 2))
         self.pending: deque[_Pending] = deque()
@@ -403,8 +472,7 @@ class FrameLabeller:
         return [r for r in ready if r is not None]
 
     def _busy_cells(self, index: int) -> np.ndarray:
-        """Clutter cells of the window around ``index``: those that turned busy at least
-        ``clutter_onsets`` times (flicker), or were busy more than ``clutter_share`` of it.
+        """Clutter cells (``clutter_cells``) of the window around ``index``.
 
         Near the start and end of a flight the window is cut short; counts are scaled to a full
         window, so clutter is caught there too.
@@ -413,9 +481,7 @@ class FrameLabeller:
             self.window_sum -= self.window.popleft()[1]
         n = len(self.window)
         onsets = self.window_sum[0] * ((2 * self.lookahead + 1) / n)
-        share = self.window_sum[1] / n
-        clutter = (onsets >= self.cfg.clutter_onsets) | (share > self.cfg.clutter_share)
-        return clutter.astype(np.uint8)
+        return clutter_cells(onsets, self.window_sum[1] / n, self.cfg)
 
     def _decide(self, p: _Pending):
         """Form and judge the frame's blobs; its decision waits for the next frame's blob.
@@ -426,14 +492,16 @@ class FrameLabeller:
         h, w = p.shape
         blob, reason, had_previous = None, FLOOD, False
         if not p.flood:
+            cleared = None
+            if busy.any():
+                # Clutter leaves the frame before blobs are formed, from the foreground, the
+                # shadow pixels that widen a box and the faint pixels it grows over alike.
+                kept = clear_cells(p.mask, p.origin, busy)
+                cleared, p.mask = (p.mask > 0) & (kept == 0), kept
+                if p.contrast is not None:
+                    origin, faint = p.contrast
+                    p.contrast = (origin, clear_cells(faint, origin, busy))
             fg = np.where(p.mask == 255, np.uint8(255), np.uint8(0))
-            if busy.any() and fg.size:
-                # Clear foreground in busy cells and their neighbours before blobs are formed.
-                busy = cv2.dilate(busy, np.ones((3, 3), np.uint8))
-                ys, xs = np.nonzero(fg)
-                (x, y), (ny, nx) = p.origin, busy.shape
-                hit = busy[_cells(ys + y, ny), _cells(xs + x, nx)] > 0
-                fg[ys[hit], xs[hit]] = 0
             blobs = find_blobs(fg, self.cfg.dilate_iterations, p.mask, p.origin) if fg.size else []
             # Jump and size checks compare with the previous frame's best blob, accepted or
             # not: a wrong first label then cannot lock the track onto clutter.
@@ -441,7 +509,10 @@ class FrameLabeller:
             previous = self.previous_box if recent else None
             had_previous = previous is not None
             blob, reason = choose_blob(blobs, w, h, self.cfg, previous)
-            plausible = [b for b in blobs if b.foreground_px >= self.cfg.min_foreground_px]
+            if blob is not None and cleared is not None and touches(blob.box, p.origin, cleared):
+                # Like the image border: the drone may go on where the clutter was cleared.
+                blob, reason = None, CLUTTER
+            plausible, _ = candidates(blobs, self.cfg)
             best = blob or (plausible[0] if plausible else None)
             self.previous_box, self.previous_index = (best.box if best else None), p.index
         else:
