@@ -254,6 +254,9 @@ def label_run(
     max_size_change: Annotated[
         float, typer.Option(help="Largest width/height ratio to the last box.")
     ] = _L.max_size_change,
+    size_slack_px: Annotated[
+        float, typer.Option(help="Px added to both widths (heights) in that ratio.")
+    ] = _L.size_slack_px,
     confirm_track: Annotated[
         bool, typer.Option(help="Label only blobs that the previous and next frames continue.")
     ] = _L.confirm_track,

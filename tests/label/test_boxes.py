@@ -75,7 +75,9 @@ def test_area_limits():
 
 def test_jump_and_size_change_against_previous_box():
     """Previous box 20x10 at centre (110, 55): diagonal 22.4 px, so a jump of more than
-    1.5 * 22.4 + 10 = 43.5 px is implausible; a box 2x wider exceeds the 1.8 size ratio."""
+    1.5 * 22.4 + 10 = 43.5 px is implausible; a box 2x wider, (40 + 4) / (20 + 4) = 1.83 with
+    the 4 px slack, exceeds the 1.8 size ratio; a 4 px tall box after a 10 px one,
+    (10 + 4) / (4 + 4) = 1.75, does not (a small drone's mask flickers by a few px)."""
     cfg = LabelConfig(dilate_iterations=2)
     last = BoxXYXY(100, 50, 120, 60)
     near = find_blobs(_mask(rects=[(130, 50, 150, 60)]), 2)  # 30 px away
@@ -84,6 +86,12 @@ def test_jump_and_size_change_against_previous_box():
     assert choose_blob(near, 300, 200, cfg, last)[1] == ""
     assert choose_blob(far, 300, 200, cfg, last)[1] == B.JUMP
     assert choose_blob(wide, 300, 200, cfg, last)[1] == B.SIZE_CHANGE
+    flat = find_blobs(_mask(rects=[(100, 53, 120, 57)]), 2)
+    assert choose_blob(flat, 300, 200, cfg, last)[1] == ""
+    assert (
+        choose_blob(flat, 300, 200, LabelConfig(dilate_iterations=2, size_slack_px=0), last)[1]
+        == B.SIZE_CHANGE
+    )
 
 
 def _frames(n, flicker: bool, rng):

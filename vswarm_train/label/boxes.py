@@ -82,6 +82,7 @@ class LabelConfig:
     ambiguity_ratio: float = 0.5  # a rival this share of the largest (area and pixels): skip
     max_jump: float = 1.5  # centre move from the previous frame's blob, in its diagonals (+10 px)
     max_size_change: float = 1.8  # width or height ratio to the previous frame's blob
+    size_slack_px: float = 4.0  # px added to both sides of that ratio: small masks flicker
     confirm_track: bool = True  # label only blobs the previous and next frames' blobs continue
     track_gap_frames: int = 3  # frames after which the previous blob is too old to compare with
     max_foreground: float = 0.05  # foreground fraction of the frame above which it is a flood
@@ -192,9 +193,9 @@ def continuity(box: BoxXYXY, previous: BoxXYXY, cfg: LabelConfig) -> str:
     diagonal = math.hypot(previous.width, previous.height)
     if math.hypot(cx - px, cy - py) > cfg.max_jump * diagonal + 10:
         return JUMP
-    limit = cfg.max_size_change
+    limit, slack = cfg.max_size_change, cfg.size_slack_px
     for now, before in ((box.width, previous.width), (box.height, previous.height)):
-        if not 1 / limit <= max(now, 1) / max(before, 1) <= limit:
+        if not 1 / limit <= (now + slack) / (before + slack) <= limit:
             return SIZE_CHANGE
     return ""
 
