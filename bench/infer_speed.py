@@ -1,25 +1,31 @@
 """Inference speed of a batch of 4 at 512x384 on this CPU: PyTorch eager, PyTorch with fused BN,
 and onnxruntime on the exported ONNX file, median latency and images/s in one run.
 
-    .venv/bin/python bench/infer_speed.py [--repeats 20]
+    .venv/bin/python bench/infer_speed.py [--repeats 20] [--profile]
 
-Target (issue 5): onnxruntime at least 3x eager.
+Target (issue 5): onnxruntime at least 3x eager. Each runtime's convolution FLOP rate is
+printed beside this machine's fp32 GEMM rate, measured in the same run: a runtime near the GEMM
+rate has little left to gain, so the ratio then says how far eager is from it.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 import sys
 import tempfile
 import time
+from collections import defaultdict
 from pathlib import Path
 
 import onnxruntime
 import torch
+from train_speed import gemm_flops  # bench/, beside this file
 
 from vswarm_train.darknet import build_model
 from vswarm_train.export import ExportConfig, export
+from vswarm_train.model import flops_per_image
 
 CFG = Path(__file__).resolve().parents[1] / "configs" / "yolov3-tiny.cfg"
 
@@ -35,9 +41,31 @@ def median_ms(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
+def print_operator_shares(onnx_path: Path, feed: dict, tmp: Path, runs: int = 10) -> None:
+    """onnxruntime's own profile: the share of kernel time per operator type."""
+    options = onnxruntime.SessionOptions()
+    options.enable_profiling = True
+    options.profile_file_prefix = str(tmp / "ort_profile")
+    session = onnxruntime.InferenceSession(str(onnx_path), options, ["CPUExecutionProvider"])
+    for _ in range(runs):
+        session.run(None, feed)
+    events = json.loads(Path(session.end_profiling()).read_text())
+    per_op: dict[str, float] = defaultdict(float)
+    for e in events:
+        if e.get("cat") == "Node" and e["name"].endswith("_kernel_time"):
+            per_op[e["args"]["op_name"]] += e["dur"]
+    total = sum(per_op.values())
+    print("onnxruntime kernel time by operator type:")
+    for op, us in sorted(per_op.items(), key=lambda kv: -kv[1])[:6]:
+        print(f"  {op:12s} {100 * us / total:5.1f} %  {us / runs / 1000:6.2f} ms per batch")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument(
+        "--profile", action="store_true", help="also print onnxruntime's time per operator type"
+    )
     args = parser.parse_args()
     torch.manual_seed(0)
     x = torch.rand(4, 3, 384, 512)
@@ -60,14 +88,21 @@ def main() -> int:
                 "PyTorch fused BN": median_ms(lambda: fused(x), args.repeats),
                 "onnxruntime": median_ms(lambda: session.run(None, feed), args.repeats),
             }
+        if args.profile:
+            print_operator_shares(Path(tmp) / "exp" / "yolov3_tiny.onnx", feed, Path(tmp))
+    flops = 4 * flops_per_image(eager, 384, 512)
+    gemm = gemm_flops()
     print(
-        f"batch 4 at 512x384, torch {torch.__version__} ({torch.get_num_threads()} threads), "
-        f"onnxruntime {onnxruntime.__version__}"
+        f"batch 4 at 512x384 ({flops / 1e9:.1f} GFLOP), torch {torch.__version__} "
+        f"({torch.get_num_threads()} threads), onnxruntime {onnxruntime.__version__}; "
+        f"fp32 GEMM (2048^3) {gemm / 1e9:.0f} GFLOP/s"
     )
     for name, ms in results.items():
+        rate = flops / (ms / 1000)
         print(
             f"  {name:17s} {ms:7.1f} ms  {4000 / ms:6.1f} img/s  "
-            f"{results['PyTorch eager'] / ms:.2f}x eager"
+            f"{results['PyTorch eager'] / ms:.2f}x eager  {rate / 1e9:4.0f} GFLOP/s = "
+            f"{rate / gemm:.2f} of GEMM"
         )
     ratio = results["PyTorch eager"] / results["onnxruntime"]
     print(f"onnxruntime / eager: {ratio:.2f}x (target >= 3x)")

@@ -4,7 +4,7 @@ time of each.
 
     .venv/bin/python bench/train_quality.py [--data synthetic|real] [--epochs 10] [--batch 16]
         [--img 320] [--images 600] [--every 5] [--weights COCO.weights]
-        [--ultralytics /path/to/throwaway-venv/bin/python] [--no-ours]
+        [--ultralytics /path/to/throwaway-venv/bin/python] [--no-ours] [--hyp-set KEY=VALUE ...]
 
 - ``synthetic``: ``--images`` images from ``write_dataset`` (80 % train, 20 % val).
 - ``real``: every ``--every``-th frame of the Halmstad clips with their hand-drawn boxes,
@@ -115,6 +115,9 @@ def main() -> None:
     parser.add_argument("--weights", type=Path, default=None, help="e.g. the COCO .weights")
     parser.add_argument("--ultralytics", default=None, help="a Python with ultralytics")
     parser.add_argument("--no-ours", action="store_true", help="run only Ultralytics")
+    parser.add_argument(
+        "--hyp-set", nargs="*", default=[], metavar="KEY=VALUE", help="e.g. mosaic=false"
+    )
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -139,9 +142,11 @@ def main() -> None:
                 project=tmp / "runs",
                 val_every=args.epochs,
             )
-            result = train(cfg, Hyp())
+            overrides = dict(item.split("=", 1) for item in args.hyp_set)
+            result = train(cfg, Hyp.load(None, overrides))
             print(
-                f"ours, {setting}, from {args.weights or 'scratch'}: AP@0.5 "
+                f"ours{' ' + ' '.join(args.hyp_set) if args.hyp_set else ''}, {setting}, from "
+                f"{args.weights or 'scratch'}: AP@0.5 "
                 f"{result['val/AP50']:.3f}, {(time.time() - t0) / 60:.1f} min",
                 flush=True,
             )
