@@ -60,6 +60,7 @@ def score(result, truth: dict, size: tuple[int, int], size_map: SizeMap | None =
 
 def synthetic(n_flights: int, frames: int, cfg: LabelConfig) -> bool:
     tot = np.zeros(4)
+    crossing = np.zeros(2)  # in-view frames with the drone over the swaying tree, matched
     all_ious: list[float] = []
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(n_flights):
@@ -67,27 +68,46 @@ def synthetic(n_flights: int, frames: int, cfg: LabelConfig) -> bool:
             write_flight(folder, FlightConfig(frames=frames, distractors=True), seed=100 + k)
             result = run_labeller(open_source(next(folder.glob("flight.*"))), cfg)
             truth_doc = read_json(folder / "truth.json")
+            size = (truth_doc["width"], truth_doc["height"])
             warm = cfg.resolved_warmup(truth_doc["fps"])
             in_view = load_labels(folder / "truth.json", in_view_only=True)
             # frames where the drone is cut by the border count against precision, not recall
             everything = load_labels(folder / "truth.json")
             judged = {s: b for s, b in in_view.items() if int(s.split("_")[1]) >= warm}
-            f, m, _, _, _ = score(result, judged, (truth_doc["width"], truth_doc["height"]))
-            _, _, n, g, ious = score(result, everything, (truth_doc["width"], truth_doc["height"]))
+            over_tree = {s: b for s, b in judged.items() if b and crosses_tree(truth_doc, s, b)}
+            f, m, _, _, _ = score(result, judged, size)
+            ft, mt, _, _, _ = score(result, over_tree, size)
+            _, _, n, g, ious = score(result, everything, size)
             tot += [f, m, n, g]
+            crossing += [ft, mt]
             all_ious += ious
             print(
-                f"  flight {k}: in view {f}, labelled IoU>=0.5 {m} ({m / max(f, 1):.3f}); "
-                f"labels {n}, good {g} ({g / max(n, 1):.3f}), mean IoU {np.mean(ious):.3f}"
+                f"  flight {k}: in view {f}, labelled IoU>=0.5 {m} ({m / max(f, 1):.3f}; "
+                f"{mt} of {ft} over the swaying tree); labels {n}, good {g} "
+                f"({g / max(n, 1):.3f}), mean IoU {np.mean(ious):.3f}"
             )
     f, m, n, g = tot
     recall, precision, miou = m / f, g / n, float(np.mean(all_ious))
+    ft, mt = crossing
     print(
         f"synthetic ({n_flights} flights x {frames} frames, distractors, past the {warm}-frame "
         f"warm-up): in-view labelled@0.5 {recall:.3f} (>= 0.97), labels@0.5 {precision:.3f} "
-        f"(>= 0.99), mean IoU {miou:.3f} (>= 0.85)"
+        f"(>= 0.99), mean IoU {miou:.3f} (>= 0.85)\n"
+        f"  of those in-view frames, the drone over the swaying tree: {mt:.0f} of {ft:.0f} "
+        f"labelled ({mt / max(ft, 1):.3f}); elsewhere {m - mt:.0f} of {f - ft:.0f} "
+        f"({(m - mt) / max(f - ft, 1):.3f})"
     )
     return recall >= 0.97 and precision >= 0.99 and miou >= 0.85
+
+
+def crosses_tree(truth_doc: dict, stem: str, boxes: list[BoxXYXY]) -> bool:
+    """Whether the drone's true box overlaps the swaying tree's (both normalised here)."""
+    tree = truth_doc["frames"][int(stem.split("_")[1])].get("swaying_tree_xyxy")
+    if tree is None:
+        return False
+    w, h = truth_doc["width"], truth_doc["height"]
+    t = BoxXYXY(tree[0] / w, tree[1] / h, tree[2] / w, tree[3] / h)
+    return any(b.x1 < t.x2 and t.x1 < b.x2 and b.y1 < t.y2 and t.y1 < b.y2 for b in boxes)
 
 
 def real(cfg: LabelConfig) -> bool:

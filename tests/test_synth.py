@@ -13,6 +13,7 @@ from vswarm_train.synth import (
     FlightConfig,
     _rotation,
     composite_drone,
+    make_scene,
     render_drone_masks,
     write_dataset,
 )
@@ -57,3 +58,18 @@ def test_dataset_mode(tmp_path):
     assert len(labels) == 12 and len(list((tmp_path / "ds" / "images").rglob("*.png"))) == 12
     counts = [len(read_yolo(p)) for p in labels]
     assert max(counts) <= 3 and sum(counts) > 0
+
+
+def test_swaying_tree_box_holds_every_pixel_the_tree_moves_over():
+    """Over 4 s of sway, every pixel where the frame differs from the static background (the
+    walker left out) lies inside ``sway_tree_box``, and the box is the tree's, not the frame's."""
+    scene = make_scene(np.random.default_rng(7), 720, 540, distractors=True)
+    scene.walker = None
+    box = scene.sway_tree_box()
+    assert box is not None and box.area < 0.2 * 720 * 540
+    moved = np.zeros((540, 720), bool)
+    for t in np.arange(0, 4, 0.1):
+        moved |= scene.render(float(t)) != scene.background
+    ys, xs = np.nonzero(moved)
+    assert box.x1 <= xs.min() and xs.max() < box.x2 and box.y1 <= ys.min() and ys.max() < box.y2
+    assert make_scene(np.random.default_rng(7), 720, 540, distractors=False).sway_tree_box() is None

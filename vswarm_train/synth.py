@@ -88,6 +88,20 @@ class Scene:
     sway_tree: tuple[int, int, int, int] | None = None  # x, base_y, height, seed
     walker: tuple[float, float, float, float] | None = None  # x0 px, y px, speed px/s, height px
 
+    def sway_tree_box(self) -> BoxXYXY | None:
+        """Pixel xyxy of everything the swaying tree covers over its whole sway (None: none).
+
+        Truth for benchmarks: a labeller may be judged apart where the drone crosses it.
+        """
+        if self.sway_tree is None:
+            return None
+        x, base_y, height, seed = self.sway_tree
+        canvas = np.full(self.background.shape, -1.0, np.float32)
+        for dx in range(-2, 3):  # round() of the sway in render, |1.2 sin + 0.8 sin| <= 2
+            _draw_tree(canvas, np.random.default_rng(seed), x, base_y, height, dx)
+        ys, xs = np.nonzero(canvas >= 0)
+        return BoxXYXY(float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1))
+
     def render(self, t: float) -> np.ndarray:
         img = self.background.copy()
         if self.sway_tree is not None:
@@ -362,6 +376,7 @@ def render_flight_frames(cfg: FlightConfig, seed: int, camera: Camera | None = N
     path = SmoothPath(rng, cfg)
     dt = 1.0 / cfg.fps
     drift_phase = rng.uniform(0, 2 * np.pi)
+    tree = scene.sway_tree_box()
     for i in range(cfg.frames):
         t = i * dt
         img = scene.render(t)
@@ -397,6 +412,7 @@ def render_flight_frames(cfg: FlightConfig, seed: int, camera: Camera | None = N
             "position_m": [round(float(v), 4) for v in pos],
             "range_m": round(float(np.linalg.norm(pos)), 4),
             "bearing_deg": {"azimuth": round(az, 3), "elevation": round(el, 3)},
+            "swaying_tree_xyxy": tree.as_list() if tree else None,
         }
         yield i, t, frame, truth
 
