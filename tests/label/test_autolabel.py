@@ -105,3 +105,24 @@ def test_real_clip_labelled_and_scored():
             for k, v in labels.items()}  # fmt: skip
     c = compare_labels(norm, truth)
     assert c.precision >= 0.95 and c.recall >= 0.6
+
+
+def test_distant_drone_against_the_sky_is_labelled_on_the_drone():
+    """V_DRONE_010: a distant F450, a few px of darker gray on a bright sky, which KNN's shadow
+    test with OpenCV's tau = 0.5 calls shadow (no label at all). With the default tau every
+    written label's centre lies inside the hand box of its frame, and over a third of the
+    frames are labelled."""
+    real = require_real()
+    truth = load_labels(real / "yolo" / "V_DRONE_010")
+    result = run_labeller(open_source(real / "videos" / "V_DRONE_010.mp4"), LabelConfig())
+    labelled = [(i, d) for i, _, d in result.decisions if d.labelled]
+    assert len(labelled) >= 0.35 * len(truth)
+    w, h = result.image_size
+    for i, d in labelled:
+        (b,) = truth[f"frame_{i:06d}"]
+        cx, cy = d.box.center
+        assert b.x1 * w <= cx <= b.x2 * w and b.y1 * h <= cy <= b.y2 * h, i
+    opencv = run_labeller(
+        open_source(real / "videos" / "V_DRONE_010.mp4"), LabelConfig(shadow_threshold=0.5)
+    )
+    assert opencv.labelled < 0.05 * len(truth)
