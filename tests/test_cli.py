@@ -103,11 +103,27 @@ def test_every_label_setting_is_an_option(monkeypatch, tmp_path):
             expected[field.name] = not default
             continue
         value = 7 if field.type in ("int", "int | None") else 0.125
+        # valid, non-default values where 0.125 is not: a ratio >= 1, an area above min_area
+        value = {"max_size_change": 1.25, "max_area": 0.5}.get(field.name, value)
         args += [option, str(value)]
         expected[field.name] = value
     result = runner.invoke(cli.app, args)
     assert "cfg" in seen, result.output
     assert dataclasses.asdict(seen["cfg"]) == pytest.approx(expected)
+
+
+def test_bad_label_settings_are_one_line_errors(tmp_path):
+    """--every 0 used to end in a ZeroDivisionError traceback; a shadow ratio above 1 ran on."""
+    result = runner.invoke(
+        cli.app,
+        ["label", "a.mp4", "--out", str(tmp_path), "--every", "0", "--shadow-threshold", "2"],
+    )
+    assert result.exit_code == 1
+    assert result.output.strip().splitlines() == [
+        "error: labeller settings: every must be at least 1 (got 0); shadow_threshold must lie "
+        "in (0, 1] (got 2.0)"
+    ]
+    assert not (tmp_path / "data.yaml").exists()
 
 
 def test_calibrate_on_a_real_clip(tmp_path):

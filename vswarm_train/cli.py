@@ -287,8 +287,8 @@ def label_run(
     """Label tripod footage by background subtraction into a YOLO dataset."""
     # Every LabelConfig field is an option of the same name (tests/test_cli.py checks it).
     options = locals()
-    cfg = LabelConfig(**{f.name: options[f.name] for f in dataclasses.fields(LabelConfig)})
     try:
+        cfg = LabelConfig(**{f.name: options[f.name] for f in dataclasses.fields(LabelConfig)})
         smap = SizeMap.load(size_map) if size_map else None
         with _progress() as progress:
             results = label_dataset(
@@ -341,10 +341,10 @@ def label_calibrate(
     """Fit a linear size map (w = a*raw + b, h likewise) from hand-corrected frames."""
     if len(reference) not in (1, len(sources)):
         raise fail(f"{len(reference)} --reference for {len(sources)} sources: give 1 or one each")
-    cfg = LabelConfig(
-        history=history, dist2_threshold=dist2_threshold, dilate_iterations=dilate_iterations
-    )
     try:
+        cfg = LabelConfig(
+            history=history, dist2_threshold=dist2_threshold, dilate_iterations=dilate_iterations
+        )
         opened = [open_source(p, topic=topic) for p in sources]
         refs = [load_labels(reference[i if len(reference) > 1 else 0]) for i in range(len(opened))]
         with _progress() as progress:
