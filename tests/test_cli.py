@@ -126,6 +126,29 @@ def test_bad_label_settings_are_one_line_errors(tmp_path):
     assert not (tmp_path / "data.yaml").exists()
 
 
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["train", "--data", "d.yaml", "--epochs", "0"], "epochs must be at least 1 (got 0)"),
+        (["train", "--data", "d.yaml", "--img", "10"], "img must be a positive multiple of 32"),
+        (["eval", "--weights", "w.pt", "--data", "d.yaml", "--batch", "0"], "batch must be at"),
+        (["eval", "--weights", "w.pt", "--data", "d.yaml", "--conf", "2"], "conf must lie in"),
+        (["detect", "a.mp4", "--weights", "w.pt", "--conf", "-1"], "conf must lie in [0, 1]"),
+        (["export", "--weights", "w.pt", "--batch", "0"], "batch must be at least 1 (got 0)"),
+        (["synth", "out", "--frames", "0"], "frames must be at least 1 (got 0)"),
+    ],
+)
+def test_settings_out_of_range_are_one_line_errors(args, message, tmp_path, monkeypatch):
+    """Each used to end in a traceback (ZeroDivisionError, IndexError, a reshape error) or to
+    run on with a meaningless threshold; now one line, exit 1, and nothing written."""
+    monkeypatch.chdir(tmp_path)
+    result = runner.invoke(cli.app, args)
+    assert result.exit_code == 1, result.output
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_calibrate_on_a_real_clip(tmp_path):
     from tests.conftest import require_real
 
@@ -203,7 +226,7 @@ def test_export_passes_its_options(monkeypatch, tmp_path):
             "--formats",
             "vswarm,onnx",
             "--img",
-            "320x240",
+            "320x256",
             "--opset",
             "13",
             "--half",
@@ -214,9 +237,13 @@ def test_export_passes_its_options(monkeypatch, tmp_path):
     assert result.exit_code == 0, result.output
     e = seen["e"]
     assert seen["w"] == Path("best.pt") and e.formats == ("vswarm", "onnx")
-    assert (e.width, e.height, e.opset, e.half, e.name) == (320, 240, 13, True, "x")
+    assert (e.width, e.height, e.opset, e.half, e.name) == (320, 256, 13, True, "x")
     bad = runner.invoke(cli.app, ["export", "--weights", "best.pt", "--formats", "tflite"])
     assert bad.exit_code == 1 and "unknown format 'tflite'" in bad.output
+    # 240 rows give a 15-row stride-16 map that the upsampled 8-row stride-32 map cannot join
+    odd = runner.invoke(cli.app, ["export", "--weights", "best.pt", "--img", "320x240"])
+    assert odd.exit_code == 1
+    assert "height must be a positive multiple of 32 px (got 240)" in odd.output
 
 
 def test_eval_passes_its_options(monkeypatch, tmp_path):

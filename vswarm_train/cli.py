@@ -83,6 +83,14 @@ def fail(message: str) -> typer.Exit:
     return typer.Exit(code=1)
 
 
+def settings(config_type, **values):
+    """``config_type(**values)``; a setting out of range (ValueError) is a one-line error."""
+    try:
+        return config_type(**values)
+    except ValueError as e:
+        raise fail(str(e)) from None
+
+
 def parse_size(text: str) -> tuple[int, int]:
     """'720x540' -> (720, 540)."""
     try:
@@ -132,7 +140,7 @@ class _Bars:
 @app.command()
 def synth(
     out: Annotated[Path, typer.Argument(help="Output folder (one sub-folder per flight).")],
-    flights: Annotated[int, typer.Option(help="Number of flights.")] = 1,
+    flights: Annotated[int, typer.Option(min=1, help="Number of flights.")] = 1,
     frames: Annotated[int, typer.Option(help="Frames per flight.")] = _F.frames,
     seed: Annotated[int, typer.Option(help="Random seed; flight k uses seed + k.")] = 0,
     size: Annotated[str, typer.Option(help="Frame size WIDTHxHEIGHT in px.")] = "720x540",
@@ -146,13 +154,19 @@ def synth(
     dataset: Annotated[
         bool, typer.Option(help="Write a YOLO dataset straight from truth instead of flights.")
     ] = False,
-    images: Annotated[int, typer.Option(help="Images in --dataset mode.")] = 200,
+    images: Annotated[int, typer.Option(min=1, help="Images in --dataset mode.")] = 200,
     overwrite: Annotated[bool, typer.Option(help="Replace existing flights.")] = False,
 ) -> None:
     """Synthesise tripod flights (video, camera.yaml, truth.json) or a YOLO dataset."""
     w, h = parse_size(size)
-    cfg = FlightConfig(
-        frames=frames, fps=fps, width=w, height=h, drone_size=drone_size, distractors=distractors
+    cfg = settings(
+        FlightConfig,
+        frames=frames,
+        fps=fps,
+        width=w,
+        height=h,
+        drone_size=drone_size,
+        distractors=distractors,
     )
     with _progress() as progress:
         bars = _Bars(progress, "images" if dataset else "frames")
@@ -524,7 +538,8 @@ def eval_command(
     """AP@0.5, AP@.5:.95 and P/R/F1 at the deployment thresholds; optional size sweep."""
     w, h = parse_size(img)
     sweep = tuple(parse_size(t) for t in sizes.split(",") if t.strip())
-    ecfg = EvalConfig(
+    ecfg = settings(
+        EvalConfig,
         split=split,
         width=w,
         height=h,
@@ -620,7 +635,8 @@ def detect(
 ) -> None:
     """Detect drones in footage: annotated images or video, YOLO txt with scores, JSON lines."""
     w, h = parse_size(img)
-    dcfg = DetectConfig(
+    dcfg = settings(
+        DetectConfig,
         conf=conf,
         iou=iou,
         width=w,
@@ -694,17 +710,22 @@ def export(
     """Export flight-stack .pt + .cfg, ONNX, Darknet and TorchScript, each verified."""
     w, h = parse_size(img)
     try:
-        ecfg = ExportConfig(
-            formats=check_formats(formats),
-            height=h,
-            width=w,
-            batch=batch,
-            opset=opset,
-            half=half,
-            dynamic=dynamic,
-            name=name,
-            exist_ok=exist_ok,
-        )
+        chosen = check_formats(formats)
+    except ExportError as e:
+        raise fail(str(e)) from None
+    ecfg = settings(
+        ExportConfig,
+        formats=chosen,
+        height=h,
+        width=w,
+        batch=batch,
+        opset=opset,
+        half=half,
+        dynamic=dynamic,
+        name=name,
+        exist_ok=exist_ok,
+    )
+    try:
         run_export(weights, cfg, ecfg, log=console.print)
     except (ExportError, FormatError) as e:
         raise fail(str(e)) from None

@@ -46,6 +46,7 @@ from .formats import (
 )
 from .label.sources import FolderSource, Frame, FrameSource, open_source
 from .plots import draw_scored_boxes
+from .settings import check_settings
 
 
 @dataclass
@@ -62,6 +63,15 @@ class DetectConfig:
     project: Path = Path("runs/detect")
     name: str = "exp"
     exist_ok: bool = False
+
+    def __post_init__(self) -> None:
+        check_settings(
+            "detection settings",
+            self,
+            at_least_one=("batch", "width", "height"),
+            probability=("conf",),
+            unit=("iou",),
+        )
 
 
 @dataclass

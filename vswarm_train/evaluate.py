@@ -33,6 +33,7 @@ from .data import (
 )
 from .formats import BoxXYXY, atomic_write_text, coco_document, next_free, write_json
 from .plots import batch_sheet, xy_chart
+from .settings import check_settings
 
 EVAL_CONF = 0.001  # reference §6
 EVAL_IOU = 0.6
@@ -366,6 +367,18 @@ class EvalConfig:
     project: Path = Path("runs/eval")
     name: str = "exp"
     exist_ok: bool = False  # write into an existing runs/eval/<name> instead of <name>2, ...
+
+    def __post_init__(self) -> None:
+        bad = any(w < 1 or h < 1 for w, h in self.sizes)
+        check_settings(
+            "evaluation settings",
+            self,
+            at_least_one=("batch", "width", "height"),
+            probability=("conf",),
+            unit=("iou",),
+            non_negative=("previews",),
+            problems=["sizes must be positive (width, height) pairs"] if bad else (),
+        )
 
 
 RUNTIMES = ("pytorch", "onnxruntime")

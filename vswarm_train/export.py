@@ -39,6 +39,7 @@ from .darknet import (
 )
 from .evaluate import DEPLOY_CONF, DEPLOY_IOU
 from .formats import FormatError, atomic_write_bytes, atomic_write_text, write_json
+from .settings import check_settings
 
 FORMATS = ("vswarm", "onnx", "darknet", "torchscript")
 # What TensorRT 7/8 parse; the exported graph may hold nothing else. ConstantOfShape comes from
@@ -92,6 +93,14 @@ class ExportConfig:
     project: Path = Path("runs/export")
     name: str = "exp"
     exist_ok: bool = False
+
+    def __post_init__(self) -> None:
+        check_settings(
+            "export settings",
+            self,
+            at_least_one=("batch", "opset"),
+            stride=("width", "height"),
+        )
 
 
 def _sha256(path: Path) -> str:

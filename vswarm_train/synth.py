@@ -33,6 +33,7 @@ from .formats import (
     write_json,
     write_yolo,
 )
+from .settings import check_settings
 
 TRUTH_ALPHA = 0.15  # opacity above which a drone pixel can count as visible in the truth box
 VISIBLE_CONTRAST = 8.0  # gray levels (4 sigma of sensor noise) a visible pixel differs by
@@ -57,6 +58,18 @@ class FlightConfig:
     illumination_drift: float = 0.06  # relative amplitude of the slow brightness change
     shutter: float = 0.5  # exposure as a fraction of the frame interval (motion blur)
     distractors: bool = False  # a distant walker and a tree swaying in the wind
+
+    def __post_init__(self) -> None:
+        ranges_ok = 1 <= self.min_range < self.max_range
+        check_settings(
+            "synthetic flight settings",
+            self,
+            at_least_one=("frames",),
+            positive=("fps", "width", "height", "drone_size"),
+            non_negative=("noise_sigma", "illumination_drift"),
+            probability=("shutter",),
+            problems=() if ranges_ok else ["min_range must be >= 1 m and below max_range"],
+        )
 
 
 # ---------------------------------------------------------------------------------------------

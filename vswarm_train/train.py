@@ -45,6 +45,7 @@ from .evaluate import Metrics, evaluate
 from .formats import FormatError, atomic_write_bytes, next_free, read_yaml, write_yaml
 from .loss import build_targets, compute_loss
 from .plots import batch_sheet, histogram_panels, line_panels
+from .settings import check_settings
 
 RESULTS_COLUMNS = [
     "epoch",
@@ -126,6 +127,15 @@ class TrainConfig:
     log: Callable[[str], None] = field(default=print, repr=False)
     # (epoch, batches done, batches in the epoch, mean giou, mean obj): for a progress bar
     on_batch: Callable[[int, int, int, float, float], None] | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        check_settings(
+            "training settings",
+            self,
+            at_least_one=("epochs", "batch", "val_every"),
+            non_negative=("workers",),
+            stride=("img",),
+        )
 
 
 # ---------------------------------------------------------------------------------------------

@@ -33,6 +33,7 @@ import cv2
 import numpy as np
 
 from ..formats import BoxXYXY, FormatError, read_yaml, write_yaml
+from ..settings import check_settings
 
 # Reasons a frame is skipped.
 WARMUP = "warmup"
@@ -92,43 +93,20 @@ class LabelConfig:
     clutter_spill: float = 0.5  # a clutter cell's neighbour above this share of both limits is too
 
     def __post_init__(self) -> None:
-        """Refuse settings the labeller cannot run with, naming the setting (ValueError)."""
-        at_least_one = ("history", "every", "min_foreground_px", "track_gap_frames")
-        positive = ("dist2_threshold", "max_height_ratio", "max_jump", "clutter_onsets",
-                    "clutter_share")  # fmt: skip
-        non_negative = (
-            "dilate_iterations",
-            "min_area",
-            "extent_threshold",
-            "min_box_px",
-            "min_fill",
-            "border_margin",
-            "size_slack_px",
-            "clutter_seconds",
-        )
-        share = (
-            "shadow_threshold",
-            "max_area",
-            "ambiguity_ratio",
-            "max_foreground",
-            "clutter_spill",
-        )
-        problems = [f"{k} must be at least 1" for k in at_least_one if getattr(self, k) < 1]
-        problems += [f"{k} must be above 0" for k in positive if not getattr(self, k) > 0]
-        problems += [f"{k} must not be negative" for k in non_negative if getattr(self, k) < 0]
-        problems += [f"{k} must lie in (0, 1]" for k in share if not 0 < getattr(self, k) <= 1]
-        if self.max_size_change < 1:
-            problems.append("max_size_change must be at least 1")
-        if self.min_area >= self.max_area:
-            problems.append("min_area must be below max_area")
-        for k in ("history_seconds", "max_frames"):
-            if getattr(self, k) is not None and not getattr(self, k) > 0:
-                problems.append(f"{k} must be above 0")
-        if self.warmup_frames is not None and self.warmup_frames < 0:
-            problems.append("warmup_frames must not be negative")
-        if problems:
-            details = "; ".join(f"{p} (got {getattr(self, p.split()[0])!r})" for p in problems)
-            raise ValueError(f"labeller settings: {details}")
+        check_settings(
+            "labeller settings",
+            self,
+            at_least_one=("history", "every", "min_foreground_px", "track_gap_frames",
+                          "max_size_change", "max_frames"),
+            positive=("dist2_threshold", "max_height_ratio", "max_jump", "clutter_onsets",
+                      "clutter_share", "history_seconds"),
+            non_negative=("dilate_iterations", "min_area", "extent_threshold", "min_box_px",
+                          "min_fill", "border_margin", "size_slack_px", "clutter_seconds",
+                          "warmup_frames"),
+            unit=("shadow_threshold", "max_area", "ambiguity_ratio", "max_foreground",
+                  "clutter_spill"),
+            problems=["min_area must be below max_area"] if self.min_area >= self.max_area else (),
+        )  # fmt: skip
 
     def resolved_history(self, fps: float | None) -> int:
         if self.history_seconds is not None:

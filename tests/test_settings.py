@@ -1,0 +1,69 @@
+"""Range checks shared by the stage configs: each rule, None skipped, every problem named."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import pytest
+
+from vswarm_train.settings import check_settings
+
+
+@dataclass
+class Settings:
+    count: int = 1
+    rate: float = 0.5
+    margin: float = 0.0
+    share: float = 1.0
+    chance: float = 0.0
+    size: int = 64
+    optional: int | None = None
+
+
+def check(s: Settings, **extra) -> None:
+    check_settings(
+        "test settings",
+        s,
+        at_least_one=("count", "optional"),
+        positive=("rate",),
+        non_negative=("margin",),
+        unit=("share",),
+        probability=("chance",),
+        stride=("size",),
+        **extra,
+    )
+
+
+def test_values_on_the_edges_pass():
+    """1, a tiny positive, 0, exactly 1 for a share, 0 for a probability, 32 * 2: all allowed;
+    an optional None is not checked."""
+    check(Settings(count=1, rate=1e-9, margin=0.0, share=1.0, chance=0.0, size=64))
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "text"),
+    [
+        ("count", 0, "count must be at least 1 (got 0)"),
+        ("optional", 0, "optional must be at least 1 (got 0)"),
+        ("rate", 0.0, "rate must be above 0 (got 0.0)"),
+        ("margin", -1.0, "margin must not be negative (got -1.0)"),
+        ("share", 0.0, "share must lie in (0, 1] (got 0.0)"),
+        ("share", 1.5, "share must lie in (0, 1] (got 1.5)"),
+        ("chance", 1.01, "chance must lie in [0, 1] (got 1.01)"),
+        ("size", 48, "size must be a positive multiple of 32 px (got 48)"),
+        ("size", 0, "size must be a positive multiple of 32 px (got 0)"),
+    ],
+)
+def test_each_rule_names_the_field_and_its_value(field, value, text):
+    with pytest.raises(ValueError) as e:
+        check(Settings(**{field: value}))
+    assert str(e.value) == f"test settings: {text}"
+
+
+def test_every_problem_is_listed_with_the_callers_own():
+    with pytest.raises(ValueError) as e:
+        check(Settings(count=0, size=33), problems=["rate must be below share"])
+    assert str(e.value) == (
+        "test settings: count must be at least 1 (got 0); size must be a positive multiple of "
+        "32 px (got 33); rate must be below share (got 0.5)"
+    )
