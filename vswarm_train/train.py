@@ -86,6 +86,19 @@ class Hyp:
     flip_lr: float = 0.5
     multiscale: bool = True
 
+    def __post_init__(self) -> None:
+        check_settings(
+            "hyperparameters",
+            self,
+            at_least_one=("nominal_batch",),
+            positive=("lr0", "ema_ramp"),
+            non_negative=("weight_decay", "warmup_epochs", "warmup_iterations", "warmup_bias_lr",
+                          "giou", "obj", "brightness"),
+            unit=("lrf", "anchor_iou", "ema_ramp_max_fraction", "ema_window_max_fraction"),
+            probability=("momentum", "warmup_momentum", "warmup_max_fraction", "ema_decay",
+                         "flip_lr"),
+        )  # fmt: skip
+
     @classmethod
     def load(cls, path: Path | None, overrides: dict[str, str] | None = None) -> Hyp:
         """From a YAML file, then ``overrides`` (command-line text, parsed as YAML scalars)."""
