@@ -9,6 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from vswarm_train import cli
+from vswarm_train.formats import write_yaml
 from vswarm_train.label.autolabel import FlightResult
 from vswarm_train.label.boxes import Decision, LabelConfig, SizeMap
 
@@ -195,6 +196,30 @@ def test_train_passes_config_and_hyp_overrides(monkeypatch, tmp_path):
         True,
     )
     assert h.lr0 == 0.005 and h.mosaic is False and h.momentum == 0.937
+
+
+def test_train_resume_needs_only_the_run_folder(monkeypatch, tmp_path):
+    """`vswarm train --resume RUN` (the README's command) once failed for want of --data; now
+    the library receives the run's own settings from its args.yaml, and --device from the
+    command line. Without --data or --resume it is a one-line error."""
+    run = tmp_path / "run"
+    run.mkdir()
+    write_yaml(run / "args.yaml", {"data": "d.yaml", "epochs": 5, "batch": 16, "img": 320})
+    seen = {}
+    monkeypatch.setattr(cli, "train_run", lambda c, h: seen.update(c=c) or {"run_dir": str(run)})
+    result = runner.invoke(cli.app, ["train", "--resume", str(run), "--workers", "1"])
+    assert result.exit_code == 0, result.output
+    c = seen["c"]
+    assert (c.resume, c.data, c.epochs, c.batch, c.img, c.workers) == (
+        run,
+        Path("d.yaml"),
+        5,
+        16,
+        320,
+        1,
+    )
+    bare = runner.invoke(cli.app, ["train"])
+    assert bare.exit_code == 1 and "data must be given unless resuming" in bare.output
 
 
 def test_train_unknown_hyperparameter_is_an_error():

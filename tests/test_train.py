@@ -98,7 +98,9 @@ def _cfg(data, tmp, name, epochs=2, **kw):
 
 def test_resume_equals_uninterrupted(tiny_data, tmp_path):
     """Run A: 3 epochs straight. Run B: the same, stopped after epoch 1 (SIGINT between epochs),
-    then resumed. Same results.csv rows (but for time) and the same final weights."""
+    then resumed from a bare config, as `vswarm train --resume RUN` does: the run's own data,
+    epochs, batch and size come from its args.yaml. Same results.csv rows (but for time) and the
+    same final weights."""
     hyp = Hyp(warmup_iterations=2)
     a = train(_cfg(tiny_data, tmp_path, "a", epochs=3), hyp)
 
@@ -109,7 +111,7 @@ def test_resume_equals_uninterrupted(tiny_data, tmp_path):
     b = train(_cfg(tiny_data, tmp_path, "b", epochs=3, log=stop_after_first), hyp)
     assert b["epoch"] == 0
     assert load_checkpoint(Path(b["run_dir"]) / "weights" / "last.pt")["epoch"] == 0
-    c = train(_cfg(tiny_data, tmp_path, "b", epochs=3, resume=Path(b["run_dir"])), hyp)
+    c = train(TrainConfig(resume=Path(b["run_dir"]), workers=0, log=lambda m: None), Hyp())
     assert c["run_dir"] == b["run_dir"]
 
     def rows(run):

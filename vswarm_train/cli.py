@@ -40,7 +40,7 @@ from .label.boxes import REASONS, LabelConfig, SizeMap
 from .label.compare import compare_labels, load_labels
 from .label.sources import SourceError, open_source
 from .synth import FlightConfig, write_dataset, write_flight
-from .train import Hyp, TrainConfig
+from .train import Hyp, TrainConfig, resumed_config
 from .train import train as train_run
 
 console = Console()
@@ -418,7 +418,10 @@ DEFAULT_HYP = Path(__file__).resolve().parents[1] / "configs" / "hyp.yaml"
 
 @app.command()
 def train(
-    data: Annotated[Path, typer.Option(help="Dataset YAML (path/train/val/names).")],
+    data: Annotated[
+        Path | None,
+        typer.Option(help="Dataset YAML (path/train/val/names); a --resume keeps its own."),
+    ] = None,
     cfg: Annotated[Path, typer.Option(help="Darknet model cfg.")] = TrainConfig.cfg,
     hyp: Annotated[Path, typer.Option(help="Hyperparameter YAML.")] = DEFAULT_HYP,
     hyp_set: Annotated[
@@ -441,7 +444,11 @@ def train(
         bool, typer.Option(help="Reuse runs/train/NAME instead of NAME2...")
     ] = False,
     resume: Annotated[
-        Path | None, typer.Option(help="Run folder to continue from last.pt.")
+        Path | None,
+        typer.Option(
+            help="Run folder to continue from last.pt, with its own settings (args.yaml) "
+            "but --device and --workers."
+        ),
     ] = None,
     val_every: Annotated[int, typer.Option(help="Epochs between validations.")] = 1,
     skip_bad: Annotated[
@@ -465,7 +472,7 @@ def train(
                 )
             speed = progress.tasks[-1].speed
             rate = f"giou {giou:.3f} obj {obj:.4f}" + (
-                f" {speed * batch:.1f} img/s" if speed else ""
+                f" {speed * config.batch:.1f} img/s" if speed else ""
             )
             progress.update(bar["task"], completed=done, rate=rate)
 
@@ -488,6 +495,8 @@ def train(
             log=console.print,
             on_batch=on_batch,
         )
+        if resume:  # the run's own settings, shown and used as the library will use them
+            config = resumed_config(config)
         with progress:
             result = train_run(config, hyperparameters)
     except (FormatError, ValueError, FloatingPointError) as e:

@@ -121,7 +121,7 @@ class Hyp:
 class TrainConfig:
     """What to train on and where to write; no hyperparameters here (see ``Hyp``)."""
 
-    data: Path
+    data: Path | None = None  # dataset YAML; a resume takes its run's own
     cfg: Path = Path(__file__).resolve().parents[1] / "configs" / "yolov3-tiny.cfg"
     weights: Path | None = None  # our .pt, or Darknet .weights / .conv.15; None: from scratch
     epochs: int = 77  # paper
@@ -148,7 +148,30 @@ class TrainConfig:
             at_least_one=("epochs", "batch", "val_every"),
             non_negative=("workers",),
             stride=("img",),
+            problems=["data must be given unless resuming"]
+            if self.data is None and self.resume is None
+            else (),
         )
+
+
+# What a resumed run takes from its caller rather than from its args.yaml: where it runs and
+# how it reports. Everything else (data, epochs, batch, size, ...) is the run's own, so the
+# schedule and the results.csv rows match an uninterrupted run.
+RESUME_FROM_CALLER = ("device", "workers", "log", "on_batch")
+PATH_SETTINGS = ("data", "cfg", "weights", "project", "resume")
+
+
+def resumed_config(cfg: TrainConfig) -> TrainConfig:
+    """The settings of the run in ``cfg.resume`` (its args.yaml), with the caller's
+    ``RESUME_FROM_CALLER``."""
+    run_dir = Path(cfg.resume)
+    doc = read_yaml(run_dir / "args.yaml")
+    names = {f.name for f in dataclasses.fields(TrainConfig)}
+    if not isinstance(doc, dict) or not set(doc) <= names:
+        raise FormatError(f"{run_dir / 'args.yaml'}: not the args.yaml of a vswarm training run")
+    values = {k: Path(v) if k in PATH_SETTINGS and v is not None else v for k, v in doc.items()}
+    values.update({k: getattr(cfg, k) for k in RESUME_FROM_CALLER}, resume=run_dir)
+    return TrainConfig(**values)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -456,6 +479,8 @@ def train(cfg: TrainConfig, hyp: Hyp) -> dict:
     Under ``torchrun`` every process runs this; ``cfg.batch`` is the global batch, and only
     rank 0 logs, validates and writes files.
     """
+    if cfg.resume:
+        cfg = resumed_config(cfg)
     rank, world, device = distributed_setup(cfg.device)
     main, log = rank == 0, cfg.log if rank == 0 else (lambda _: None)
     if cfg.batch % world:
