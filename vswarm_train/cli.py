@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any, TypeVar
 
 import typer
 from rich.console import Console
@@ -83,7 +83,10 @@ def fail(message: str) -> typer.Exit:
     return typer.Exit(code=1)
 
 
-def settings(config_type, **values):
+ConfigT = TypeVar("ConfigT")
+
+
+def settings(config_type: type[ConfigT], **values: Any) -> ConfigT:
     """``config_type(**values)``; a setting out of range (ValueError) is a one-line error."""
     try:
         return config_type(**values)
