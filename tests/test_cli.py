@@ -174,6 +174,31 @@ def test_calibrate_on_a_real_clip(tmp_path):
     assert fit.w_offset > 0  # hand boxes are looser than the moving pixels
 
 
+def test_calibrate_fits_with_the_settings_the_flight_was_labelled_with(monkeypatch, tmp_path):
+    """`label calibrate` once ran with defaults but for three options, whatever the flights were
+    labelled with; --settings takes the file `vswarm label` writes beside each flight, and an
+    explicit option still overrides it."""
+    used = LabelConfig(history=25, shadow_threshold=0.5, min_box_px=3.0)
+    used.save(tmp_path / "flight.yaml")
+    seen = {}
+
+    def fake_run_labeller(source, cfg, progress=None):
+        seen["cfg"] = cfg
+        raise ValueError("stop here")
+
+    monkeypatch.setattr(cli, "open_source", lambda p, topic=None: p)
+    monkeypatch.setattr(cli, "load_labels", lambda p: {})
+    monkeypatch.setattr(cli, "run_labeller", fake_run_labeller)
+    args = ["label", "calibrate", "a.mp4", "--reference", "ref", "--out", str(tmp_path / "m")]
+    args += ["--settings", str(tmp_path / "flight.yaml"), "--dilate-iterations", "7"]
+    result = runner.invoke(cli.app, args)
+    assert result.exit_code == 1 and "stop here" in result.output
+    assert seen["cfg"] == dataclasses.replace(used, dilate_iterations=7)
+    (tmp_path / "bad.yaml").write_text("label_settings: {histroy: 3}\n")
+    bad = runner.invoke(cli.app, [*args[:7], "--settings", str(tmp_path / "bad.yaml")])
+    assert bad.exit_code == 1 and "unknown label settings ['histroy']" in bad.output
+
+
 def test_train_passes_config_and_hyp_overrides(monkeypatch, tmp_path):
     seen = {}
 

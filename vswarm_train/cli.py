@@ -351,17 +351,42 @@ def label_calibrate(
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Size map YAML to write.")],
     topic: Annotated[str | None, typer.Option(help="Image topic of a ROS bag.")] = None,
-    history: HistoryOpt = _L.history,
-    dist2_threshold: Dist2Opt = _L.dist2_threshold,
-    dilate_iterations: DilateOpt = _L.dilate_iterations,
+    settings_file: Annotated[
+        Path | None,
+        typer.Option(
+            "--settings",
+            help="Labeller settings to fit with, e.g. DATASET/report/<flight>.yaml as `vswarm "
+            "label` wrote it (default: the defaults).",
+        ),
+    ] = None,
+    history: Annotated[
+        int | None, typer.Option(help="Override: background history, frames.")
+    ] = None,
+    dist2_threshold: Annotated[
+        float | None, typer.Option(help="Override: KNN squared-distance threshold.")
+    ] = None,
+    dilate_iterations: Annotated[
+        int | None, typer.Option(help="Override: 3x3 dilations joining arms and rotors.")
+    ] = None,
 ) -> None:
-    """Fit a linear size map (w = a*raw + b, h likewise) from hand-corrected frames."""
+    """Fit a linear size map (w = a*raw + b, h likewise) from hand-corrected frames.
+
+    Fit with the settings the flights are labelled with: the raw boxes depend on them.
+    """
     if len(reference) not in (1, len(sources)):
         raise fail(f"{len(reference)} --reference for {len(sources)} sources: give 1 or one each")
-    try:
-        cfg = LabelConfig(
-            history=history, dist2_threshold=dist2_threshold, dilate_iterations=dilate_iterations
+    overrides = {
+        k: v
+        for k, v in (
+            ("history", history),
+            ("dist2_threshold", dist2_threshold),
+            ("dilate_iterations", dilate_iterations),
         )
+        if v is not None
+    }
+    try:
+        base = LabelConfig.load(settings_file) if settings_file else LabelConfig()
+        cfg = dataclasses.replace(base, **overrides)
         opened = [open_source(p, topic=topic) for p in sources]
         refs = [load_labels(reference[i if len(reference) > 1 else 0]) for i in range(len(opened))]
         with _progress() as progress:

@@ -52,6 +52,7 @@ def test_outputs_read_back_by_their_consumers(labelled):
     assert len(rows) == 90 and {r["status"] for r in rows} == {"labelled", "skipped"}
     assert all(r["reason"] for r in rows if r["status"] == "skipped")
     assert cv2.imread(str(out / "report" / "f0.png")) is not None
+    assert LabelConfig.load(out / "report" / "f0.yaml") == LabelConfig()  # what labelled it
     assert read_data_yaml(out / "data.yaml")["train"] == ["images/f0"]
     assert not list(out.glob(".tmp-*"))
 

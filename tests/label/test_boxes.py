@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vswarm_train.formats import BoxXYXY
+from vswarm_train.formats import BoxXYXY, FormatError
 from vswarm_train.label import boxes as B
 from vswarm_train.label.boxes import FrameLabeller, LabelConfig, SizeMap, choose_blob, find_blobs
 
@@ -293,3 +293,15 @@ def test_drone_crossing_clutter_is_skipped_not_cut():
     labelled = [(d, t) for _, d, t in results if d.labelled]
     assert len(labelled) >= 30
     assert all(d.box.iou(t) >= 0.5 for d, t in labelled)
+
+
+def test_label_settings_yaml_round_trip(tmp_path):
+    """Every setting comes back; the size map applied is recorded beside them, readable by
+    --size-map."""
+    cfg = LabelConfig(history=25, shadow_threshold=0.5, history_seconds=1.5)
+    cfg.save(tmp_path / "s.yaml", SizeMap(1.1, 18.0, 0.7, 20.0))
+    assert LabelConfig.load(tmp_path / "s.yaml") == cfg
+    assert SizeMap.load(tmp_path / "s.yaml") == SizeMap(1.1, 18.0, 0.7, 20.0)
+    (tmp_path / "bad.yaml").write_text("label_settings: {every: 0}\n")
+    with pytest.raises(FormatError, match=r"bad\.yaml: labeller settings: every must be at least"):
+        LabelConfig.load(tmp_path / "bad.yaml")

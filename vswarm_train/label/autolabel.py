@@ -8,6 +8,7 @@ Layout written under the dataset root (what Ultralytics, CVAT and FiftyOne read)
     annotations/<flight>.json                  COCO, with area and iscrowd
     report/<flight>.csv                        every frame: index, status, reason, box
     report/<flight>.png                        contact sheet
+    report/<flight>.yaml                       the labeller settings and size map used
     data.yaml                                  path/train/val/names, split by flight
 
 A flight is written to a hidden temporary folder and moved into place only when complete, so an
@@ -78,6 +79,7 @@ def flight_paths(root: Path, name: str) -> list[Path]:
         root / "annotations" / f"{name}.json",
         root / "report" / f"{name}.csv",
         root / "report" / f"{name}.png",
+        root / "report" / f"{name}.yaml",
     ]
 
 
@@ -182,6 +184,7 @@ def label_flight(
         write_json(tmp / "annotations.json", coco_document(coco_images))
         atomic_write_text(tmp / "report.csv", report_csv(result))
         _write_png(tmp / "sheet.png", sheet.render())
+        cfg.save(tmp / "settings.yaml", size_map)
         _move_into_place(tmp, root, name)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -201,6 +204,7 @@ def _move_into_place(tmp: Path, root: Path, name: str) -> None:
         ("annotations.json", f"annotations/{name}.json"),
         ("report.csv", f"report/{name}.csv"),
         ("sheet.png", f"report/{name}.png"),
+        ("settings.yaml", f"report/{name}.yaml"),
     ):
         (root / dst).parent.mkdir(parents=True, exist_ok=True)
         os.replace(tmp / src, root / dst)

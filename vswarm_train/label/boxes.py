@@ -23,6 +23,7 @@ three of twelve got no label at all. tau = 0.9 keeps only a dimming of up to 10 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from collections.abc import Sequence
@@ -107,6 +108,28 @@ class LabelConfig:
                   "clutter_spill"),
             problems=["min_area must be below max_area"] if self.min_area >= self.max_area else (),
         )  # fmt: skip
+
+    def save(self, path, size_map: SizeMap | None = None) -> None:
+        """Write every setting (and the size map, if one was applied) as YAML."""
+        doc: dict[str, Any] = {"label_settings": dataclasses.asdict(self)}
+        if size_map is not None:  # as `SizeMap.save` writes it: --size-map reads this file too
+            doc["size_map"] = size_map.as_yaml()
+        write_yaml(path, doc)
+
+    @classmethod
+    def load(cls, path) -> LabelConfig:
+        """The settings of a ``save``d file, e.g. ``DATASET/report/<flight>.yaml``."""
+        doc = read_yaml(path)
+        settings = doc.get("label_settings") if isinstance(doc, dict) else None
+        if not isinstance(settings, dict):
+            raise FormatError(f"{path}: no label_settings mapping")
+        unknown = set(settings) - {f.name for f in dataclasses.fields(cls)}
+        if unknown:
+            raise FormatError(f"{path}: unknown label settings {sorted(unknown)}")
+        try:
+            return cls(**settings)
+        except (TypeError, ValueError) as e:
+            raise FormatError(f"{path}: {e}") from None
 
     def resolved_history(self, fps: float | None) -> int:
         if self.history_seconds is not None:
@@ -583,14 +606,18 @@ class SizeMap:
         h = max(1.0, self.h_scale * box.height + self.h_offset)
         return BoxXYXY.from_center_size(cx, cy, w, h)
 
+    def as_yaml(self) -> dict[str, float]:
+        """The ``size_map`` mapping of the files ``load`` reads."""
+        return {
+            "w_scale": self.w_scale,
+            "w_offset_px": self.w_offset,
+            "h_scale": self.h_scale,
+            "h_offset_px": self.h_offset,
+        }
+
     def save(self, path, pairs: int | None = None, iou_before=None, iou_after=None) -> None:
         doc = {
-            "size_map": {
-                "w_scale": self.w_scale,
-                "w_offset_px": self.w_offset,
-                "h_scale": self.h_scale,
-                "h_offset_px": self.h_offset,
-            },
+            "size_map": self.as_yaml(),
             "formula": "width = w_scale * raw_width + w_offset_px (same for height); centre kept",
         }
         if pairs is not None:
