@@ -111,13 +111,13 @@ def test_real_clip_labelled_and_scored():
 def test_distant_drone_against_the_sky_is_labelled_on_the_drone():
     """V_DRONE_010: a distant F450, a few px of darker gray on a bright sky, which KNN's shadow
     test with OpenCV's tau = 0.5 calls shadow (no label at all). With the default tau every
-    written label's centre lies inside the hand box of its frame, and over a third of the
-    frames are labelled."""
+    written label's centre lies inside the hand box of its frame, and over half the frames are
+    labelled (0.45 while boxes under 4 px were "too small": the drone is often 3 px long)."""
     real = require_real()
     truth = load_labels(real / "yolo" / "V_DRONE_010")
     result = run_labeller(open_source(real / "videos" / "V_DRONE_010.mp4"), LabelConfig())
     labelled = [(i, d) for i, _, d in result.decisions if d.labelled]
-    assert len(labelled) >= 0.35 * len(truth)
+    assert len(labelled) >= 0.55 * len(truth)
     w, h = result.image_size
     for i, d in labelled:
         (b,) = truth[f"frame_{i:06d}"]

@@ -74,7 +74,7 @@ class LabelConfig:
     max_area: float = 0.9  # largest dilated blob, fraction of the frame (paper: 90 %)
     min_foreground_px: int = 3  # fewer undilated foreground pixels is noise, not a drone
     extent_threshold: float = 12.0  # gray levels off the background that widen a box; 0: off
-    min_box_px: float = 4.0  # a drone's undilated box is at least this long on its longer side
+    min_box_px: float = 3.0  # px, a drone's undilated box's longer side at least (2 lets noise in)
     max_height_ratio: float = 2.0  # a level quadcopter is wider than tall; a walker is ~3x
     min_fill: float = 0.02  # foreground px per box px; specks joined by dilation are not a drone
     warmup_frames: int | None = None  # frames skipped while the model fills; None: = history
