@@ -74,6 +74,33 @@ def test_onnx_opset_operators_and_outputs(exported, checkpoint):
     assert np.abs(got - expected).max() < 1e-3
 
 
+def test_onnx_graph_is_static(exported):
+    """The tracer records shape arithmetic even at fixed shapes (Shape, Gather, Unsqueeze, Cast,
+    and ConstantOfShape for ZeroPad2d's pads at opset 11); export folds it into constants, so
+    TensorRT's parser sees only the layers and the decode. Nothing outside the ONNX domain."""
+    graph = onnx.load(str(exported / "yolov3_tiny.onnx"))
+    ops = {n.op_type for n in graph.graph.node}
+    assert not ops & {"Shape", "Gather", "Unsqueeze", "Cast", "ConstantOfShape", "Identity"}
+    assert ops >= {"Conv", "LeakyRelu", "MaxPool", "Pad", "Resize", "Concat", "Sigmoid", "Exp"}
+    assert {n.domain for n in graph.graph.node} == {""}
+    assert {o.domain for o in graph.opset_import} <= {"", "ai.onnx"}
+
+
+def test_dynamic_batch_onnx_runs_any_batch(checkpoint, tmp_path):
+    """--dynamic: the shape folding keeps the batch free; batches 1 and 3 give 1 and 3 rows of
+    3 * (6 * 8 + 12 * 16) = 720 detections at 192x256."""
+    export(
+        checkpoint,
+        CFG,
+        ExportConfig(formats=("onnx",), dynamic=True, project=tmp_path, height=192, width=256),
+        log=lambda _: None,
+    )
+    session = onnxruntime.InferenceSession(str(tmp_path / "exp" / "yolov3_tiny.onnx"))
+    for batch in (1, 3):
+        x = np.random.default_rng(0).random((batch, 3, 192, 256), np.float32)
+        assert session.run(None, {"images": x})[0].shape == (batch, 720, 6)
+
+
 def test_darknet_round_trip_is_exact(exported, checkpoint):
     from vswarm_train.darknet import load_darknet_weights
 

@@ -42,8 +42,9 @@ from .formats import FormatError, atomic_write_bytes, atomic_write_text, write_j
 from .settings import check_settings
 
 FORMATS = ("vswarm", "onnx", "darknet", "torchscript")
-# What TensorRT 7/8 parse; the exported graph may hold nothing else. ConstantOfShape comes from
-# ZeroPad2d's pads at opset 11 (onnx-tensorrt lists it as supported; not yet tried on a TX2).
+# What TensorRT 7/8 parse; the exported graph may hold nothing else. The shape operators
+# (Shape, Gather, ConstantOfShape, ...) stay only in --half and --dynamic files, where the
+# tracer's shape arithmetic is not folded (onnx-tensorrt lists them; not yet tried on a TX2).
 TENSORRT_OPS = set(
     [
         "Conv",
@@ -231,6 +232,28 @@ def write_onnx(
         )
 
 
+def fold_shape_arithmetic(path: Path) -> None:
+    """Rewrite the ONNX file ``path`` with onnxruntime's basic optimisations, which apply to every
+    runtime and keep to standard operators: the shape arithmetic the tracer records even at
+    fixed shapes (Shape, Gather, Unsqueeze, Cast, and ConstantOfShape for ZeroPad2d's pads at
+    opset 11) folds into constants, leaving a static graph for TensorRT's parser."""
+    import onnx
+    import onnxruntime
+
+    folded = path.with_name(path.stem + ".folded.onnx")
+    options = onnxruntime.SessionOptions()
+    options.graph_optimization_level = onnxruntime.GraphOptimizationLevel.ORT_ENABLE_BASIC
+    options.optimized_model_filepath = str(folded)
+    onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    graph = onnx.load(str(folded))
+    folded.unlink()
+    # onnxruntime declares its own operator domains too; no node uses them
+    standard = [o for o in graph.opset_import if o.domain in ("", "ai.onnx")]
+    del graph.opset_import[:]
+    graph.opset_import.extend(standard)
+    onnx.save(graph, str(path))
+
+
 def _onnx(model, fused, blocks, x, reference, reference_fused, tmp: Path, ecfg) -> list[dict]:
     import onnx
     import onnxruntime
@@ -238,6 +261,8 @@ def _onnx(model, fused, blocks, x, reference, reference_fused, tmp: Path, ecfg) 
     path = tmp / "yolov3_tiny.onnx"
     net = _Half(copy.deepcopy(fused)) if ecfg.half else fused
     write_onnx(net, x, path, ecfg.opset, ecfg.dynamic)
+    if not ecfg.half:  # folding would cast the FP16 weights back to FP32 constants
+        fold_shape_arithmetic(path)
     graph = onnx.load(str(path))
     onnx.checker.check_model(graph)
     opset = max(o.version for o in graph.opset_import if o.domain in ("", "ai.onnx"))
