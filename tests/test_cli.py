@@ -9,7 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from vswarm_train import cli
-from vswarm_train.formats import write_yaml
+from vswarm_train.formats import BoxXYXY, write_yaml
 from vswarm_train.label.autolabel import FlightResult
 from vswarm_train.label.boxes import Decision, LabelConfig, SizeMap
 
@@ -72,6 +72,25 @@ def test_nothing_labelled_exits_non_zero(monkeypatch, tmp_path):
     monkeypatch.setattr(cli, "label_dataset", lambda *a, **k: [FlightResult("x")])
     result = runner.invoke(cli.app, ["label", "x.mp4", "--out", str(tmp_path)])
     assert result.exit_code == 1 and "no frame was labelled" in result.output
+
+
+def test_label_summary_names_every_flight_and_reason(monkeypatch, tmp_path):
+    """The end-of-run table once had a column per reason, which squeezed flight names to "V_…"
+    in an 80-column terminal; now the reasons share a column, most frequent first."""
+    flights = []
+    for name, reasons in (("V_DRONE_010", ["no_blob", "no_blob", "too_small"]), ("b", [])):
+        result = FlightResult(name, frames_read=len(reasons) + 1)
+        result.decisions = [(0, 0.0, Decision("labelled", "", BoxXYXY(0, 0, 9, 9)))]
+        result.decisions += [(i, 0.0, Decision("skipped", r, None)) for i, r in enumerate(reasons)]
+        flights.append(result)
+    monkeypatch.setattr(cli, "label_dataset", lambda *a, **k: flights)
+    result = CliRunner(env={"COLUMNS": "80"}).invoke(
+        cli.app, ["label", "x.mp4", "--out", str(tmp_path)]
+    )
+    assert result.exit_code == 0, result.output
+    rows = [line for line in result.output.splitlines() if "│" in line]
+    assert any("V_DRONE_010" in r and "no_blob 2, too_small 1" in r for r in rows)
+    assert any(r.split("│")[1].strip() == "total" and "no_blob 2" in r for r in rows)
 
 
 def test_synth_then_compare(tmp_path):

@@ -331,14 +331,25 @@ def label_run(
 
 
 def _print_summary(results) -> None:
+    """Frames read, labelled and skipped per reason, a row per flight (and their total). The
+    reasons share one column, most frequent first, so the table fits a terminal of any width
+    however many reasons occur."""
     rows = summary_rows(results)
+    if len(rows) > 1:
+        rows.append({k: "total" if k == "flight" else sum(r[k] for r in rows) for k in rows[0]})
+    corrupt = any(r["corrupt"] for r in rows)
     table = Table(title="vswarm label")
-    columns = ["flight", "read", "labelled", *REASONS, "corrupt"]
-    shown = [c for c in columns if c in ("flight", "read", "labelled") or any(r[c] for r in rows)]
-    for c in shown:
-        table.add_column(c, justify="left" if c == "flight" else "right")
+    table.add_column("flight", no_wrap=True)
+    for c in ("read", "labelled"):
+        table.add_column(c, justify="right")
+    table.add_column("skipped, by reason")
+    if corrupt:
+        table.add_column("corrupt", justify="right")
     for r in rows:
-        table.add_row(*(str(r[c]) for c in shown))
+        counts = sorted(((r[k], k) for k in REASONS if r[k]), key=lambda c: (-c[0], c[1]))
+        cells = [r["flight"], str(r["read"]), str(r["labelled"])]
+        cells.append(", ".join(f"{reason} {n}" for n, reason in counts) or "-")
+        table.add_row(*cells, *([str(r["corrupt"])] if corrupt else []))
     console.print(table)
 
 
