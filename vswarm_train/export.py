@@ -232,11 +232,12 @@ def write_onnx(
         )
 
 
-def fold_shape_arithmetic(path: Path) -> None:
+def fold_shape_arithmetic(path: Path):
     """Rewrite the ONNX file ``path`` with onnxruntime's basic optimisations, which apply to every
-    runtime and keep to standard operators: the shape arithmetic the tracer records even at
-    fixed shapes (Shape, Gather, Unsqueeze, Cast, and ConstantOfShape for ZeroPad2d's pads at
-    opset 11) folds into constants, leaving a static graph for TensorRT's parser."""
+    runtime and keep to standard operators, and return the rewritten graph: the shape arithmetic
+    the tracer records even at fixed shapes (Shape, Gather, Unsqueeze, Cast, and ConstantOfShape
+    for ZeroPad2d's pads at opset 11) folds into constants, leaving a static graph for TensorRT's
+    parser."""
     import onnx
     import onnxruntime
 
@@ -252,6 +253,7 @@ def fold_shape_arithmetic(path: Path) -> None:
     del graph.opset_import[:]
     graph.opset_import.extend(standard)
     onnx.save(graph, str(path))
+    return graph
 
 
 def _onnx(model, fused, blocks, x, reference, reference_fused, tmp: Path, ecfg) -> list[dict]:
@@ -261,9 +263,8 @@ def _onnx(model, fused, blocks, x, reference, reference_fused, tmp: Path, ecfg) 
     path = tmp / "yolov3_tiny.onnx"
     net = _Half(copy.deepcopy(fused)) if ecfg.half else fused
     write_onnx(net, x, path, ecfg.opset, ecfg.dynamic)
-    if not ecfg.half:  # folding would cast the FP16 weights back to FP32 constants
-        fold_shape_arithmetic(path)
-    graph = onnx.load(str(path))
+    # Not for --half: folding would cast the FP16 weights back to FP32 constants.
+    graph = onnx.load(str(path)) if ecfg.half else fold_shape_arithmetic(path)
     onnx.checker.check_model(graph)
     opset = max(o.version for o in graph.opset_import if o.domain in ("", "ai.onnx"))
     if opset != ecfg.opset:
