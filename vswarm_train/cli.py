@@ -296,6 +296,13 @@ def label_run(
         float,
         typer.Option(help="Share of both limits that makes a clutter cell's neighbour clutter."),
     ] = _L.clutter_spill,
+    clutter_pixel_share: Annotated[
+        float,
+        typer.Option(
+            help="A box cut by cleared clutter grows back over pixels busy at most this share of "
+            "the window (a drone passing, not foliage); 0: never."
+        ),
+    ] = _L.clutter_pixel_share,
     size_map: Annotated[
         Path | None, typer.Option(help="Size map YAML from `vswarm label calibrate`.")
     ] = None,

@@ -274,9 +274,9 @@ def test_small_dark_drone_against_the_sky_is_not_shadow():
 
 
 def test_drone_crossing_clutter_is_skipped_not_cut():
-    """The square flies through the flickering patch's rows: while it overlaps cleared clutter
-    its visible part would give a cut box, so those frames are skipped as touching clutter, and
-    every label written still matches the square."""
+    """The square flies through the flickering patch's rows: while it overlaps the patch (x 250
+    to 290) its visible part would give a cut box, so none of those frames is labelled, and every
+    label written, the ones reclaimed from the patch's clutter cells included, matches it."""
     rng = np.random.default_rng(3)
     cfg = LabelConfig(dilate_iterations=4, min_area=0.0, clutter_seconds=3.0)
 
@@ -288,11 +288,51 @@ def test_drone_crossing_clutter_is_skipped_not_cut():
             yield i, img, BoxXYXY(x, 185, x + 12, 197)
 
     results = label_all(FrameLabeller(cfg, fps=30), crossing(90))
-    reasons = {d.reason for _, d, _ in results}
-    assert B.CLUTTER in reasons
+    assert not any(d.labelled for _, d, t in results if t.x2 > 250 and t.x1 < 290)
     labelled = [(d, t) for _, d, t in results if d.labelled]
     assert len(labelled) >= 30
     assert all(d.box.iou(t) >= 0.5 for d, t in labelled)
+
+
+def test_reclaim_grows_over_rarely_busy_cleared_pixels_only():
+    """A 30 x 40 crop at frame (10, 20). The box (20, 30, 30, 35) lost its bottom rows to a
+    clutter cell: cleared pixels at crop x 12..17, y 15..17 (frame x 22..27, y 35..37), busy
+    2 % of the window, so the box grows to y2 = 38. Foliage cleared far off (crop (35, 25),
+    busy 60 %) does not matter; the same foliage at crop (19, 16), one pixel right of the
+    reclaimed rows, means the cut may hide more drone: None."""
+    cleared = np.zeros((30, 40), bool)
+    share = np.zeros((30, 40))
+    cleared[15:18, 12:18], share[15:18, 12:18] = True, 0.02
+    cleared[25, 35], share[25, 35] = True, 0.6
+    box = BoxXYXY(20, 30, 30, 35)
+    assert B.reclaim(box, (10, 20), cleared, share, 0.05, reach=10) == BoxXYXY(20, 30, 30, 38)
+    cleared[16, 19], share[16, 19] = True, 0.6
+    assert B.reclaim(box, (10, 20), cleared, share, 0.05, reach=10) is None
+
+
+def test_drone_skimming_a_clutter_cell_is_labelled():
+    """The square flies along y 165..176 past the flickering patch (y 180..215): its bottom row
+    lies in the patch's clutter cells (y 176..191) but 3 px above the patch itself. Clearing
+    whole cells cuts that row, so with reclaiming off those frames are skipped as touching
+    clutter; reclaimed, they are labelled with the square's exact box."""
+
+    def skimming(rng):
+        for i, img, _ in _frames(90, True, rng):
+            x = 40 + 3 * i
+            img[100:112] = img[100:112].clip(170, None)  # undo the square drawn by _frames
+            img[165:177, x : x + 12] = 40
+            yield i, img, BoxXYXY(x, 165, x + 12, 177)
+
+    def over_patch_cells(cfg):
+        results = label_all(FrameLabeller(cfg, fps=30), skimming(np.random.default_rng(4)))
+        return [(d, t) for _, d, t in results if t.x1 >= 240 and t.x2 <= 304]
+
+    base = dict(dilate_iterations=4, min_area=0.0, clutter_seconds=3.0)
+    cut = over_patch_cells(LabelConfig(**base, clutter_pixel_share=0.0))
+    assert {d.reason for d, _ in cut} == {B.CLUTTER}
+    reclaimed = over_patch_cells(LabelConfig(**base))
+    assert len(reclaimed) == len(cut) >= 15
+    assert all(d.labelled and d.box.iou(t) >= 0.9 for d, t in reclaimed)
 
 
 def test_label_settings_yaml_round_trip(tmp_path):

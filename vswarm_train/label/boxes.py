@@ -27,7 +27,7 @@ import dataclasses
 import math
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import cv2
@@ -92,6 +92,9 @@ class LabelConfig:
     clutter_onsets: float = 7.0  # a cell turning busy this often per window is clutter (flicker)
     clutter_share: float = 0.5  # so is a cell busy for more than this share of the window (>1: off)
     clutter_spill: float = 0.5  # a clutter cell's neighbour above this share of both limits is too
+    # A box cut by cleared clutter grows back over the cleared pixels busy for at most this share
+    # of the window (a drone passes a pixel briefly, foliage keeps flickering); 0: never.
+    clutter_pixel_share: float = 0.1
 
     def __post_init__(self) -> None:
         check_settings(
@@ -104,6 +107,7 @@ class LabelConfig:
             non_negative=("dilate_iterations", "min_area", "extent_threshold", "min_box_px",
                           "min_fill", "border_margin", "size_slack_px", "clutter_seconds",
                           "warmup_frames"),
+            probability=("clutter_pixel_share",),
             unit=("shadow_threshold", "max_area", "ambiguity_ratio", "max_foreground",
                   "clutter_spill"),
             problems=["min_area must be below max_area"] if self.min_area >= self.max_area else (),
@@ -337,14 +341,18 @@ def clutter_cells(onsets: np.ndarray, share: np.ndarray, cfg: LabelConfig) -> np
     return (clutter | (near & spill)).astype(np.uint8)
 
 
+def in_cells(shape: tuple[int, int], origin: tuple[int, int], cells: np.ndarray) -> np.ndarray:
+    """Bool crop of ``shape`` (top-left pixel at ``origin`` in the frame): True inside the
+    clutter-grid ``cells`` that are non-zero."""
+    (x, y), (ny, nx), (ch, cw) = origin, cells.shape, shape
+    return cells[np.ix_(_cells(np.arange(ch) + y, ny), _cells(np.arange(cw) + x, nx))] > 0
+
+
 def clear_cells(crop: np.ndarray, origin: tuple[int, int], cells: np.ndarray) -> np.ndarray:
     """A copy of ``crop`` (top-left pixel at ``origin`` in the frame) zeroed in the clutter-grid
     ``cells`` that are non-zero."""
-    (x, y), (ny, nx) = origin, cells.shape
-    ch, cw = crop.shape
-    inside = cells[np.ix_(_cells(np.arange(ch) + y, ny), _cells(np.arange(cw) + x, nx))] > 0
     out = crop.copy()
-    out[inside] = 0
+    out[in_cells(crop.shape, origin, cells)] = 0
     return out
 
 
@@ -356,6 +364,27 @@ def touches(box: BoxXYXY, origin: tuple[int, int], pixels: np.ndarray, margin: i
     x0, y0 = max(0, math.floor(box.x1) - margin - ox), max(0, math.floor(box.y1) - margin - oy)
     x1, y1 = min(cw, math.ceil(box.x2) + margin - ox), min(ch, math.ceil(box.y2) + margin - oy)
     return x0 < x1 and y0 < y1 and bool(pixels[y0:y1, x0:x1].any())
+
+
+def reclaim(
+    box: BoxXYXY,
+    origin: tuple[int, int],
+    cleared: np.ndarray,
+    pixel_share: np.ndarray,
+    keep_below: float,
+    reach: int,
+) -> BoxXYXY | None:
+    """``box`` grown over the cleared clutter pixels it was cut at, or None if it stays cut.
+
+    A box touching cleared clutter may have lost part of the drone to it. Of the ``cleared``
+    pixels (bool crop, top-left at ``origin``), those busy for at most ``keep_below`` of the
+    window (``pixel_share``, per pixel) are the drone passing through, not foliage flickering
+    in place: the box grows over those connected to it, at most ``reach`` px out. If it then
+    still touches a pixel busier than that, the cut may hide more drone: None.
+    """
+    rare = cleared & (pixel_share <= keep_below)
+    grown = widen_to_contrast(box, origin, rare, reach)
+    return None if touches(grown, origin, cleared & ~rare) else grown
 
 
 def widen_to_contrast(
@@ -434,8 +463,10 @@ class FrameLabeller:
         self.size_map = size_map
         self.lookahead = max(0, round(cfg.clutter_seconds * self.fps / 2))
         self.pending: deque[_Pending] = deque()
-        self.window: deque[tuple[int, np.ndarray]] = deque()  # (index, active cells) per frame
+        # per frame: (index, cell counts, flat indices of its non-zero mask pixels)
+        self.window: deque[tuple[int, np.ndarray, np.ndarray]] = deque()
         self.window_sum: np.ndarray | None = None
+        self.pixel_busy: np.ndarray | None = None  # per pixel, frames of the window it was busy
         self.previous_active: np.ndarray | None = None  # busy cells of the last complete bin
         self.bin_active: np.ndarray | None = None  # busy cells of the bin being filled
         self.frames_per_bin = max(1, round(CLUTTER_BIN_SECONDS * self.fps))
@@ -459,11 +490,17 @@ class FrameLabeller:
         flood = len(fg_xs) > self.cfg.max_foreground * w * h
         active = np.zeros(_cell_grid(h, w), bool)
         contrast = None
+        busy_px = np.zeros(0, np.int64)
+        if self.pixel_busy is None:
+            self.pixel_busy = np.zeros(h * w, np.uint16)
         if flood:  # a lighting change or camera bump teaches the clutter map nothing
             origin, crop = (0, 0), np.zeros((0, 0), np.uint8)
         else:
             origin, crop = (x, y), crop.copy()
             active[_cells(fg_ys + y, active.shape[0]), _cells(fg_xs + x, active.shape[1])] = True
+            ys, xs = np.nonzero(crop)
+            busy_px = (ys + y) * w + (xs + x)  # unique, so += counts each once
+            self.pixel_busy[busy_px] += 1
             if self.cfg.extent_threshold > 0 and cw:
                 contrast = self._contrast(gray, mask, (x, y, cw, ch))
         # Onsets are counted between bins of CLUTTER_BIN_SECONDS, whatever the frame rate, so
@@ -475,7 +512,7 @@ class FrameLabeller:
                 onsets = self.bin_active & ~self.previous_active
             self.previous_active, self.bin_active = self.bin_active, None
         counts = np.stack([onsets, active]).astype(np.float32)  # per cell: turned busy, is busy
-        self.window.append((index, counts))
+        self.window.append((index, counts, busy_px))
         self.window_sum = counts.copy() if self.window_sum is None else self.window_sum + counts
         self.pending.append(_Pending(frame, index, decide, flood, self.frames_seen, origin, crop,
                                      (h, w), contrast))  # fmt: skip
@@ -519,10 +556,18 @@ class FrameLabeller:
         window, so clutter is caught there too.
         """
         while self.window and self.window[0][0] < index - self.lookahead:
-            self.window_sum -= self.window.popleft()[1]
+            _, counts, busy_px = self.window.popleft()
+            self.window_sum -= counts
+            self.pixel_busy[busy_px] -= 1
         n = len(self.window)
         onsets = self.window_sum[0] * ((2 * self.lookahead + 1) / n)
         return clutter_cells(onsets, self.window_sum[1] / n, self.cfg)
+
+    def _pixel_share(self, origin: tuple[int, int], shape: tuple[int, int], width: int):
+        """Per pixel of the crop at ``origin``, the share of the current window it was busy."""
+        (x, y), (ch, cw) = origin, shape
+        rows = self.pixel_busy.reshape(-1, width)[y : y + ch, x : x + cw]
+        return rows / len(self.window)
 
     def _decide(self, p: _Pending):
         """Form and judge the frame's blobs; its decision waits for the next frame's blob.
@@ -533,7 +578,7 @@ class FrameLabeller:
         h, w = p.shape
         blob, reason, had_previous = None, FLOOD, False
         if not p.flood:
-            cleared = None
+            cleared = faint = None
             if busy.any():
                 # Clutter leaves the frame before blobs are formed, from the foreground, the
                 # shadow pixels that widen a box and the faint pixels it grows over alike.
@@ -551,8 +596,7 @@ class FrameLabeller:
             had_previous = previous is not None
             blob, reason = choose_blob(blobs, w, h, self.cfg, previous)
             if blob is not None and cleared is not None and touches(blob.box, p.origin, cleared):
-                # Like the image border: the drone may go on where the clutter was cleared.
-                blob, reason = None, CLUTTER
+                blob, reason = self._reclaim(p, blob, cleared, faint, previous)
             plausible, _ = candidates(blobs, self.cfg)
             best = blob or (plausible[0] if plausible else None)
             self.previous_box, self.previous_index = (best.box if best else None), p.index
@@ -560,6 +604,26 @@ class FrameLabeller:
             self.previous_box = None
         staged, self.staged = self.staged, _Staged(p, blob, reason, had_previous)
         return self._finalise(staged, self.previous_box) if staged else None
+
+    def _reclaim(self, p: _Pending, blob: Blob, cleared, faint, previous: BoxXYXY | None):
+        """(blob, "") with the box ``reclaim``ed from the clutter it touches, or (None, CLUTTER).
+
+        Like the image border, cleared clutter may hide part of the drone, unless the pixels
+        it was cut at are ones foliage does not keep busy. Then the faint pixels there, which
+        widen a box, are given back too, so the box has the size it has in the open.
+        """
+        w = p.shape[1]
+        keep_below = self.cfg.clutter_pixel_share
+        share = self._pixel_share(p.origin, cleared.shape, w)
+        box = reclaim(blob.box, p.origin, cleared, share, keep_below,
+                      reach=max(2, self.cfg.dilate_iterations // 2))  # fmt: skip
+        if box is None or (previous is not None and continuity(box, previous, self.cfg)):
+            return None, CLUTTER
+        if faint is not None:
+            origin, cut = p.contrast
+            p.contrast = (origin, cut | (faint & (self._pixel_share(origin, faint.shape, w)
+                                                   <= keep_below)))  # fmt: skip
+        return replace(blob, box=box), ""
 
     def _finalise(self, s: _Staged, next_box: BoxXYXY | None):
         """The decision of staged frame ``s``, now that the next frame's best box is known."""
