@@ -294,7 +294,9 @@ def label_run(
     ] = _L.clutter_share,
     clutter_spill: Annotated[
         float,
-        typer.Option(help="Share of both limits that makes a clutter cell's neighbour clutter."),
+        typer.Option(
+            help="Share of the onset limit that makes a clutter cell's neighbour clutter."
+        ),
     ] = _L.clutter_spill,
     clutter_pixel_share: Annotated[
         float,

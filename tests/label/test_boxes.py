@@ -222,15 +222,17 @@ def test_walker_beside_the_drone_neither_wins_nor_makes_it_ambiguous():
 def test_clutter_cells_spill_into_neighbours_only_next_to_clutter():
     """Limits 7 onsets / 0.5 share, spill 0.5: cell (1, 1) flickers 8 times (clutter); its
     neighbour (1, 2) 4 times (>= 3.5: spill, so clutter); cell (1, 4), as busy as that neighbour
-    but two cells from clutter, is not; nor is (3, 0), busy 30 % of the window (< 0.5 and
-    >= 0.25, but no clutter next to it)."""
+    but two cells from clutter, is not; nor is (3, 0), busy 30 % of the window (< 0.5), or its
+    neighbour (2, 0) of clutter, busy 30 % without flickering (a hovering drone, not foliage);
+    (0, 0), busy 60 % of the window, is clutter on its own."""
     onsets = np.zeros((4, 5))
     share = np.zeros((4, 5))
     onsets[1, 1], onsets[1, 2], onsets[1, 4] = 8, 4, 4
-    share[3, 0] = 0.3
+    share[3, 0] = share[2, 0] = 0.3
+    share[0, 0] = 0.6
     cells = B.clutter_cells(onsets, share, LabelConfig())
     expected = np.zeros((4, 5), np.uint8)
-    expected[1, 1] = expected[1, 2] = 1
+    expected[1, 1] = expected[1, 2] = expected[0, 0] = 1
     np.testing.assert_array_equal(cells, expected)
 
 

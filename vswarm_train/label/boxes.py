@@ -91,7 +91,9 @@ class LabelConfig:
     clutter_seconds: float = 10.0  # clutter window centred on each frame (decisions lag half)
     clutter_onsets: float = 7.0  # a cell turning busy this often per window is clutter (flicker)
     clutter_share: float = 0.5  # so is a cell busy for more than this share of the window (>1: off)
-    clutter_spill: float = 0.5  # a clutter cell's neighbour above this share of both limits is too
+    clutter_spill: float = (
+        0.5  # a clutter cell's neighbour flickering this share of the limit is too
+    )
     # A box cut by cleared clutter grows back over the cleared pixels busy for at most this share
     # of the window (a drone passes a pixel briefly, foliage keeps flickering); 0: never.
     clutter_pixel_share: float = 0.1
@@ -330,13 +332,15 @@ def clutter_cells(onsets: np.ndarray, share: np.ndarray, cfg: LabelConfig) -> np
 
     ``onsets``: per cell, how often it turned busy in the window (flicker); ``share``: the share
     of the window it was busy. A cell is clutter at ``clutter_onsets`` onsets or above
-    ``clutter_share``; a neighbour of a clutter cell already at ``clutter_spill`` of either limit
-    is too (hysteresis: foliage spills into the cells around it at a lower rate, while a drone
-    passing by turns a cell busy once or twice).
+    ``clutter_share``; a neighbour of a clutter cell that flickers at ``clutter_spill`` of the
+    onset limit is too (hysteresis: foliage spills into the cells around it at a lower rate,
+    while a drone passing by turns a cell busy once or twice). Spilling goes by flicker alone:
+    a drone hovering beside foliage keeps its cells busy for a quarter of the window or more
+    without flickering, and was cleared with it.
     """
     clutter = (onsets >= cfg.clutter_onsets) | (share > cfg.clutter_share)
     f = cfg.clutter_spill
-    spill = (onsets >= f * cfg.clutter_onsets) | (share > f * cfg.clutter_share)
+    spill = onsets >= f * cfg.clutter_onsets
     near = cv2.dilate(clutter.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
     return (clutter | (near & spill)).astype(np.uint8)
 
