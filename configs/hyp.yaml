@@ -18,6 +18,8 @@ ema_ramp: 2000           # updates; at most ema_ramp_max_fraction of the run's u
 ema_ramp_max_fraction: 0.17   # = 2000 / ~11,900 updates of the paper's run, which is unchanged
 ema_window_max_fraction: 0.05 # the EMA averages over at most 5 % of the run: short runs still learn
 mosaic: true             # every training sample is a mosaic of four
+close_mosaic: 0          # epochs at the end trained on whole frames (Ultralytics' close_mosaic; paper: 0)
 brightness: 0.36         # gain 1 + U(-0.36, 0.36)
 flip_lr: 0.5             # horizontal flip probability
 multiscale: true         # each optimiser step draws a size: multiples of 32 in [S / 1.5, 1.5 S]
+optimizer: sgd           # sgd (paper: Nesterov) or adamw (beta1 = momentum; try lr0 0.002, momentum 0.9)

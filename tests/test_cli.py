@@ -152,6 +152,7 @@ def test_bad_label_settings_are_one_line_errors(tmp_path):
         (["train", "--data", "d.yaml", "--epochs", "0"], "epochs must be at least 1 (got 0)"),
         (["train", "--data", "d.yaml", "--img", "10"], "img must be a positive multiple of 32"),
         (["train", "--data", "d.yaml", "--hyp-set", "lr0=-1"], "lr0 must be above 0 (got -1.0)"),
+        (["train", "--data", "d.yaml", "--hyp-set", "optimizer=adam"], "optimizer must be one of"),
         (["eval", "--weights", "w.pt", "--data", "d.yaml", "--batch", "0"], "batch must be at"),
         (["eval", "--weights", "w.pt", "--data", "d.yaml", "--conf", "2"], "conf must lie in"),
         (["detect", "a.mp4", "--weights", "w.pt", "--conf", "-1"], "conf must lie in [0, 1]"),

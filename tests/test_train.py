@@ -12,7 +12,7 @@ import torch
 import yaml
 
 from vswarm_train.darknet import build_model
-from vswarm_train.data import YoloDataset, collate, load_split, to_input
+from vswarm_train.data import AugmentConfig, YoloDataset, collate, load_split, to_input
 from vswarm_train.evaluate import evaluate
 from vswarm_train.synth import FlightConfig, write_dataset
 from vswarm_train.train import (
@@ -23,6 +23,7 @@ from vswarm_train.train import (
     ema_settings,
     load_checkpoint,
     make_optimizer,
+    mosaic_at,
     train,
     warmup_iterations,
 )
@@ -68,6 +69,25 @@ def test_optimizer_groups():
     assert opt.defaults["nesterov"] and opt.defaults["momentum"] == 0.937
 
 
+def test_adamw_keeps_the_groups():
+    """AdamW (Ultralytics' pick for short runs): beta1 is `momentum`; decay as with SGD, on conv
+    weights only."""
+    opt = make_optimizer(build_model(CFG), Hyp(optimizer="adamw", lr0=0.002, momentum=0.9))
+    assert isinstance(opt, torch.optim.AdamW)
+    assert [g["weight_decay"] for g in opt.param_groups] == [0, 5e-4, 0]
+    assert opt.defaults["betas"] == (0.9, 0.999) and opt.defaults["lr"] == 0.002
+
+
+def test_close_mosaic_turns_mosaic_off_for_the_last_epochs():
+    """close_mosaic 3 of 10 epochs: mosaic in epochs 0..6, whole frames in 7..9; never with
+    mosaic off; the other augmentation settings untouched."""
+    augment = AugmentConfig(brightness=0.2)
+    on = [mosaic_at(augment, Hyp(close_mosaic=3), e, 10).mosaic for e in range(10)]
+    assert on == [True] * 7 + [False] * 3
+    assert not any(mosaic_at(augment, Hyp(mosaic=False), e, 10).mosaic for e in range(10))
+    assert mosaic_at(augment, Hyp(close_mosaic=3), 9, 10).brightness == 0.2
+
+
 def test_hyp_yaml_holds_every_field():
     doc = yaml.safe_load(HYP.read_text())
     assert Hyp.load(HYP) == Hyp()  # the file carries the defaults, each documented
@@ -96,12 +116,17 @@ def _cfg(data, tmp, name, epochs=2, **kw):
     )
 
 
-def test_resume_equals_uninterrupted(tiny_data, tmp_path):
+@pytest.mark.parametrize(
+    "hyp",
+    [Hyp(warmup_iterations=2), Hyp(warmup_iterations=2, optimizer="adamw", close_mosaic=2)],
+    ids=["paper", "adamw-close-mosaic"],
+)
+def test_resume_equals_uninterrupted(tiny_data, tmp_path, hyp):
     """Run A: 3 epochs straight. Run B: the same, stopped after epoch 1 (SIGINT between epochs),
     then resumed from a bare config, as `vswarm train --resume RUN` does: the run's own data,
-    epochs, batch and size come from its args.yaml. Same results.csv rows (but for time) and the
-    same final weights."""
-    hyp = Hyp(warmup_iterations=2)
+    epochs, batch, size and hyperparameters come from its args.yaml and hyp.yaml. Same
+    results.csv rows (but for time) and the same final weights; with AdamW's moments, and with
+    mosaic closed from the resumed epoch on."""
     a = train(_cfg(tiny_data, tmp_path, "a", epochs=3), hyp)
 
     def stop_after_first(message: str) -> None:

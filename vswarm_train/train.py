@@ -60,6 +60,9 @@ RESULTS_COLUMNS = [
 ]
 
 
+OPTIMIZERS = ("sgd", "adamw")
+
+
 @dataclass
 class Hyp:
     """Hyperparameters; ``configs/hyp.yaml`` documents each with the paper's value."""
@@ -82,9 +85,11 @@ class Hyp:
     ema_ramp_max_fraction: float = 0.17
     ema_window_max_fraction: float = 0.05
     mosaic: bool = True
+    close_mosaic: int = 0
     brightness: float = 0.36
     flip_lr: float = 0.5
     multiscale: bool = True
+    optimizer: str = "sgd"
 
     def __post_init__(self) -> None:
         check_settings(
@@ -93,10 +98,12 @@ class Hyp:
             at_least_one=("nominal_batch",),
             positive=("lr0", "ema_ramp"),
             non_negative=("weight_decay", "warmup_epochs", "warmup_iterations", "warmup_bias_lr",
-                          "giou", "obj", "brightness"),
+                          "giou", "obj", "brightness", "close_mosaic"),
             unit=("lrf", "anchor_iou", "ema_ramp_max_fraction", "ema_window_max_fraction"),
             probability=("momentum", "warmup_momentum", "warmup_max_fraction", "ema_decay",
                          "flip_lr"),
+            problems=[f"optimizer must be one of {OPTIMIZERS}, got {self.optimizer!r}"]
+            if self.optimizer not in OPTIMIZERS else (),
         )  # fmt: skip
 
     @classmethod
@@ -183,8 +190,12 @@ def cosine_lr_factor(epoch: float, epochs: int, lrf: float) -> float:
     return lrf + (1 - lrf) * (1 + math.cos(math.pi * epoch / epochs)) / 2
 
 
-def make_optimizer(model: nn.Module, hyp: Hyp) -> torch.optim.SGD:
-    """SGD Nesterov with three groups: BN weights (no decay), conv weights (decay), biases."""
+def make_optimizer(model: nn.Module, hyp: Hyp) -> torch.optim.Optimizer:
+    """Three groups: BN weights (no decay), conv weights (decay), biases.
+
+    SGD Nesterov (the paper), or AdamW with beta1 = ``momentum`` (Ultralytics' choice for
+    short runs, where a few dozen SGD steps barely move the weights).
+    """
     bn, weights, biases = [], [], []
     for name, p in model.named_parameters():
         if name.endswith(".bias"):
@@ -193,7 +204,10 @@ def make_optimizer(model: nn.Module, hyp: Hyp) -> torch.optim.SGD:
             bn.append(p)
         else:
             weights.append(p)
-    opt = torch.optim.SGD(bn, lr=hyp.lr0, momentum=hyp.momentum, nesterov=True)
+    if hyp.optimizer == "adamw":
+        opt = torch.optim.AdamW(bn, lr=hyp.lr0, betas=(hyp.momentum, 0.999), weight_decay=0.0)
+    else:
+        opt = torch.optim.SGD(bn, lr=hyp.lr0, momentum=hyp.momentum, nesterov=True)
     opt.add_param_group({"params": weights, "weight_decay": hyp.weight_decay})
     opt.add_param_group({"params": biases})
     return opt
@@ -240,6 +254,12 @@ def ema_settings(hyp: Hyp, updates: float) -> tuple[float, float]:
     ramp = max(1.0, min(hyp.ema_ramp, hyp.ema_ramp_max_fraction * updates))
     window = max(2.0, hyp.ema_window_max_fraction * updates)
     return ramp, 1.0 - 1.0 / window
+
+
+def mosaic_at(augment: AugmentConfig, hyp: Hyp, epoch: int, epochs: int) -> AugmentConfig:
+    """``augment`` with mosaic on for ``epoch`` (0-based) unless it is one of the last
+    ``close_mosaic`` epochs, which see whole frames as the validation does (Ultralytics)."""
+    return dataclasses.replace(augment, mosaic=hyp.mosaic and epoch < epochs - hyp.close_mosaic)
 
 
 def warmup_iterations(hyp: Hyp, batches_per_epoch: int, epochs: int) -> int:
@@ -295,7 +315,8 @@ def train_one_epoch(
             for j, g in enumerate(optimizer.param_groups):
                 start = hyp.warmup_bias_lr if j == 2 else 0.0
                 g["lr"] = start + x * (lr_now - start)
-                g["momentum"] = hyp.warmup_momentum + x * (hyp.momentum - hyp.warmup_momentum)
+                if "momentum" in g:  # SGD; AdamW keeps its betas
+                    g["momentum"] = hyp.warmup_momentum + x * (hyp.momentum - hyp.warmup_momentum)
         x_in = to_input(images, device)
         if hyp.multiscale:
             x_in = rescale_batch(x_in, size)
@@ -534,6 +555,7 @@ def train(cfg: TrainConfig, hyp: Hyp) -> dict:
             if interrupted:  # between epochs: last.pt already holds the finished one
                 break
             train_ds.set_epoch(epoch)
+            train_ds.augment = mosaic_at(train_ds.augment, hyp, epoch, cfg.epochs)
             if sampler:
                 sampler.set_epoch(epoch)
                 loader = torch.utils.data.DataLoader(train_ds, sampler=sampler, **loader_args)
