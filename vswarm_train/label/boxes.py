@@ -91,9 +91,7 @@ class LabelConfig:
     clutter_seconds: float = 10.0  # clutter window centred on each frame (decisions lag half)
     clutter_onsets: float = 7.0  # a cell turning busy this often per window is clutter (flicker)
     clutter_share: float = 0.5  # so is a cell busy for more than this share of the window (>1: off)
-    clutter_spill: float = (
-        0.5  # a clutter cell's neighbour flickering this share of the limit is too
-    )
+    clutter_spill: float = 0.5  # a clutter cell's neighbour at this share of the onsets is too
     # A box cut by cleared clutter grows back over the cleared pixels busy for at most this share
     # of the window (a drone passes a pixel briefly, foliage keeps flickering); 0: never.
     clutter_pixel_share: float = 0.1
@@ -496,7 +494,7 @@ class FrameLabeller:
         contrast = None
         busy_px = np.zeros(0, np.int64)
         if self.pixel_busy is None:
-            self.pixel_busy = np.zeros(h * w, np.uint16)
+            self.pixel_busy = np.zeros(h * w, np.uint32)
         if flood:  # a lighting change or camera bump teaches the clutter map nothing
             origin, crop = (0, 0), np.zeros((0, 0), np.uint8)
         else:
