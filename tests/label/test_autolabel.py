@@ -7,6 +7,7 @@ import csv
 import json
 
 import cv2
+import numpy as np
 import pytest
 from pycocotools.coco import COCO
 
@@ -22,6 +23,7 @@ from vswarm_train.label.autolabel import (
 from vswarm_train.label.boxes import LabelConfig
 from vswarm_train.label.compare import compare_labels, load_labels
 from vswarm_train.label.sources import open_source
+from vswarm_train.synth import FlightConfig, write_flight
 
 
 @pytest.fixture(scope="module")
@@ -127,3 +129,20 @@ def test_distant_drone_against_the_sky_is_labelled_on_the_drone():
         open_source(real / "videos" / "V_DRONE_010.mp4"), LabelConfig(shadow_threshold=0.5)
     )
     assert opencv.labelled < 0.05 * len(truth)
+
+
+def test_labels_do_not_depend_on_what_ran_before(tmp_path):
+    """OpenCV's KNN draws from the thread's global RNG. Labelling the same flight twice in one
+    process, with that RNG advanced in between (as by a flight labelled before it), used to
+    change 3 of these 150 decisions (seed 105: a drone lingering by the swaying tree); each
+    flight now starts the RNG afresh, so its labels depend on its frames and settings alone."""
+    write_flight(tmp_path, FlightConfig(frames=150, distractors=True), seed=105)
+    source = next(tmp_path.glob("flight.*"))
+
+    def decisions():
+        result = run_labeller(open_source(source), LabelConfig())
+        return [(i, d.reason, d.raw_box) for i, _, d in result.decisions]
+
+    first = decisions()
+    cv2.randu(np.zeros((64, 64), np.float32), 0, 1)
+    assert decisions() == first

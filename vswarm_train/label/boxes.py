@@ -53,6 +53,7 @@ SIZE_CHANGE = "size_change"
 CLUTTER_CELL = 16  # px, side of a clutter-map cell
 BACKGROUND_RATE = 0.05  # running-average rate of the background used for the box's extent
 CLUTTER_BIN_SECONDS = 0.1  # time bins in which a cell's turning busy (onset) is counted
+KNN_RNG_SEED = 0  # OpenCV RNG seed at the start of each flight (reproducible labels)
 REASONS = (
     WARMUP, FLOOD, NO_BLOB, TOO_SMALL, TOO_LARGE, AMBIGUOUS, SCATTERED, UPRIGHT, BORDER, CLUTTER,
     JUMP, SIZE_CHANGE, UNCONFIRMED,
@@ -462,6 +463,9 @@ class FrameLabeller:
             detectShadows=True,
         )  # fmt: skip
         self.subtractor.setShadowThreshold(cfg.shadow_threshold)
+        # KNN draws from the calling thread's global OpenCV RNG: start it afresh per flight, so
+        # a flight's labels depend on its frames and settings, not on what ran before it.
+        cv2.setRNGSeed(KNN_RNG_SEED)
         self.size_map = size_map
         self.lookahead = max(0, round(cfg.clutter_seconds * self.fps / 2))
         self.pending: deque[_Pending] = deque()
@@ -488,7 +492,9 @@ class FrameLabeller:
         points = cv2.findNonZero(mask)
         x, y, cw, ch = cv2.boundingRect(points) if points is not None else (0, 0, 0, 0)
         crop = mask[y : y + ch, x : x + cw]
-        fg_ys, fg_xs = np.nonzero(crop == 255)
+        ys, xs = np.nonzero(crop)  # foreground and shadow
+        is_fg = crop[ys, xs] == 255
+        fg_ys, fg_xs = ys[is_fg], xs[is_fg]
         flood = len(fg_xs) > self.cfg.max_foreground * w * h
         active = np.zeros(_cell_grid(h, w), bool)
         contrast = None
@@ -500,7 +506,6 @@ class FrameLabeller:
         else:
             origin, crop = (x, y), crop.copy()
             active[_cells(fg_ys + y, active.shape[0]), _cells(fg_xs + x, active.shape[1])] = True
-            ys, xs = np.nonzero(crop)
             busy_px = (ys + y) * w + (xs + x)  # unique, so += counts each once
             self.pixel_busy[busy_px] += 1
             if self.cfg.extent_threshold > 0 and cw:
