@@ -300,8 +300,8 @@ def test_reclaim_grows_over_rarely_busy_cleared_pixels_only():
     """A 30 x 40 crop at frame (10, 20). The box (20, 30, 30, 35) lost its bottom rows to a
     clutter cell: cleared pixels at crop x 12..17, y 15..17 (frame x 22..27, y 35..37), busy
     2 % of the window, so the box grows to y2 = 38. Foliage cleared far off (crop (35, 25),
-    busy 60 %) does not matter; the same foliage at crop (19, 16), one pixel right of the
-    reclaimed rows, means the cut may hide more drone: None."""
+    busy 60 %) does not matter; the same foliage at crop (19, 16), inside the grown box two
+    pixels right of the reclaimed rows, means the cut may hide more drone: None."""
     cleared = np.zeros((30, 40), bool)
     share = np.zeros((30, 40))
     cleared[15:18, 12:18], share[15:18, 12:18] = True, 0.02
