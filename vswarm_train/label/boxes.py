@@ -498,7 +498,7 @@ class FrameLabeller:
         flood = len(fg_xs) > self.cfg.max_foreground * w * h
         active = np.zeros(_cell_grid(h, w), bool)
         contrast = None
-        busy_px = np.zeros(0, np.int64)
+        busy_px = np.zeros(0, np.int32)
         if self.pixel_busy is None:
             self.pixel_busy = np.zeros(h * w, np.uint32)
         if flood:  # a lighting change or camera bump teaches the clutter map nothing
@@ -506,7 +506,7 @@ class FrameLabeller:
         else:
             origin, crop = (x, y), crop.copy()
             active[_cells(fg_ys + y, active.shape[0]), _cells(fg_xs + x, active.shape[1])] = True
-            busy_px = (ys + y) * w + (xs + x)  # unique, so += counts each once
+            busy_px = ((ys + y) * w + (xs + x)).astype(np.int32)  # unique: += counts each once
             self.pixel_busy[busy_px] += 1
             if self.cfg.extent_threshold > 0 and cw:
                 contrast = self._contrast(gray, mask, (x, y, cw, ch))
