@@ -1,7 +1,7 @@
 """Labelling speed: end-to-end `label_flight` frames/s on a 720x540 video against OpenCV KNN
 `apply` alone on the same decoded frames, in the same run.
 
-    .venv/bin/python bench/label_speed.py [--frames 300]
+    .venv/bin/python bench/label_speed.py [--frames 300] [--repeats 3] [--threads N]
 
 Target (issue 2): end to end >= 0.8 of KNN alone (decoding, morphology, PNG encoding and writing
 overlap the sequential subtractor).
@@ -27,7 +27,15 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=300)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="cv2.setNumThreads for both sides (default: OpenCV's, one per core)",
+    )
     args = parser.parse_args()
+    if args.threads is not None:
+        cv2.setNumThreads(args.threads)
     cfg = LabelConfig()
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "flight"
