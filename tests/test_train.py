@@ -155,6 +155,26 @@ def test_resume_equals_uninterrupted(tiny_data, tmp_path, hyp):
         assert torch.allclose(v.float(), wc["ema"][k].float(), atol=1e-5), k
 
 
+def test_resume_from_another_directory(tiny_data, tmp_path, monkeypatch):
+    """A run started with a dataset path relative to the working directory resumes from any
+    other: args.yaml records absolute paths (it recorded `data.yaml` as given, which a resume
+    from elsewhere could not find)."""
+    monkeypatch.chdir(tiny_data.parent)
+
+    def stop_after_first(message: str) -> None:
+        if message.startswith("epoch 1/"):
+            signal.raise_signal(signal.SIGINT)
+
+    cfg = _cfg(Path(tiny_data.name), tmp_path, "rel", epochs=2, log=stop_after_first)
+    run = Path(train(cfg, Hyp(warmup_iterations=2))["run_dir"])
+    assert yaml.safe_load((run / "args.yaml").read_text())["data"] == str(tiny_data.resolve())
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    done = train(TrainConfig(resume=run.resolve(), workers=0, log=lambda m: None), Hyp())
+    assert done["epoch"] == 1 and done["run_dir"] == str(run.resolve())
+
+
 def test_run_folder_layout(tiny_data, tmp_path):
     r = train(_cfg(tiny_data, tmp_path, "exp", epochs=1), Hyp())
     run = Path(r["run_dir"])

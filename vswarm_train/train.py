@@ -427,8 +427,10 @@ def prepare_run(
         for f in dataclasses.fields(cfg)
         if f.name not in ("log", "on_batch")
     }
+    # Absolute paths: a resume may start from another working directory.
     write_yaml(
-        run_dir / "args.yaml", {k: str(v) if isinstance(v, Path) else v for k, v in args.items()}
+        run_dir / "args.yaml",
+        {k: str(v.resolve()) if isinstance(v, Path) else v for k, v in args.items()},
     )
     write_yaml(run_dir / "hyp.yaml", dataclasses.asdict(hyp))
     return run_dir, None, hyp
