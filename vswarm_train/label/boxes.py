@@ -27,7 +27,7 @@ import dataclasses
 import math
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import cv2
@@ -630,7 +630,7 @@ class FrameLabeller:
             origin, cut = p.contrast
             p.contrast = (origin, cut | (faint & (self._pixel_share(origin, faint.shape, w)
                                                    <= keep_below)))  # fmt: skip
-        return replace(blob, box=box), ""
+        return dataclasses.replace(blob, box=box), ""
 
     def _finalise(self, s: _Staged, next_box: BoxXYXY | None):
         """The decision of staged frame ``s``, now that the next frame's best box is known."""
