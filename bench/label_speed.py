@@ -4,7 +4,10 @@
     .venv/bin/python bench/label_speed.py [--frames 300] [--repeats 3] [--threads N]
 
 Target (issue 2): end to end >= 0.8 of KNN alone (decoding, morphology, PNG encoding and writing
-overlap the sequential subtractor).
+overlap the sequential subtractor). Both sides are measured twice: with OpenCV on one thread (the
+subtractor sequential, as the target puts it) and with OpenCV's own thread count (one per core),
+where KNN alone takes every core and the rest of the work can only share them. `--threads N`
+measures one setting. The exit status is that of the first setting measured.
 """
 
 from __future__ import annotations
@@ -31,47 +34,53 @@ def main() -> int:
         "--threads",
         type=int,
         default=None,
-        help="cv2.setNumThreads for both sides (default: OpenCV's, one per core)",
+        help="cv2.setNumThreads for both sides (default: 1, then OpenCV's, one per core)",
     )
     args = parser.parse_args()
-    if args.threads is not None:
-        cv2.setNumThreads(args.threads)
+    settings = [args.threads] if args.threads is not None else [1, cv2.getNumThreads()]
     cfg = LabelConfig()
+    ratios = []
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "flight"
         write_flight(folder, FlightConfig(frames=args.frames, distractors=True), seed=5)
         video = next(folder.glob("flight.*"))
         frames = [f.image for f in open_source(video).frames()]
-        knn_times, decode_knn_times, e2e_times = [], [], []
-        for r in range(args.repeats):
-            knn, t0 = new_knn(cfg), time.perf_counter()
-            for f in open_source(video).frames():
-                knn.apply(f.image)
-            decode_knn_times.append(time.perf_counter() - t0)
-            knn, t0 = new_knn(cfg), time.perf_counter()
-            for f in frames:
-                knn.apply(f)
-            knn_times.append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            result = label_flight(open_source(video), Path(tmp) / f"ds{r}", cfg)
-            e2e_times.append(time.perf_counter() - t0)
+        print(f"{len(frames)} frames 720x540, best of {args.repeats}")
+        for threads in settings:
+            cv2.setNumThreads(threads)
+            ratios.append(measure(video, frames, cfg, args.repeats, Path(tmp) / f"t{threads}"))
+    return 0 if ratios[0] >= 0.8 else 1
+
+
+def measure(video: Path, frames: list, cfg: LabelConfig, repeats: int, out: Path) -> float:
+    """Print the frames/s of each side at the current OpenCV thread count; return the ratio."""
+    knn_times, decode_knn_times, e2e_times = [], [], []
+    for r in range(repeats):
+        knn, t0 = new_knn(cfg), time.perf_counter()
+        for f in open_source(video).frames():
+            knn.apply(f.image)
+        decode_knn_times.append(time.perf_counter() - t0)
+        knn, t0 = new_knn(cfg), time.perf_counter()
+        for f in frames:
+            knn.apply(f)
+        knn_times.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        result = label_flight(open_source(video), out / f"ds{r}", cfg)
+        e2e_times.append(time.perf_counter() - t0)
     n = len(frames)
     knn_fps, decode_knn_fps, e2e_fps = (
         n / min(t) for t in (knn_times, decode_knn_times, e2e_times)
     )
     ratio = e2e_fps / knn_fps
+    print(f"OpenCV threads {cv2.getNumThreads()} ({result.labelled} frames labelled, PNG written)")
+    print(f"  KNN apply alone (decoded frames): {knn_fps:.1f} frames/s")
+    print(f"  decode + KNN apply, one after the other: {decode_knn_fps:.1f} frames/s")
+    print(f"  vswarm label end to end: {e2e_fps:.1f} frames/s")
     print(
-        f"{n} frames 720x540, {result.labelled} labelled (PNG written), best of {args.repeats}, "
-        f"OpenCV threads {cv2.getNumThreads()}"
-    )
-    print(f"KNN apply alone (decoded frames): {knn_fps:.1f} frames/s")
-    print(f"decode + KNN apply, one after the other: {decode_knn_fps:.1f} frames/s")
-    print(f"vswarm label end to end: {e2e_fps:.1f} frames/s")
-    print(
-        f"ratio to KNN alone {ratio:.2f} (target >= 0.8); to decode + KNN "
+        f"  ratio to KNN alone {ratio:.2f} (target >= 0.8); to decode + KNN "
         f"{e2e_fps / decode_knn_fps:.2f}"
     )
-    return 0 if ratio >= 0.8 else 1
+    return ratio
 
 
 def new_knn(cfg: LabelConfig):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import threading
 
 import cv2
 import numpy as np
@@ -20,7 +21,7 @@ from vswarm_train.label.autolabel import (
     run_labeller,
     update_data_yaml,
 )
-from vswarm_train.label.boxes import LabelConfig
+from vswarm_train.label.boxes import FrameLabeller, LabelConfig
 from vswarm_train.label.compare import compare_labels, load_labels
 from vswarm_train.label.sources import open_source
 from vswarm_train.synth import FlightConfig, write_flight
@@ -146,3 +147,32 @@ def test_labels_do_not_depend_on_what_ran_before(tmp_path):
     first = decisions()
     cv2.randu(np.zeros((64, 64), np.float32), 0, 1)
     assert decisions() == first
+
+
+def test_threaded_run_decides_as_one_thread_would(tmp_path):
+    """A run decodes, subtracts and decides on three threads. Its decisions must equal those of
+    ``FrameLabeller.push`` called frame by frame on this one thread, with this thread's OpenCV
+    RNG advanced first (``subtract`` seeds it in whichever thread runs the subtractor)."""
+    write_flight(tmp_path, FlightConfig(frames=150, distractors=True), seed=105)
+    source = next(tmp_path.glob("flight.*"))
+    threaded = run_labeller(open_source(source), LabelConfig())
+
+    cv2.randu(np.zeros((64, 64), np.float32), 0, 1)
+    opened = open_source(source)
+    labeller = FrameLabeller(LabelConfig(), opened.fps)
+    ready = []
+    for frame in opened.frames():
+        ready += labeller.push(frame.index, frame.image, frame)
+    ready += labeller.flush()
+    assert [(f.index, d.reason, d.raw_box) for f, d in ready] == [
+        (i, d.reason, d.raw_box) for i, _, d in threaded.decisions
+    ]
+
+
+def test_run_stopped_early_leaves_no_thread_behind(synthetic_flight):
+    """``max_frames`` ends the run while the decoder and subtractor threads are still ahead of
+    it; both must be stopped and joined before the run returns."""
+    before = threading.active_count()
+    result = run_labeller(open_source(video_of(synthetic_flight)), LabelConfig(max_frames=5))
+    assert result.frames_read == 5
+    assert threading.active_count() == before

@@ -25,10 +25,11 @@ import queue
 import shutil
 import threading
 from collections import Counter
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Generator, Iterator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TypeVar
 
 import cv2
 import numpy as np
@@ -48,6 +49,7 @@ from .boxes import REASONS, Decision, FrameLabeller, LabelConfig, SizeMap, fit_s
 from .sources import Frame, FrameSource, open_source
 
 LAYOUT_FOLDERS = ("images", "labels", "labelme")
+T = TypeVar("T")
 
 
 class DatasetError(RuntimeError):
@@ -87,21 +89,24 @@ def flight_exists(root: Path, name: str) -> bool:
     return any(p.exists() for p in flight_paths(root, name))
 
 
-def _prefetch(frames: Iterator[Frame], depth: int = 8) -> Iterator[Frame]:
-    """Decode in a background thread so decoding overlaps the (sequential) subtractor."""
+def _prefetch(items: Iterator[T], depth: int = 8) -> Iterator[T]:
+    """Run ``items`` (decoding, the subtractor) in a background thread, ``depth`` items ahead."""
     q: queue.Queue = queue.Queue(maxsize=depth)
     done = object()
     stop = threading.Event()
 
     def work() -> None:
         try:
-            for f in frames:
+            for item in items:
                 if stop.is_set():
                     return
-                q.put(f)
+                q.put(item)
             q.put(done)
         except BaseException as e:  # handed to the consumer, which re-raises it
             q.put(e)
+        finally:
+            if isinstance(items, Generator):
+                items.close()  # here, in the thread that ran it: its own clean-up runs now
 
     t = threading.Thread(target=work, daemon=True)
     t.start()
@@ -354,18 +359,32 @@ def decide_frames(
             result.decisions.append((frame.index, frame.time, decision))
             yield frame, decision
 
-    for frame in _prefetch(source.frames()):
-        if cfg.max_frames is not None and frame.index >= cfg.max_frames:
-            break
+    # Three threads: decoding, the subtractor, and (here) the decisions, so the subtractor,
+    # which must see the frames one after the other, never waits for the other two.
+    for frame, mask in _prefetch(_subtracted(source.frames(), labeller, cfg.max_frames)):
         result.frames_read += 1
         if result.image_size is None:
             result.image_size = (frame.image.shape[1], frame.image.shape[0])
         decide = frame.index % cfg.every == 0
-        yield from record(labeller.push(frame.index, frame.image, frame, decide))
+        yield from record(labeller.push_mask(frame.index, frame.image, mask, frame, decide))
         if progress:
             progress(result.frames_read)
     yield from record(labeller.flush())
     result.corrupt_frames = source.corrupt_frames
+
+
+def _subtracted(
+    frames: Iterator[Frame], labeller: FrameLabeller, max_frames: int | None
+) -> Iterator[tuple[Frame, np.ndarray]]:
+    """(frame, KNN mask) of each frame below ``max_frames``, decoded a thread ahead."""
+    decoded = _prefetch(frames)
+    try:
+        for frame in decoded:
+            if max_frames is not None and frame.index >= max_frames:
+                return
+            yield frame, labeller.subtract(frame.image)
+    finally:
+        decoded.close()
 
 
 def run_labeller(

@@ -450,8 +450,9 @@ class FrameLabeller:
     ``CLUTTER_CELL`` cell held foreground, so clutter is known from the first frame on, and a
     drone flying through a cell keeps it busy for only a small part of the window.
 
-    ``push(frame, gray)`` returns the (frame, decision) pairs that became ready; ``flush()``
-    the rest at the end of the source. ``frame`` is any object; it is handed back unchanged.
+    ``push(index, gray, frame)`` returns the (frame, decision) pairs that became ready;
+    ``flush()`` the rest at the end of the source. ``frame`` is any object; it is handed back
+    unchanged. ``push`` is ``subtract`` then ``push_mask``, which a run calls on two threads.
     """
 
     def __init__(self, cfg: LabelConfig, fps: float | None, size_map: SizeMap | None = None):
@@ -463,9 +464,7 @@ class FrameLabeller:
             detectShadows=True,
         )  # fmt: skip
         self.subtractor.setShadowThreshold(cfg.shadow_threshold)
-        # KNN draws from the calling thread's global OpenCV RNG: start it afresh per flight, so
-        # a flight's labels depend on its frames and settings, not on what ran before it.
-        cv2.setRNGSeed(KNN_RNG_SEED)
+        self.rng_seeded = False
         self.size_map = size_map
         self.lookahead = max(0, round(cfg.clutter_seconds * self.fps / 2))
         self.pending: deque[_Pending] = deque()
@@ -484,7 +483,25 @@ class FrameLabeller:
 
     def push(self, index: int, gray: np.ndarray, frame: Any = None, decide: bool = True):
         """Add frame ``index``; returns the [(frame, Decision)] that are now ready."""
-        mask = self.subtractor.apply(gray)  # 255 foreground, 127 shadow, 0 background
+        return self.push_mask(index, gray, self.subtract(gray), frame, decide)
+
+    def subtract(self, gray: np.ndarray) -> np.ndarray:
+        """The KNN mask of the next frame: 255 foreground, 127 shadow, 0 background.
+
+        Every frame of the flight goes through here in order, from one thread: a run may call it
+        on a thread of its own (overlapping the decisions) and hand the mask to ``push_mask``.
+        """
+        if not self.rng_seeded:
+            # KNN draws from the calling thread's global OpenCV RNG: start it afresh per flight,
+            # so a flight's labels depend on its frames and settings, not on what ran before.
+            cv2.setRNGSeed(KNN_RNG_SEED)
+            self.rng_seeded = True
+        return self.subtractor.apply(gray)
+
+    def push_mask(
+        self, index: int, gray: np.ndarray, mask: np.ndarray, frame: Any = None, decide: bool = True
+    ):
+        """Add frame ``index`` with its ``subtract`` mask; returns the ready (frame, Decision)s."""
         self.frames_seen += 1
         h, w = gray.shape
         # Everything below works on the crop around the non-zero mask: it is small on all but
