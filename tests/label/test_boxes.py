@@ -337,6 +337,32 @@ def test_drone_skimming_a_clutter_cell_is_labelled():
     assert all(d.labelled and d.box.iou(t) >= 0.9 for d, t in reclaimed)
 
 
+def test_box_cut_by_clutter_is_grown_back_before_the_size_check():
+    """A 20 x 6 bar flies along y 174..180, just above the flickering patch (y 180..215, x
+    250..290): its lower 4 rows lie in the patch's clutter cells (y 176..191, x 240..303), so
+    clearing cuts its box to 2 rows. Without slack, 2 / 6 against the whole bar of the frame
+    before is a size change. Checked before reclaiming (as it was), the first cut frame failed,
+    its cut box became the track, and the grown-back box of every later frame failed against
+    that: none over the patch's cells was labelled. The checks now judge the grown-back box.
+
+    Out in the open the labels have IoU 0.7 with the bar (KNN learns the dark interior of a
+    uniform bar as background, and the box starts at its trailing edge), and so do these."""
+
+    def skimming(rng):
+        for i, img, _ in _frames(90, True, rng):
+            x = 40 + 3 * i
+            img[100:112] = img[100:112].clip(170, None)  # undo the square drawn by _frames
+            img[174:180, x : x + 20] = 40
+            yield i, img, BoxXYXY(x, 174, x + 20, 180)
+
+    cfg = LabelConfig(dilate_iterations=4, min_area=0.0, clutter_seconds=3.0, size_slack_px=0.0)
+    results = label_all(FrameLabeller(cfg, fps=30), skimming(np.random.default_rng(5)))
+    open_sky = [(d, t) for _, d, t in results if t.x1 >= 150 and t.x2 <= 240]
+    over_cells = [(d, t) for _, d, t in results if t.x1 >= 232 and t.x2 <= 290]
+    assert len(open_sky) >= 20 and len(over_cells) >= 12
+    assert all(d.labelled and d.box.iou(t) >= 0.65 for d, t in open_sky + over_cells)
+
+
 def test_label_settings_yaml_round_trip(tmp_path):
     """Every setting comes back; the size map applied is recorded beside them, readable by
     --size-map."""

@@ -283,6 +283,25 @@ def choose_blob(
     checks; it also settles a tie between two comparable blobs when exactly one of them could
     follow it (a drone and a walker in the distance, say).
     """
+    best, reason = pick_blob(blobs, image_w, image_h, cfg, previous)
+    if (
+        best is not None
+        and previous is not None
+        and (reason := continuity(best.box, previous, cfg))
+    ):
+        return None, reason
+    return best, reason
+
+
+def pick_blob(
+    blobs: Sequence[Blob],
+    image_w: int,
+    image_h: int,
+    cfg: LabelConfig,
+    previous: BoxXYXY | None,
+) -> tuple[Blob | None, str]:
+    """``choose_blob`` short of its jump and size checks against ``previous``, which a box cut
+    by clutter must pass only once it has been grown back."""
     blobs, shape = candidates(blobs, cfg)
     if not blobs:
         return None, shape
@@ -311,8 +330,6 @@ def choose_blob(
     m = cfg.border_margin
     if b.x1 < m or b.y1 < m or b.x2 > image_w - m or b.y2 > image_h - m:
         return None, BORDER
-    if previous is not None and (reason := continuity(b, previous, cfg)):
-        return None, reason
     return best, ""
 
 
@@ -618,9 +635,12 @@ class FrameLabeller:
             recent = p.index - self.previous_index <= self.cfg.track_gap_frames
             previous = self.previous_box if recent else None
             had_previous = previous is not None
-            blob, reason = choose_blob(blobs, w, h, self.cfg, previous)
+            blob, reason = pick_blob(blobs, w, h, self.cfg, previous)
             if blob is not None and cleared is not None and touches(blob.box, p.origin, cleared):
-                blob, reason = self._reclaim(p, blob, cleared, faint, previous)
+                blob, reason = self._reclaim(p, blob, cleared, faint)
+            if blob is not None and previous is not None:
+                reason = continuity(blob.box, previous, self.cfg)
+                blob = None if reason else blob
             plausible, _ = candidates(blobs, self.cfg)
             best = blob or (plausible[0] if plausible else None)
             self.previous_box, self.previous_index = (best.box if best else None), p.index
@@ -629,19 +649,21 @@ class FrameLabeller:
         staged, self.staged = self.staged, _Staged(p, blob, reason, had_previous)
         return self._finalise(staged, self.previous_box) if staged else None
 
-    def _reclaim(self, p: _Pending, blob: Blob, cleared, faint, previous: BoxXYXY | None):
+    def _reclaim(self, p: _Pending, blob: Blob, cleared, faint):
         """(blob, "") with the box ``reclaim``ed from the clutter it touches, or (None, CLUTTER).
 
         Like the image border, cleared clutter may hide part of the drone, unless the pixels
         it was cut at are ones foliage does not keep busy. Then the faint pixels there, which
-        widen a box, are given back too, so the box has the size it has in the open.
+        widen a box, are given back too, so the box has the size it has in the open. The jump
+        and size checks come after: a drone's box half cut by clutter fails them, grown back it
+        may not.
         """
         w = p.shape[1]
         keep_below = self.cfg.clutter_pixel_share
         share = self._pixel_share(p.origin, cleared.shape, w)
         box = reclaim(blob.box, p.origin, cleared, share, keep_below,
                       reach=max(2, self.cfg.dilate_iterations // 2))  # fmt: skip
-        if box is None or (previous is not None and continuity(box, previous, self.cfg)):
+        if box is None:
             return None, CLUTTER
         if faint is not None:
             origin, cut = p.contrast
