@@ -305,6 +305,13 @@ def label_run(
             "the window (a drone passing, not foliage); 0: never."
         ),
     ] = _L.clutter_pixel_share,
+    clutter_pixel_block: Annotated[
+        float,
+        typer.Option(
+            help="... and stays cut (frame skipped) where it borders a cleared pixel busier than "
+            "this share; at least --clutter-pixel-share."
+        ),
+    ] = _L.clutter_pixel_block,
     size_map: Annotated[
         Path | None, typer.Option(help="Size map YAML from `vswarm label calibrate`.")
     ] = None,

@@ -301,15 +301,19 @@ def test_reclaim_grows_over_rarely_busy_cleared_pixels_only():
     clutter cell: cleared pixels at crop x 12..17, y 15..17 (frame x 22..27, y 35..37), busy
     2 % of the window, so the box grows to y2 = 38. Foliage cleared far off (crop (35, 25),
     busy 60 %) does not matter; the same foliage at crop (19, 16), inside the grown box two
-    pixels right of the reclaimed rows, means the cut may hide more drone: None."""
+    pixels right of the reclaimed rows, means the cut may hide more drone: None. A pixel there
+    busy 8 %, between the grow limit (5 %) and the block limit (10 %), does not stop it."""
     cleared = np.zeros((30, 40), bool)
     share = np.zeros((30, 40))
     cleared[15:18, 12:18], share[15:18, 12:18] = True, 0.02
     cleared[25, 35], share[25, 35] = True, 0.6
     box = BoxXYXY(20, 30, 30, 35)
-    assert B.reclaim(box, (10, 20), cleared, share, 0.05, reach=10) == BoxXYXY(20, 30, 30, 38)
-    cleared[16, 19], share[16, 19] = True, 0.6
-    assert B.reclaim(box, (10, 20), cleared, share, 0.05, reach=10) is None
+    grown = BoxXYXY(20, 30, 30, 38)
+    assert B.reclaim(box, (10, 20), cleared, share, 0.05, 0.1, reach=10) == grown
+    cleared[16, 19], share[16, 19] = True, 0.08
+    assert B.reclaim(box, (10, 20), cleared, share, 0.05, 0.1, reach=10) == grown
+    share[16, 19] = 0.6
+    assert B.reclaim(box, (10, 20), cleared, share, 0.05, 0.1, reach=10) is None
 
 
 def test_drone_skimming_a_clutter_cell_is_labelled():
@@ -344,9 +348,12 @@ def test_box_cut_by_clutter_is_grown_back_before_the_size_check():
     before is a size change. Checked before reclaiming (as it was), the first cut frame failed,
     its cut box became the track, and the grown-back box of every later frame failed against
     that: none over the patch's cells was labelled. The checks now judge the grown-back box.
+    Then the faint pixels restored in the cleared cells grew each of those boxes 4 px down into
+    the patch (IoU 0.43, wrong labels); they stay cleared now.
 
-    Out in the open the labels have IoU 0.7 with the bar (KNN learns the dark interior of a
-    uniform bar as background, and the box starts at its trailing edge), and so do these."""
+    Out in the open the labels have IoU 0.8 with the bar (KNN learns the dark interior of a
+    uniform bar as background, and the box starts 4 px short of its trailing edge), and so do
+    these: reclaiming reaches 4 px (half the dilation), the 4 cut rows."""
 
     def skimming(rng):
         for i, img, _ in _frames(90, True, rng):
@@ -355,12 +362,12 @@ def test_box_cut_by_clutter_is_grown_back_before_the_size_check():
             img[174:180, x : x + 20] = 40
             yield i, img, BoxXYXY(x, 174, x + 20, 180)
 
-    cfg = LabelConfig(dilate_iterations=4, min_area=0.0, clutter_seconds=3.0, size_slack_px=0.0)
+    cfg = LabelConfig(dilate_iterations=8, min_area=0.0, clutter_seconds=3.0, size_slack_px=0.0)
     results = label_all(FrameLabeller(cfg, fps=30), skimming(np.random.default_rng(5)))
     open_sky = [(d, t) for _, d, t in results if t.x1 >= 150 and t.x2 <= 240]
-    over_cells = [(d, t) for _, d, t in results if t.x1 >= 232 and t.x2 <= 290]
+    over_cells = [(d, t) for _, d, t in results if t.x1 >= 232 and t.x2 <= 285]
     assert len(open_sky) >= 20 and len(over_cells) >= 12
-    assert all(d.labelled and d.box.iou(t) >= 0.65 for d, t in open_sky + over_cells)
+    assert all(d.labelled and d.box.iou(t) >= 0.75 for d, t in open_sky + over_cells)
 
 
 def test_label_settings_yaml_round_trip(tmp_path):
@@ -373,3 +380,13 @@ def test_label_settings_yaml_round_trip(tmp_path):
     (tmp_path / "bad.yaml").write_text("label_settings: {every: 0}\n")
     with pytest.raises(FormatError, match=r"bad\.yaml: labeller settings: every must be at least"):
         LabelConfig.load(tmp_path / "bad.yaml")
+
+
+def test_clutter_pixel_block_below_grow_limit_is_refused():
+    """Growing over pixels busier than those that stop the box would let a box grow over the
+    pixels it must stop at."""
+    with pytest.raises(
+        ValueError, match="clutter_pixel_block must be at least clutter_pixel_share"
+    ):
+        LabelConfig(clutter_pixel_share=0.3)
+    assert LabelConfig(clutter_pixel_share=0.3, clutter_pixel_block=0.3).clutter_pixel_block == 0.3

@@ -96,6 +96,9 @@ class LabelConfig:
     # A box cut by cleared clutter grows back over the cleared pixels busy for at most this share
     # of the window (a drone passes a pixel briefly, foliage keeps flickering); 0: never.
     clutter_pixel_share: float = 0.1
+    # ... and stays cut (the frame is skipped) where it still borders a cleared pixel busier
+    # than this; between the two, a slow drone's own pixels, it is neither grown nor stopped.
+    clutter_pixel_block: float = 0.2
 
     def __post_init__(self) -> None:
         check_settings(
@@ -108,10 +111,14 @@ class LabelConfig:
             non_negative=("dilate_iterations", "min_area", "extent_threshold", "min_box_px",
                           "min_fill", "border_margin", "size_slack_px", "clutter_seconds",
                           "warmup_frames"),
-            probability=("clutter_pixel_share",),
+            probability=("clutter_pixel_share", "clutter_pixel_block"),
             unit=("shadow_threshold", "max_area", "ambiguity_ratio", "max_foreground",
                   "clutter_spill"),
-            problems=["min_area must be below max_area"] if self.min_area >= self.max_area else (),
+            problems=[
+                *(["min_area must be below max_area"] if self.min_area >= self.max_area else ()),
+                *(["clutter_pixel_block must be at least clutter_pixel_share"]
+                  if self.clutter_pixel_block < self.clutter_pixel_share else ()),
+            ],
         )  # fmt: skip
 
     def save(self, path, size_map: SizeMap | None = None) -> None:
@@ -392,6 +399,7 @@ def reclaim(
     cleared: np.ndarray,
     pixel_share: np.ndarray,
     keep_below: float,
+    block_above: float,
     reach: int,
 ) -> BoxXYXY | None:
     """``box`` grown over the cleared clutter pixels it was cut at, or None if it stays cut.
@@ -400,11 +408,13 @@ def reclaim(
     pixels (bool crop, top-left at ``origin``), those busy for at most ``keep_below`` of the
     window (``pixel_share``, per pixel) are the drone passing through, not foliage flickering
     in place: the box grows over those connected to it, at most ``reach`` px out. If it then
-    still touches a pixel busier than that, the cut may hide more drone: None.
+    still touches a pixel busier than ``block_above``, the cut may hide more drone: None.
+    Pixels in between (a slow drone's own, busy longer than a passing one's) neither grow the
+    box nor stop it: growing over them let boxes reach into the edge of foliage.
     """
     rare = cleared & (pixel_share <= keep_below)
     grown = widen_to_contrast(box, origin, rare, reach)
-    return None if touches(grown, origin, cleared & ~rare) else grown
+    return None if touches(grown, origin, cleared & (pixel_share > block_above)) else grown
 
 
 def widen_to_contrast(
@@ -619,7 +629,7 @@ class FrameLabeller:
         h, w = p.shape
         blob, reason, had_previous = None, FLOOD, False
         if not p.flood:
-            cleared = faint = None
+            cleared = None
             if busy.any():
                 # Clutter leaves the frame before blobs are formed, from the foreground, the
                 # shadow pixels that widen a box and the faint pixels it grows over alike.
@@ -637,7 +647,7 @@ class FrameLabeller:
             had_previous = previous is not None
             blob, reason = pick_blob(blobs, w, h, self.cfg, previous)
             if blob is not None and cleared is not None and touches(blob.box, p.origin, cleared):
-                blob, reason = self._reclaim(p, blob, cleared, faint)
+                blob, reason = self._reclaim(p, blob, cleared)
             if blob is not None and previous is not None:
                 reason = continuity(blob.box, previous, self.cfg)
                 blob = None if reason else blob
@@ -649,26 +659,25 @@ class FrameLabeller:
         staged, self.staged = self.staged, _Staged(p, blob, reason, had_previous)
         return self._finalise(staged, self.previous_box) if staged else None
 
-    def _reclaim(self, p: _Pending, blob: Blob, cleared, faint):
+    def _reclaim(self, p: _Pending, blob: Blob, cleared: np.ndarray):
         """(blob, "") with the box ``reclaim``ed from the clutter it touches, or (None, CLUTTER).
 
         Like the image border, cleared clutter may hide part of the drone, unless the pixels
-        it was cut at are ones foliage does not keep busy. Then the faint pixels there, which
-        widen a box, are given back too, so the box has the size it has in the open. The jump
-        and size checks come after: a drone's box half cut by clutter fails them, grown back it
-        may not.
+        it was cut at are ones foliage does not keep busy. The faint pixels in cleared cells,
+        which widen a box in the open, stay cleared: foliage at the edge of a tree differs from
+        the slow background as much as a drone does, and restoring them grew boxes into it. The
+        jump and size checks come after: a drone's box half cut by clutter fails them, grown
+        back it may not.
         """
-        w = p.shape[1]
-        keep_below = self.cfg.clutter_pixel_share
-        share = self._pixel_share(p.origin, cleared.shape, w)
-        box = reclaim(blob.box, p.origin, cleared, share, keep_below,
-                      reach=max(2, self.cfg.dilate_iterations // 2))  # fmt: skip
+        cfg = self.cfg
+        if cfg.clutter_pixel_share == 0:
+            return None, CLUTTER
+        share = self._pixel_share(p.origin, cleared.shape, p.shape[1])
+        reach = max(2, cfg.dilate_iterations // 2)
+        box = reclaim(blob.box, p.origin, cleared, share, cfg.clutter_pixel_share,
+                      cfg.clutter_pixel_block, reach)  # fmt: skip
         if box is None:
             return None, CLUTTER
-        if faint is not None:
-            origin, cut = p.contrast
-            p.contrast = (origin, cut | (faint & (self._pixel_share(origin, faint.shape, w)
-                                                   <= keep_below)))  # fmt: skip
         return dataclasses.replace(blob, box=box), ""
 
     def _finalise(self, s: _Staged, next_box: BoxXYXY | None):
