@@ -2,6 +2,7 @@
 their hand-drawn boxes (with a size map calibrated on them, and on half of them).
 
     .venv/bin/python bench/label_quality.py [--synthetic-only | --real-only] [--flights 6]
+        [--first-seed 100]
 
 Targets (issue 2): synthetic, of frames where the drone is fully in view, >= 97 % labelled with
 IoU >= 0.5, >= 99 % of written labels IoU >= 0.5, mean IoU >= 0.85; real, per clip and on average,
@@ -58,14 +59,15 @@ def score(result, truth: dict, size: tuple[int, int], size_map: SizeMap | None =
     return frames, matched, len(ious), good, ious
 
 
-def synthetic(n_flights: int, frames: int, cfg: LabelConfig) -> bool:
+def synthetic(n_flights: int, frames: int, cfg: LabelConfig, first_seed: int = 100) -> bool:
     tot = np.zeros(4)
     crossing = np.zeros(2)  # in-view frames with the drone over the swaying tree, matched
     all_ious: list[float] = []
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(n_flights):
             folder = Path(tmp) / f"flight_{k}"
-            write_flight(folder, FlightConfig(frames=frames, distractors=True), seed=100 + k)
+            config = FlightConfig(frames=frames, distractors=True)
+            write_flight(folder, config, seed=first_seed + k)
             result = run_labeller(open_source(next(folder.glob("flight.*"))), cfg)
             truth_doc = read_json(folder / "truth.json")
             size = (truth_doc["width"], truth_doc["height"])
@@ -199,6 +201,13 @@ def main() -> int:
     parser.add_argument("--flights", type=int, default=6)
     parser.add_argument("--frames", type=int, default=300)
     parser.add_argument(
+        "--first-seed",
+        type=int,
+        default=100,
+        help="seed of the first synthetic flight (the others follow); the targets are judged "
+        "on 100..105, other seeds show whether a change holds on flights it was not tuned on",
+    )
+    parser.add_argument(
         "--set",
         nargs="*",
         default=[],
@@ -214,7 +223,7 @@ def main() -> int:
     print(f"labeller settings: {overrides or 'defaults'}")
     ok = True
     if not args.real_only:
-        ok &= synthetic(args.flights, args.frames, cfg)
+        ok &= synthetic(args.flights, args.frames, cfg, args.first_seed)
     if not args.synthetic_only:
         ok &= real(cfg)
     print("targets met" if ok else "targets NOT met")
