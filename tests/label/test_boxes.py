@@ -276,9 +276,11 @@ def test_small_dark_drone_against_the_sky_is_not_shadow():
 
 
 def test_drone_crossing_clutter_is_skipped_not_cut():
-    """The square flies through the flickering patch's rows: while it overlaps the patch (x 250
-    to 290) its visible part would give a cut box, so none of those frames is labelled, and every
-    label written, the ones reclaimed from the patch's clutter cells included, matches it."""
+    """The square flies through the flickering patch's rows: while it is inside the patch (x 250
+    to 290) by more than 4 px its visible part would give a cut box, so none of those frames is
+    labelled. A label written while it overlaps the patch less is its whole box (the frame 3 px
+    in, IoU 0.92), and every label, the ones reclaimed from the patch's clutter cells included,
+    matches it."""
     rng = np.random.default_rng(3)
     cfg = LabelConfig(dilate_iterations=4, min_area=0.0, clutter_seconds=3.0)
 
@@ -290,7 +292,9 @@ def test_drone_crossing_clutter_is_skipped_not_cut():
             yield i, img, BoxXYXY(x, 185, x + 12, 197)
 
     results = label_all(FrameLabeller(cfg, fps=30), crossing(90))
-    assert not any(d.labelled for _, d, t in results if t.x2 > 250 and t.x1 < 290)
+    assert not any(d.labelled for _, d, t in results if t.x2 > 254 and t.x1 < 286)
+    overlapping = [(d, t) for _, d, t in results if d.labelled and t.x2 > 250 and t.x1 < 290]
+    assert all(d.box.iou(t) >= 0.9 for d, t in overlapping)
     labelled = [(d, t) for _, d, t in results if d.labelled]
     assert len(labelled) >= 30
     assert all(d.box.iou(t) >= 0.5 for d, t in labelled)
@@ -368,6 +372,48 @@ def test_box_cut_by_clutter_is_grown_back_before_the_size_check():
     over_cells = [(d, t) for _, d, t in results if t.x1 >= 232 and t.x2 <= 285]
     assert len(open_sky) >= 20 and len(over_cells) >= 12
     assert all(d.labelled and d.box.iou(t) >= 0.75 for d, t in open_sky + over_cells)
+
+
+def test_drone_wholly_inside_clutter_cells_is_followed():
+    """An 8 x 8 square flies down x 296..304 at 3 px a frame, past the flickering patch (x
+    250..290, y 180..215), inside the patch's clutter-cell column (x 288..303) from y 176 to
+    224. Clearing removes all of it there (it was no_blob); the square's pixels are busy for a
+    few frames of the window, so put back next to its previous box they form its blob again.
+    The window reaches a quarter of the box's diagonal + 2 px, 4.8 px: no patch pixel."""
+
+    def down(rng):
+        for i, img, _ in _frames(70, True, rng):
+            y = 60 + 3 * i
+            img[100:112] = img[100:112].clip(170, None)  # undo the square drawn by _frames
+            img[y : y + 8, 296:304] = 40
+            yield i, img, BoxXYXY(296, y, 304, y + 8)
+
+    cfg = LabelConfig(dilate_iterations=4, min_area=0.0, clutter_seconds=3.0)
+    results = label_all(FrameLabeller(cfg, fps=30), down(np.random.default_rng(7)))
+    inside = [(d, t) for _, d, t in results if t.y1 >= 180 and t.y2 <= 224]
+    assert len(inside) >= 12
+    assert all(d.labelled and d.box.iou(t) >= 0.9 for d, t in inside)
+
+
+def test_slow_background_learns_pixels_far_from_it_slowly():
+    """The slow background starts as frame 0 (gray 180). For 20 frames KNN calls everything
+    background (mask 0, but for one foreground pixel at (5, 5)), while a 10 x 10 patch reads 40
+    (a drone KNN has absorbed) and the rest 185 (a slow drift). The patch differs by 140, over
+    the 12-level extent threshold, so it is learnt at BACKGROUND_FAR_RATE 0.015: 40 + 140 *
+    0.985^20 = 143.47 (at 0.05 it would be 40 + 140 * 0.95^20 = 90.19, and the drone's past
+    position would stay faint after it left). The drift differs by 5 and is learnt at 0.05:
+    185 - 5 * 0.95^20 = 183.21."""
+    lab = FrameLabeller(LabelConfig(), fps=30)
+    mask = np.zeros((60, 80), np.uint8)
+    mask[5, 5] = 255
+    lab.push_mask(0, np.full((60, 80), 180, np.uint8), mask)
+    frame = np.full((60, 80), 185, np.uint8)
+    frame[30:40, 40:50] = 40
+    for i in range(1, 21):
+        lab.push_mask(i, frame, mask)
+    assert lab.background[35, 45] == pytest.approx(143.47, abs=0.01)
+    assert lab.background[50, 10] == pytest.approx(183.21, abs=0.01)
+    assert lab.background[5, 5] == 180.0  # foreground: never learnt
 
 
 def test_label_settings_yaml_round_trip(tmp_path):

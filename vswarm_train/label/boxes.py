@@ -52,6 +52,13 @@ JUMP = "jump"
 SIZE_CHANGE = "size_change"
 CLUTTER_CELL = 16  # px, side of a clutter-map cell
 BACKGROUND_RATE = 0.05  # running-average rate of the background used for the box's extent
+# ... where a pixel differs from it by extent_threshold or more: learnt slowly, so a drone that
+# KNN has absorbed (hovering, slow) does not enter it and leave a trail of faint pixels behind.
+BACKGROUND_FAR_RATE = 0.015
+# A drone wholly inside clutter cells is looked for this share of its last box's diagonal (+2 px)
+# around that box, and must keep the size it had in the open within this ratio (+ size slack).
+FOLLOW_REACH = 0.25
+FOLLOW_SIZE_RATIO = 1.5
 CLUTTER_BIN_SECONDS = 0.1  # time bins in which a cell's turning busy (onset) is counted
 KNN_RNG_SEED = 0  # OpenCV RNG seed at the start of each flight (reproducible labels)
 REASONS = (
@@ -505,6 +512,7 @@ class FrameLabeller:
         self.background: np.ndarray | None = None  # slow running average, float32
         self.frames_seen = 0
         self.previous_box: BoxXYXY | None = None
+        self.open_box: BoxXYXY | None = None  # the last best blob's box clear of clutter
         self.previous_index = -(10**9)
         self.staged: _Staged | None = None
 
@@ -575,15 +583,19 @@ class FrameLabeller:
     def _contrast(self, gray: np.ndarray, mask: np.ndarray, rect) -> tuple:
         """Pixels near the foreground that differ from a slow background by extent_threshold.
 
-        The background is a running average updated only where KNN saw background, so the
-        drone never blends into it. Returns ((x, y), bool crop) around ``rect`` padded by the
+        The background is a running average updated only where KNN saw background, and slowly
+        where the frame differs from it, so the drone does not blend into it even where KNN has
+        learnt it (BACKGROUND_FAR_RATE). Returns ((x, y), bool crop) around ``rect`` padded by the
         dilation reach.
         """
         if self.background is None:
             self.background = gray.astype(np.float32)
         else:
-            cv2.accumulateWeighted(gray, self.background, BACKGROUND_RATE,
-                                   mask=cv2.compare(mask, 0, cv2.CMP_EQ))  # fmt: skip
+            still = cv2.compare(mask, 0, cv2.CMP_EQ)
+            diff = cv2.absdiff(gray.astype(np.float32), self.background)
+            near = cv2.compare(diff, self.cfg.extent_threshold, cv2.CMP_LT)
+            for rate, where in ((BACKGROUND_RATE, near), (BACKGROUND_FAR_RATE, ~near)):
+                cv2.accumulateWeighted(gray, self.background, rate, mask=still & where)
         h, w = gray.shape
         x, y, cw, ch = rect
         r = self.cfg.dilate_iterations
@@ -634,6 +646,7 @@ class FrameLabeller:
                 # Clutter leaves the frame before blobs are formed, from the foreground, the
                 # shadow pixels that widen a box and the faint pixels it grows over alike.
                 kept = clear_cells(p.mask, p.origin, busy)
+                uncleared = p.mask
                 cleared, p.mask = (p.mask > 0) & (kept == 0), kept
                 if p.contrast is not None:
                     origin, faint = p.contrast
@@ -653,11 +666,60 @@ class FrameLabeller:
                 blob = None if reason else blob
             plausible, _ = candidates(blobs, self.cfg)
             best = blob or (plausible[0] if plausible else None)
+            if best is not None and (cleared is None or not touches(best.box, p.origin, cleared)):
+                self.open_box = best.box
+            if blob is None and cleared is not None and previous is not None:
+                found = self._follow_into_clutter(p, uncleared, cleared, previous)
+                blob, best, reason = (found, found, "") if found else (blob, best, reason)
             self.previous_box, self.previous_index = (best.box if best else None), p.index
         else:
             self.previous_box = None
         staged, self.staged = self.staged, _Staged(p, blob, reason, had_previous)
         return self._finalise(staged, self.previous_box) if staged else None
+
+    def _follow_into_clutter(
+        self, p: _Pending, uncleared: np.ndarray, cleared: np.ndarray, previous: BoxXYXY
+    ) -> Blob | None:
+        """The drone's blob from cleared pixels next to the previous frame's box, or None.
+
+        A drone wholly inside clutter cells loses every pixel to clearing, so no box is left
+        to reclaim. Within ``FOLLOW_REACH`` of the previous box, the cleared pixels busy for at
+        most ``clutter_pixel_share`` of the window (``uncleared``: the mask crop before
+        clearing) are put back and the blobs formed again. Only that window: further out, the
+        rarely busy pixels at a tree's edge joined the drone's blob. The best blob is the
+        drone's only if it follows the track, keeps the size of the last box found clear of
+        clutter (``open_box``, within FOLLOW_SIZE_RATIO: else each frame could grow the box a
+        little further into foliage) and borders no busier cleared pixel.
+        """
+        cfg = self.cfg
+        if cfg.clutter_pixel_share == 0 or self.open_box is None:
+            return None
+        h, w = p.shape
+        share = self._pixel_share(p.origin, cleared.shape, w)
+        pad = FOLLOW_REACH * math.hypot(previous.width, previous.height) + 2
+        (ox, oy), (ch, cw) = p.origin, cleared.shape
+        x0 = max(0, math.floor(previous.x1 - pad) - ox)  # the window in crop pixels
+        y0 = max(0, math.floor(previous.y1 - pad) - oy)
+        x1 = min(cw, math.ceil(previous.x2 + pad) - ox)
+        y1 = min(ch, math.ceil(previous.y2 + pad) - oy)
+        if x0 >= x1 or y0 >= y1:
+            return None
+        rare = np.zeros_like(cleared)
+        window = np.s_[y0:y1, x0:x1]
+        rare[window] = cleared[window] & (share[window] <= cfg.clutter_pixel_share)
+        restored = np.where(rare, uncleared, p.mask)
+        fg = np.where(restored == 255, np.uint8(255), np.uint8(0))
+        blobs = find_blobs(fg, cfg.dilate_iterations, restored, p.origin)
+        blob, _ = pick_blob(blobs, w, h, cfg, previous)
+        if blob is None or continuity(blob.box, previous, cfg):
+            return None
+        slack, open_box = cfg.size_slack_px, self.open_box
+        for now, before in ((blob.box.width, open_box.width), (blob.box.height, open_box.height)):
+            if not 1 / FOLLOW_SIZE_RATIO <= (now + slack) / (before + slack) <= FOLLOW_SIZE_RATIO:
+                return None
+        if touches(blob.box, p.origin, cleared & (share > cfg.clutter_pixel_block)):
+            return None
+        return blob
 
     def _reclaim(self, p: _Pending, blob: Blob, cleared: np.ndarray):
         """(blob, "") with the box ``reclaim``ed from the clutter it touches, or (None, CLUTTER).
