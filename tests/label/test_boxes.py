@@ -106,6 +106,16 @@ def _frames(n, flicker: bool, rng):
         yield i, img, BoxXYXY(x, 100, x + 12, 112)
 
 
+def _square_moved(n, rng, box_at):
+    """``_frames`` with the flickering patch, the dark square drawn where ``box_at(i)`` puts it
+    in frame i: (x, y, width, height), px."""
+    for i, img, _ in _frames(n, True, rng):
+        x, y, w, h = box_at(i)
+        img[100:112] = img[100:112].clip(170, None)  # undo the square drawn by _frames
+        img[y : y + h, x : x + w] = 40
+        yield i, img, BoxXYXY(x, y, x + w, y + h)
+
+
 def label_all(labeller: FrameLabeller, frames) -> list:
     """[(index, decision, truth)] for (index, image, truth) frames, in order."""
     out = []
@@ -284,12 +294,8 @@ def test_drone_crossing_clutter_is_skipped_not_cut():
     rng = np.random.default_rng(3)
     cfg = LabelConfig(dilate_iterations=4, min_area=0.0, clutter_seconds=3.0)
 
-    def crossing(n):
-        for i, img, _ in _frames(n, True, rng):
-            x = 40 + 3 * i
-            img[100:112] = img[100:112].clip(170, None)  # undo the square drawn by _frames
-            img[185:197, x : x + 12] = 40  # through the patch at y 180..215, x 250..290
-            yield i, img, BoxXYXY(x, 185, x + 12, 197)
+    def crossing(n):  # through the patch at y 180..215, x 250..290
+        return _square_moved(n, rng, lambda i: (40 + 3 * i, 185, 12, 12))
 
     results = label_all(FrameLabeller(cfg, fps=30), crossing(90))
     assert not any(d.labelled for _, d, t in results if t.x2 > 254 and t.x1 < 286)
@@ -327,11 +333,7 @@ def test_drone_skimming_a_clutter_cell_is_labelled():
     clutter; reclaimed, they are labelled with the square's exact box."""
 
     def skimming(rng):
-        for i, img, _ in _frames(90, True, rng):
-            x = 40 + 3 * i
-            img[100:112] = img[100:112].clip(170, None)  # undo the square drawn by _frames
-            img[165:177, x : x + 12] = 40
-            yield i, img, BoxXYXY(x, 165, x + 12, 177)
+        return _square_moved(90, rng, lambda i: (40 + 3 * i, 165, 12, 12))
 
     def over_patch_cells(cfg):
         results = label_all(FrameLabeller(cfg, fps=30), skimming(np.random.default_rng(4)))
@@ -360,11 +362,7 @@ def test_box_cut_by_clutter_is_grown_back_before_the_size_check():
     these: reclaiming reaches 4 px (half the dilation), the 4 cut rows."""
 
     def skimming(rng):
-        for i, img, _ in _frames(90, True, rng):
-            x = 40 + 3 * i
-            img[100:112] = img[100:112].clip(170, None)  # undo the square drawn by _frames
-            img[174:180, x : x + 20] = 40
-            yield i, img, BoxXYXY(x, 174, x + 20, 180)
+        return _square_moved(90, rng, lambda i: (40 + 3 * i, 174, 20, 6))
 
     cfg = LabelConfig(dilate_iterations=8, min_area=0.0, clutter_seconds=3.0, size_slack_px=0.0)
     results = label_all(FrameLabeller(cfg, fps=30), skimming(np.random.default_rng(5)))
@@ -382,11 +380,7 @@ def test_drone_wholly_inside_clutter_cells_is_followed():
     The window reaches a quarter of the box's diagonal + 2 px, 4.8 px: no patch pixel."""
 
     def down(rng):
-        for i, img, _ in _frames(70, True, rng):
-            y = 60 + 3 * i
-            img[100:112] = img[100:112].clip(170, None)  # undo the square drawn by _frames
-            img[y : y + 8, 296:304] = 40
-            yield i, img, BoxXYXY(296, y, 304, y + 8)
+        return _square_moved(70, rng, lambda i: (296, 60 + 3 * i, 8, 8))
 
     cfg = LabelConfig(dilate_iterations=4, min_area=0.0, clutter_seconds=3.0)
     results = label_all(FrameLabeller(cfg, fps=30), down(np.random.default_rng(7)))

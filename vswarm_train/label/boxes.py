@@ -682,14 +682,15 @@ class FrameLabeller:
     ) -> Blob | None:
         """The drone's blob from cleared pixels next to the previous frame's box, or None.
 
-        A drone wholly inside clutter cells loses every pixel to clearing, so no box is left
-        to reclaim. Within ``FOLLOW_REACH`` of the previous box, the cleared pixels busy for at
-        most ``clutter_pixel_share`` of the window (``uncleared``: the mask crop before
-        clearing) are put back and the blobs formed again. Only that window: further out, the
-        rarely busy pixels at a tree's edge joined the drone's blob. The best blob is the
-        drone's only if it follows the track, keeps the size of the last box found clear of
-        clutter (``open_box``, within FOLLOW_SIZE_RATIO: else each frame could grow the box a
-        little further into foliage) and borders no busier cleared pixel.
+        A drone wholly inside clutter cells loses every pixel to clearing (no box is left to
+        reclaim), one mostly inside them so many that its box fails the checks. Within
+        ``FOLLOW_REACH`` of the previous box, the cleared pixels busy for at most
+        ``clutter_pixel_share`` of the window (``uncleared``: the mask crop before clearing) are
+        put back and the blobs formed again. Only that window: further out, the rarely busy
+        pixels at a tree's edge joined the drone's blob. The best blob is the drone's only if it
+        follows the track, keeps the size of the last box found clear of clutter (``open_box``,
+        within FOLLOW_SIZE_RATIO: else each frame could grow the box a little further into
+        foliage) and borders no busier cleared pixel.
         """
         cfg = self.cfg
         if cfg.clutter_pixel_share == 0 or self.open_box is None:
