@@ -6,7 +6,9 @@ their hand-drawn boxes (with a size map calibrated on them, and on half of them)
 
 Targets (issue 2): synthetic, of frames where the drone is fully in view, >= 97 % labelled with
 IoU >= 0.5, >= 99 % of written labels IoU >= 0.5, mean IoU >= 0.85; real, per clip and on average,
-precision@0.5 of written labels >= 0.95 with recall >= 0.6.
+precision@0.5 of written labels >= 0.95 with recall >= 0.6. The real clips are scored with five
+size maps: one fitted on all 12 clips, on each half (scored on the other), per clip on its first
+10 labelled frames (scored on the rest), and per clip on all its hand boxes.
 """
 
 from __future__ import annotations
@@ -182,6 +184,23 @@ def real(cfg: LabelConfig) -> bool:
         names,
         rest,
     )
+    # How far any linear map could go: each clip's map fitted on all its hand boxes and scored
+    # on the same frames. A clip below the target here is held back by its hand boxes (or by
+    # the labeller's boxes), not by how few frames the map was fitted on.
+    best = {}
+    for n in names:
+        result, truth, _ = runs[n]
+        try:
+            best[n] = calibrate([result], [truth]).size_map
+        except ValueError:  # fewer than two labelled frames on the drone: the shared map
+            best[n] = all_map
+    best_ps, best_rs = table(
+        "real clips, each with a size map fitted on all its hand boxes and scored on them "
+        "(an upper bound for a linear map):",
+        best,
+        names,
+    )
+    best_ok = all(p >= 0.95 and r >= 0.6 for p, r in zip(best_ps, best_rs, strict=True))
     shared = all(p >= 0.95 and r >= 0.6 for p, r in zip(ps, rs, strict=True))
     per_clip = all(p >= 0.95 and r >= 0.6 for p, r in zip(own_ps, own_rs, strict=True))
     mean_ok = np.nanmean(ps) >= 0.95 and np.mean(rs) >= 0.6
@@ -189,7 +208,8 @@ def real(cfg: LabelConfig) -> bool:
         f"real targets (precision >= 0.95, recall >= 0.6): on average with the shared map "
         f"{'met' if mean_ok else 'NOT met'}; every clip with the shared map "
         f"{'met' if shared else 'NOT met'}; every clip with its own map "
-        f"{'met' if per_clip else 'NOT met'}"
+        f"{'met' if per_clip else 'NOT met'}; every clip with a map fitted on all its hand "
+        f"boxes {'met' if best_ok else 'NOT met'}"
     )
     return shared
 
