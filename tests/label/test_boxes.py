@@ -80,18 +80,15 @@ def test_jump_and_size_change_against_previous_box():
     (10 + 4) / (4 + 4) = 1.75, does not (a small drone's mask flickers by a few px)."""
     cfg = LabelConfig(dilate_iterations=2)
     last = BoxXYXY(100, 50, 120, 60)
-    near = find_blobs(_mask(rects=[(130, 50, 150, 60)]), 2)  # 30 px away
-    far = find_blobs(_mask(rects=[(150, 50, 170, 60)]), 2)  # 50 px away
-    wide = find_blobs(_mask(rects=[(90, 50, 130, 60)]), 2)
-    assert choose_blob(near, 300, 200, cfg, last)[1] == ""
-    assert choose_blob(far, 300, 200, cfg, last)[1] == B.JUMP
-    assert choose_blob(wide, 300, 200, cfg, last)[1] == B.SIZE_CHANGE
-    flat = find_blobs(_mask(rects=[(100, 53, 120, 57)]), 2)
-    assert choose_blob(flat, 300, 200, cfg, last)[1] == ""
-    assert (
-        choose_blob(flat, 300, 200, LabelConfig(dilate_iterations=2, size_slack_px=0), last)[1]
-        == B.SIZE_CHANGE
-    )
+    near = BoxXYXY(130, 50, 150, 60)  # 30 px away
+    far = BoxXYXY(150, 50, 170, 60)  # 50 px away
+    wide = BoxXYXY(90, 50, 130, 60)
+    assert B.continuity(near, last, cfg) == ""
+    assert B.continuity(far, last, cfg) == B.JUMP
+    assert B.continuity(wide, last, cfg) == B.SIZE_CHANGE
+    flat = BoxXYXY(100, 53, 120, 57)
+    assert B.continuity(flat, last, cfg) == ""
+    assert B.continuity(flat, last, LabelConfig(size_slack_px=0)) == B.SIZE_CHANGE
 
 
 def _frames(n, flicker: bool, rng):

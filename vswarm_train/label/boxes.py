@@ -252,11 +252,18 @@ def continuity(box: BoxXYXY, previous: BoxXYXY, cfg: LabelConfig) -> str:
     diagonal = math.hypot(previous.width, previous.height)
     if math.hypot(cx - px, cy - py) > cfg.max_jump * diagonal + 10:
         return JUMP
-    limit, slack = cfg.max_size_change, cfg.size_slack_px
-    for now, before in ((box.width, previous.width), (box.height, previous.height)):
-        if not 1 / limit <= (now + slack) / (before + slack) <= limit:
-            return SIZE_CHANGE
+    if not similar_size(box, previous, cfg.max_size_change, cfg.size_slack_px):
+        return SIZE_CHANGE
     return ""
+
+
+def similar_size(box: BoxXYXY, other: BoxXYXY, ratio: float, slack: float) -> bool:
+    """Whether width and height each, ``slack`` px added to both sides, are within ``ratio``
+    of ``other``'s (either way)."""
+    for now, before in ((box.width, other.width), (box.height, other.height)):
+        if not 1 / ratio <= (now + slack) / (before + slack) <= ratio:
+            return False
+    return True
 
 
 def shape_reason(blob: Blob, cfg: LabelConfig) -> str:
@@ -293,29 +300,11 @@ def choose_blob(
 ) -> tuple[Blob | None, str]:
     """The largest plausible blob, or None and the reason the frame is skipped.
 
-    ``previous`` is the previous frame's best raw box if it is recent, for the jump and size
-    checks; it also settles a tie between two comparable blobs when exactly one of them could
-    follow it (a drone and a walker in the distance, say).
+    ``previous`` is the previous frame's best raw box if it is recent: it settles a tie between
+    two comparable blobs when exactly one of them could follow it (a drone and a walker in the
+    distance, say). The jump and size checks against it (``continuity``) come after, once a box
+    cut by clutter has been grown back.
     """
-    best, reason = pick_blob(blobs, image_w, image_h, cfg, previous)
-    if (
-        best is not None
-        and previous is not None
-        and (reason := continuity(best.box, previous, cfg))
-    ):
-        return None, reason
-    return best, reason
-
-
-def pick_blob(
-    blobs: Sequence[Blob],
-    image_w: int,
-    image_h: int,
-    cfg: LabelConfig,
-    previous: BoxXYXY | None,
-) -> tuple[Blob | None, str]:
-    """``choose_blob`` short of its jump and size checks against ``previous``, which a box cut
-    by clutter must pass only once it has been grown back."""
     blobs, shape = candidates(blobs, cfg)
     if not blobs:
         return None, shape
@@ -658,7 +647,7 @@ class FrameLabeller:
             recent = p.index - self.previous_index <= self.cfg.track_gap_frames
             previous = self.previous_box if recent else None
             had_previous = previous is not None
-            blob, reason = pick_blob(blobs, w, h, self.cfg, previous)
+            blob, reason = choose_blob(blobs, w, h, self.cfg, previous)
             if blob is not None and cleared is not None and touches(blob.box, p.origin, cleared):
                 blob, reason = self._reclaim(p, blob, cleared)
             if blob is not None and previous is not None:
@@ -711,13 +700,11 @@ class FrameLabeller:
         restored = np.where(rare, uncleared, p.mask)
         fg = np.where(restored == 255, np.uint8(255), np.uint8(0))
         blobs = find_blobs(fg, cfg.dilate_iterations, restored, p.origin)
-        blob, _ = pick_blob(blobs, w, h, cfg, previous)
+        blob, _ = choose_blob(blobs, w, h, cfg, previous)
         if blob is None or continuity(blob.box, previous, cfg):
             return None
-        slack, open_box = cfg.size_slack_px, self.open_box
-        for now, before in ((blob.box.width, open_box.width), (blob.box.height, open_box.height)):
-            if not 1 / FOLLOW_SIZE_RATIO <= (now + slack) / (before + slack) <= FOLLOW_SIZE_RATIO:
-                return None
+        if not similar_size(blob.box, self.open_box, FOLLOW_SIZE_RATIO, cfg.size_slack_px):
+            return None
         if touches(blob.box, p.origin, cleared & (share > cfg.clutter_pixel_block)):
             return None
         return blob
