@@ -630,7 +630,7 @@ class FrameLabeller:
         h, w = p.shape
         blob, reason, had_previous = None, FLOOD, False
         if not p.flood:
-            cleared = None
+            cleared = uncleared = None  # the cleared pixels, and the mask crop before clearing
             if busy.any():
                 # Clutter leaves the frame before blobs are formed, from the foreground, the
                 # shadow pixels that widen a box and the faint pixels it grows over alike.
