@@ -407,6 +407,44 @@ def test_slow_background_learns_pixels_far_from_it_slowly():
     assert lab.background[5, 5] == 180.0  # foreground: never learnt
 
 
+def _crafted_flight(labeller: FrameLabeller, n: int, box_at, ghost_at=None) -> list:
+    """[(index, decision, truth)] for masks made by hand rather than by KNN: sky 180 and, where
+    ``box_at(i)`` puts it ((x, y, w, h) px, or None), a dark drone (40) with mask 255 on it;
+    ``ghost_at(i)`` adds mask 255 over sky (KNN's samples there still the drone)."""
+    out = []
+    for i in range(n):
+        gray = np.full((240, 320), 180, np.uint8)
+        mask = np.zeros((240, 320), np.uint8)
+        truth = None
+        if box_at(i) is not None:
+            x, y, w, h = box_at(i)
+            gray[y : y + h, x : x + w] = 40
+            mask[y : y + h, x : x + w] = 255
+            truth = BoxXYXY(x, y, x + w, y + h)
+        if ghost_at is not None and ghost_at(i) is not None:
+            x, y, w, h = ghost_at(i)
+            mask[y : y + h, x : x + w] = 255
+        out += [(j, d, t) for (j, t), d in labeller.push_mask(i, gray, mask, (i, truth))]
+    return out + [(j, d, t) for (j, t), d in labeller.flush()]
+
+
+def test_slow_drone_at_the_end_of_a_flight_is_not_clutter():
+    """A 20 x 12 drone enters at frame 110 of 150 and flies 1 px a frame: a 16 px cell is
+    under it for at most 16 + 20 = 36 frames. The clutter window is 91 frames (3 s at 30 fps);
+    near the end it now stays 91 frames long, ending at the last frame: 36 / 91 = 0.40 of it,
+    under clutter_share 0.5. Cut short (frames i - 45 .. 149, 46 frames at i = 149), it made
+    those cells busy for up to 36 / 46 = 0.78 of it: clutter, and the drone was cleared."""
+    cfg = LabelConfig(dilate_iterations=4, min_area=0.0, clutter_seconds=3.0)
+
+    def box_at(i):
+        return (100 + (i - 110), 100, 20, 12) if i >= 110 else None
+
+    results = _crafted_flight(FrameLabeller(cfg, fps=30), 150, box_at)
+    late = [(d, t) for i, d, t in results if 112 <= i <= 148]
+    assert len(late) == 37
+    assert all(d.labelled and d.box.iou(t) >= 0.9 for d, t in late), {d.reason for d, _ in late}
+
+
 def test_label_settings_yaml_round_trip(tmp_path):
     """Every setting comes back; the size map applied is recorded beside them, readable by
     --size-map."""

@@ -604,10 +604,14 @@ class FrameLabeller:
     def _busy_cells(self, index: int) -> np.ndarray:
         """Clutter cells (``clutter_cells``) of the window around ``index``.
 
-        Near the start and end of a flight the window is cut short; counts are scaled to a full
+        Near the end of a flight the window keeps its full length and ends at the last frame
+        (a window cut short there made a big, slow drone clutter: its cells were busy for most
+        of the few frames left). Near the start it is cut short; counts are scaled to a full
         window, so clutter is caught there too.
         """
-        while self.window and self.window[0][0] < index - self.lookahead:
+        full = 2 * self.lookahead + 1
+        while (self.window and self.window[0][0] < index - self.lookahead
+               and len(self.window) > full):  # fmt: skip
             _, counts, busy_px = self.window.popleft()
             self.window_sum -= counts
             self.pixel_busy[busy_px] -= 1
