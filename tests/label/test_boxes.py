@@ -387,13 +387,15 @@ def test_drone_wholly_inside_clutter_cells_is_followed():
 
 
 def test_slow_background_learns_pixels_far_from_it_slowly():
-    """The slow background starts as frame 0 (gray 180). For 20 frames KNN calls everything
-    background (mask 0, but for one foreground pixel at (5, 5)), while a 10 x 10 patch reads 40
-    (a drone KNN has absorbed) and the rest 185 (a slow drift). The patch differs by 140, over
-    the 12-level extent threshold, so it is learnt at BACKGROUND_FAR_RATE 0.015: 40 + 140 *
-    0.985^20 = 143.47 (at 0.05 it would be 40 + 140 * 0.95^20 = 90.19, and the drone's past
-    position would stay faint after it left). The drift differs by 5 and is learnt at 0.05:
-    185 - 5 * 0.95^20 = 183.21."""
+    """Frame 0 (gray 180) sets the slow background wherever KNN calls it background (all but
+    one foreground pixel at (5, 5)). For 20 more frames KNN calls the same pixels background,
+    while a 10 x 10 patch reads 40 (a drone KNN has absorbed) and the rest 185 (a slow drift).
+    The patch differs by 140, over the 12-level extent threshold: it is learnt only once KNN
+    has called it background for more than its history (10 frames: frames 10..20, 11 updates),
+    and then at BACKGROUND_FAR_RATE 0.015: 40 + 140 * 0.985^11 = 158.56 (at 0.05 from frame 1
+    on it would be 40 + 140 * 0.95^20 = 90.19, and the drone's past position would stay faint
+    after it left). The drift differs by 5 and is learnt at 0.05 from frame 1 on: 185 - 5 *
+    0.95^20 = 183.21. The foreground pixel was never background: its background is unknown."""
     lab = FrameLabeller(LabelConfig(), fps=30)
     mask = np.zeros((60, 80), np.uint8)
     mask[5, 5] = 255
@@ -402,9 +404,45 @@ def test_slow_background_learns_pixels_far_from_it_slowly():
     frame[30:40, 40:50] = 40
     for i in range(1, 21):
         lab.push_mask(i, frame, mask)
-    assert lab.background[35, 45] == pytest.approx(143.47, abs=0.01)
+    assert lab.background[35, 45] == pytest.approx(158.56, abs=0.01)
     assert lab.background[50, 10] == pytest.approx(183.21, abs=0.01)
-    assert lab.background[5, 5] == 180.0  # foreground: never learnt
+    assert lab.background_known[5, 5] == 0 and lab.background_known[50, 10] == 255
+
+
+def test_drone_absorbed_for_less_than_the_history_is_not_learnt():
+    """A drone hovers over the patch for 11 frames: KNN calls it foreground for 3, then has
+    absorbed it (background) for 8, fewer than its history of 10, and the drone flies on. The
+    slow background at the patch stays the sky's 180 exactly. It used to learn the drone at
+    0.015 a frame, 180 - 140 * (1 - 0.985^8) = 164.0: a faint trail the next box grew over."""
+    lab = FrameLabeller(LabelConfig(), fps=30)
+    sky, drone = np.full((60, 80), 180, np.uint8), np.full((60, 80), 180, np.uint8)
+    drone[30:40, 40:50] = 40
+    nothing, on_patch = np.zeros((60, 80), np.uint8), np.zeros((60, 80), np.uint8)
+    on_patch[30:40, 40:50] = 255
+    lab.push_mask(0, sky, nothing)
+    frames = [(drone, on_patch)] * 3 + [(drone, nothing)] * 8 + [(sky, on_patch)] * 2
+    for i, (gray, mask) in enumerate(frames, start=1):
+        lab.push_mask(i, gray, mask)
+    assert lab.background[35, 45] == 180.0
+
+
+def test_first_frame_drone_is_not_learnt_as_background():
+    """KNN calls the whole first frame foreground, and the drone's patch for one frame more;
+    then the drone has gone. The patch's slow background is unknown until KNN first calls it
+    background, and is then that frame's sky (180), at once. It used to start as the first
+    frame KNN did not flood, drone included, and forget the drone at 0.015 a frame."""
+    lab = FrameLabeller(LabelConfig(), fps=30)
+    sky, drone = np.full((60, 80), 180, np.uint8), np.full((60, 80), 180, np.uint8)
+    drone[30:40, 40:50] = 40
+    on_patch = np.zeros((60, 80), np.uint8)
+    on_patch[30:40, 40:50] = 255
+    lab.push_mask(0, drone, np.full((60, 80), 255, np.uint8))
+    lab.push_mask(1, drone, on_patch)
+    assert lab.background_known[35, 45] == 0
+    assert lab.background[10, 10] == 180.0  # known from frame 1 on
+    for i in range(2, 6):
+        lab.push_mask(i, sky, np.zeros((60, 80), np.uint8))
+    assert lab.background[35, 45] == 180.0
 
 
 def _crafted_flight(labeller: FrameLabeller, n: int, box_at, ghost_at=None) -> list:
@@ -433,7 +471,9 @@ def test_slow_drone_at_the_end_of_a_flight_is_not_clutter():
     under it for at most 16 + 20 = 36 frames. The clutter window is 91 frames (3 s at 30 fps);
     near the end it now stays 91 frames long, ending at the last frame: 36 / 91 = 0.40 of it,
     under clutter_share 0.5. Cut short (frames i - 45 .. 149, 46 frames at i = 149), it made
-    those cells busy for up to 36 / 46 = 0.78 of it: clutter, and the drone was cleared."""
+    those cells busy for up to 36 / 46 = 0.78 of it: clutter, and the drone was cleared. The
+    boxes are exact: the slow background starts where KNN sees sky, not as the first frame with
+    foreground (which held the drone and left it a 2 px trail)."""
     cfg = LabelConfig(dilate_iterations=4, min_area=0.0, clutter_seconds=3.0)
 
     def box_at(i):
@@ -442,7 +482,7 @@ def test_slow_drone_at_the_end_of_a_flight_is_not_clutter():
     results = _crafted_flight(FrameLabeller(cfg, fps=30), 150, box_at)
     late = [(d, t) for i, d, t in results if 112 <= i <= 148]
     assert len(late) == 37
-    assert all(d.labelled and d.box.iou(t) >= 0.9 for d, t in late), {d.reason for d, _ in late}
+    assert all(d.labelled and d.box.iou(t) == 1.0 for d, t in late), {d.reason for d, _ in late}
 
 
 def test_label_settings_yaml_round_trip(tmp_path):

@@ -482,8 +482,9 @@ class FrameLabeller:
         self.cfg = cfg
         self.fps = fps or 30.0
         self.warmup = cfg.resolved_warmup(fps)
+        self.history = cfg.resolved_history(fps)  # frames
         self.subtractor = cv2.createBackgroundSubtractorKNN(
-            history=cfg.resolved_history(fps), dist2Threshold=cfg.dist2_threshold,
+            history=self.history, dist2Threshold=cfg.dist2_threshold,
             detectShadows=True,
         )  # fmt: skip
         self.subtractor.setShadowThreshold(cfg.shadow_threshold)
@@ -499,6 +500,8 @@ class FrameLabeller:
         self.bin_active: np.ndarray | None = None  # busy cells of the bin being filled
         self.frames_per_bin = max(1, round(CLUTTER_BIN_SECONDS * self.fps))
         self.background: np.ndarray | None = None  # slow running average, float32
+        self.background_since: np.ndarray | None = None  # per pixel, frames since foreground
+        self.background_known: np.ndarray | None = None  # uint8, 255 where KNN saw background
         self.frames_seen = 0
         self.previous_box: BoxXYXY | None = None
         self.open_box: BoxXYXY | None = None  # the last best blob's box clear of clutter
@@ -538,6 +541,8 @@ class FrameLabeller:
         fg_ys, fg_xs = ys[is_fg], xs[is_fg]
         flood = len(fg_xs) > self.cfg.max_foreground * w * h
         active = np.zeros(_cell_grid(h, w), bool)
+        if self.cfg.extent_threshold > 0:
+            self._learn_background(gray, mask)
         contrast = None
         busy_px = np.zeros(0, np.int32)
         if self.pixel_busy is None:
@@ -550,7 +555,7 @@ class FrameLabeller:
             busy_px = ((ys + y) * w + (xs + x)).astype(np.int32)  # unique: += counts each once
             self.pixel_busy[busy_px] += 1
             if self.cfg.extent_threshold > 0 and cw:
-                contrast = self._contrast(gray, mask, (x, y, cw, ch))
+                contrast = self._contrast(gray, (x, y, cw, ch))
         # Onsets are counted between bins of CLUTTER_BIN_SECONDS, whatever the frame rate, so
         # a drone's mask flickering from frame to frame at 30 fps does not count as foliage.
         self.bin_active = active if self.bin_active is None else self.bin_active | active
@@ -569,28 +574,52 @@ class FrameLabeller:
             ready.append(self._decide(self.pending.popleft()))
         return [r for r in ready if r is not None]
 
-    def _contrast(self, gray: np.ndarray, mask: np.ndarray, rect) -> tuple:
-        """Pixels near the foreground that differ from a slow background by extent_threshold.
+    def _learn_background(self, gray: np.ndarray, mask: np.ndarray) -> None:
+        """Update the slow background that ``_contrast`` compares frames with.
 
-        The background is a running average updated only where KNN saw background, and slowly
-        where the frame differs from it, so the drone does not blend into it even where KNN has
-        learnt it (BACKGROUND_FAR_RATE). Returns ((x, y), bool crop) around ``rect`` padded by the
-        dilation reach.
+        A running average, updated only where KNN saw background, and slowly where the frame
+        differs from it (BACKGROUND_FAR_RATE), so the drone does not blend into it even where
+        KNN has learnt it. Such a pixel is learnt only once KNN has called it background for
+        more than its history: until then KNN may just have absorbed a hovering drone, and a
+        drone learnt there left a faint trail behind it when it flew on.
+
+        A pixel's background is unknown until KNN first calls it background, and then set to
+        that frame's: the first frame holds the drone, and learnt from it slowly, the drone's
+        starting place stayed in the background for over a hundred frames.
         """
         if self.background is None:
-            self.background = gray.astype(np.float32)
-        else:
-            still = cv2.compare(mask, 0, cv2.CMP_EQ)
-            diff = cv2.absdiff(gray.astype(np.float32), self.background)
-            near = cv2.compare(diff, self.cfg.extent_threshold, cv2.CMP_LT)
-            for rate, where in ((BACKGROUND_RATE, near), (BACKGROUND_FAR_RATE, ~near)):
-                cv2.accumulateWeighted(gray, self.background, rate, mask=still & where)
+            self.background = np.zeros(gray.shape, np.float32)
+            self.background_since = np.zeros(gray.shape, np.uint8)
+            self.background_known = np.zeros(gray.shape, np.uint8)
+        # frames since each pixel was last foreground or shadow (saturating at 255)
+        self.background_since = cv2.add(self.background_since, 1)
+        self.background_since[mask > 0] = 0
+        still = cv2.compare(self.background_since, 0, cv2.CMP_GT)
+        settled = cv2.compare(self.background_since, min(254, self.history), cv2.CMP_GT)
+        diff = cv2.absdiff(gray.astype(np.float32), self.background)
+        near = cv2.compare(diff, self.cfg.extent_threshold, cv2.CMP_LT)
+        known = self.background_known
+        for rate, where in (
+            (BACKGROUND_RATE, still & near),
+            (BACKGROUND_FAR_RATE, settled & ~near),
+        ):
+            cv2.accumulateWeighted(gray, self.background, rate, mask=where & known)
+        first = still & ~known
+        self.background[first > 0] = gray[first > 0]
+        self.background_known = known | still
+
+    def _contrast(self, gray: np.ndarray, rect) -> tuple:
+        """Pixels near the foreground that differ from the slow background by extent_threshold.
+
+        Returns ((x, y), bool crop) around ``rect`` padded by the dilation reach.
+        """
         h, w = gray.shape
         x, y, cw, ch = rect
         r = self.cfg.dilate_iterations
         x0, y0, x1, y1 = max(0, x - r), max(0, y - r), min(w, x + cw + r), min(h, y + ch + r)
         bg = self.background[y0:y1, x0:x1]
         diff = np.abs(gray[y0:y1, x0:x1].astype(np.float32) - bg) >= self.cfg.extent_threshold
+        diff |= self.background_known[y0:y1, x0:x1] == 0  # unknown: KNN's word stands
         return (x0, y0), diff
 
     def flush(self):
