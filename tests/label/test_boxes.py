@@ -485,6 +485,25 @@ def test_slow_drone_at_the_end_of_a_flight_is_not_clutter():
     assert all(d.labelled and d.box.iou(t) == 1.0 for d, t in late), {d.reason for d, _ in late}
 
 
+def test_ghost_left_behind_a_drone_is_not_in_its_box():
+    """KNN flags 10 px of sky behind the drone as foreground (its samples there are still the
+    drone that hovered): the frame does not differ from the slow background there, so those
+    pixels are dropped and the box is the drone's own 12 x 12. With them the box was 22 x 12,
+    IoU 0.55."""
+    cfg = LabelConfig(dilate_iterations=4, min_area=0.0, clutter_seconds=3.0)
+
+    def box_at(i):
+        return (40 + 3 * i, 100, 12, 12) if i >= 5 else None
+
+    def ghost_at(i):
+        return (30 + 3 * i, 100, 10, 12) if i >= 5 else None
+
+    results = _crafted_flight(FrameLabeller(cfg, fps=30), 60, box_at, ghost_at)
+    labelled = [(d, t) for _, d, t in results if d.labelled]
+    assert len(labelled) >= 40
+    assert all(d.box.iou(t) == 1.0 for d, t in labelled)
+
+
 def test_label_settings_yaml_round_trip(tmp_path):
     """Every setting comes back; the size map applied is recorded beside them, readable by
     --size-map."""

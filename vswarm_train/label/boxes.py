@@ -4,7 +4,8 @@ The method of reference §1 (paper §II-A-1): keep the mask's 255 pixels (127 is
 them so that arms and rotors join into one blob, keep the largest external blob, reject it unless
 its area lies in the limits. The box is the extent of the *undilated* foreground inside that blob
 (the dilation only groups fragments), widened over faint pixels connected to it, optionally
-passed through a linear size map.
+passed through a linear size map. Foreground where the frame matches a slow background (the
+ghost KNN leaves where a drone hovered) is dropped first.
 
 Precision first: blobs scattered into specks or upright like a walker are not drones and drop
 out before the largest is taken; a frame is skipped, with its reason, when the blob touches the
@@ -379,6 +380,24 @@ def clear_cells(crop: np.ndarray, origin: tuple[int, int], cells: np.ndarray) ->
     return out
 
 
+def drop_ghosts(
+    crop: np.ndarray,
+    origin: tuple[int, int],
+    contrast_origin: tuple[int, int],
+    contrast: np.ndarray,
+) -> np.ndarray:
+    """``crop`` (a mask crop, top-left at ``origin``) zeroed where the frame does not differ
+    from the slow background (``contrast``, a bool crop at ``contrast_origin`` that covers it).
+
+    KNN calls a pixel foreground where the frame differs from its samples: right after a
+    hovering drone flies on, its samples there are still the drone (a ghost), while the slow
+    background, which does not learn what KNN absorbs quickly, is still the sky.
+    """
+    (x, y), (cx, cy), (ch, cw) = origin, contrast_origin, crop.shape
+    moved = contrast[y - cy : y - cy + ch, x - cx : x - cx + cw]
+    return np.where(moved, crop, np.uint8(0))
+
+
 def touches(box: BoxXYXY, origin: tuple[int, int], pixels: np.ndarray, margin: int = 3) -> bool:
     """Whether any of the bool crop ``pixels`` (top-left at ``origin``) lies within ``margin``
     px of ``box`` (pixel xyxy)."""
@@ -556,6 +575,7 @@ class FrameLabeller:
             self.pixel_busy[busy_px] += 1
             if self.cfg.extent_threshold > 0 and cw:
                 contrast = self._contrast(gray, (x, y, cw, ch))
+                crop = drop_ghosts(crop, origin, *contrast)
         # Onsets are counted between bins of CLUTTER_BIN_SECONDS, whatever the frame rate, so
         # a drone's mask flickering from frame to frame at 30 fps does not count as foliage.
         self.bin_active = active if self.bin_active is None else self.bin_active | active
