@@ -665,7 +665,7 @@ class FrameLabeller:
             self.window_sum -= counts
             self.pixel_busy[busy_px] -= 1
         n = len(self.window)
-        onsets = self.window_sum[0] * ((2 * self.lookahead + 1) / n)
+        onsets = self.window_sum[0] * (full / n)
         return clutter_cells(onsets, self.window_sum[1] / n, self.cfg)
 
     def _pixel_share(self, origin: tuple[int, int], shape: tuple[int, int], width: int):
