@@ -445,19 +445,23 @@ def test_first_frame_drone_is_not_learnt_as_background():
     assert lab.background[35, 45] == 180.0
 
 
-def _crafted_flight(labeller: FrameLabeller, n: int, box_at, ghost_at=None) -> list:
+def _crafted_flight(labeller: FrameLabeller, n: int, box_at, ghost_at=None, walker_at=None) -> list:
     """[(index, decision, truth)] for masks made by hand rather than by KNN: sky 180 and, where
     ``box_at(i)`` puts it ((x, y, w, h) px, or None), a dark drone (40) with mask 255 on it;
-    ``ghost_at(i)`` adds mask 255 over sky (KNN's samples there still the drone)."""
+    ``ghost_at(i)`` adds mask 255 over sky (KNN's samples there still the drone);
+    ``walker_at(i)`` another dark mover, not the drone."""
     out = []
     for i in range(n):
         gray = np.full((240, 320), 180, np.uint8)
         mask = np.zeros((240, 320), np.uint8)
         truth = None
+        for at in (walker_at, box_at):
+            if at is not None and at(i) is not None:
+                x, y, w, h = at(i)
+                gray[y : y + h, x : x + w] = 40
+                mask[y : y + h, x : x + w] = 255
         if box_at(i) is not None:
             x, y, w, h = box_at(i)
-            gray[y : y + h, x : x + w] = 40
-            mask[y : y + h, x : x + w] = 255
             truth = BoxXYXY(x, y, x + w, y + h)
         if ghost_at is not None and ghost_at(i) is not None:
             x, y, w, h = ghost_at(i)
@@ -502,6 +506,46 @@ def test_ghost_left_behind_a_drone_is_not_in_its_box():
     labelled = [(d, t) for _, d, t in results if d.labelled]
     assert len(labelled) >= 40
     assert all(d.box.iou(t) == 1.0 for d, t in labelled)
+
+
+def test_walker_that_comes_within_the_dilation_of_the_drone_stays_out_of_its_box():
+    """A 3 x 12 walker (upright) starts 30 px below a 20 x 10 drone, apart from it at 4
+    dilations (blobs join across 8 px), and closes in 1 px a frame until 5 px below it, where
+    the two blobs join. Seen apart, it is followed as a walker and leaves the mask before the
+    dilation: every box is the drone's own. Before, the joined blob's box took in the walker
+    from frame 23 on (20 x 29, IoU 0.34)."""
+    cfg = LabelConfig(dilate_iterations=4, min_area=0.0, clutter_seconds=3.0)
+
+    def box_at(i):
+        return (40 + 2 * i, 100, 20, 10)
+
+    def walker_at(i):
+        return (48 + 2 * i, max(115, 140 - i), 3, 12)
+
+    results = _crafted_flight(FrameLabeller(cfg, fps=30), 60, box_at, walker_at=walker_at)
+    labelled = [(i, d, t) for i, d, t in results if d.labelled]
+    assert len(labelled) >= 45
+    assert max(i for i, _, _ in labelled) >= 55  # still labelled once the blobs are joined
+    assert all(d.box.iou(t) == 1.0 for _, d, t in labelled), [
+        (i, d.box) for i, d, t in labelled if d.box.iou(t) < 1.0
+    ]
+
+
+def test_walker_parts_are_upright_and_near_a_walker_of_the_last_frame():
+    """In a crop at (100, 50): an upright 3 x 12 part at crop (5, 5) and a wide 12 x 3 one at
+    (20, 5). Last frame's walker box (104, 57)-(107, 69), 2 px off, padded by 0.25 of its
+    12.4 px diagonal + 2 = 5.1 px, overlaps both; only the upright part continues it. Padded
+    the same, a walker box at x 120-123 reaches only the wide part: nothing continues it."""
+    cfg = LabelConfig()
+    crop = np.zeros((40, 40), np.uint8)
+    crop[5:17, 5:8] = 255
+    crop[5:8, 20:32] = 127  # shadow pixels belong to parts too
+    crop[6, 21] = crop[6, 24] = crop[6, 27] = 255
+    walking, boxes = B.walker_parts(crop, (100, 50), [BoxXYXY(104, 57, 107, 69)], cfg)
+    assert boxes == [BoxXYXY(105, 55, 108, 67)]
+    assert walking.sum() == 36 and walking[5:17, 5:8].all()
+    walking, boxes = B.walker_parts(crop, (100, 50), [BoxXYXY(120, 57, 123, 69)], cfg)
+    assert boxes == [] and not walking.any()
 
 
 def test_label_settings_yaml_round_trip(tmp_path):

@@ -60,6 +60,8 @@ BACKGROUND_FAR_RATE = 0.015
 # around that box, and must keep the size it had in the open within this ratio (+ size slack).
 FOLLOW_REACH = 0.25
 FOLLOW_SIZE_RATIO = 1.5
+# A walker's box moves at most this share of its diagonal (+2 px) from one frame to the next.
+WALKER_REACH = 0.25
 CLUTTER_BIN_SECONDS = 0.1  # time bins in which a cell's turning busy (onset) is counted
 KNN_RNG_SEED = 0  # OpenCV RNG seed at the start of each flight (reproducible labels)
 REASONS = (
@@ -398,6 +400,45 @@ def drop_ghosts(
     return np.where(moved, crop, np.uint8(0))
 
 
+def walker_parts(
+    crop: np.ndarray, origin: tuple[int, int], walkers: Sequence[BoxXYXY], cfg: LabelConfig
+) -> tuple[np.ndarray, list[BoxXYXY]]:
+    """The pixels of mask ``crop`` (top-left at ``origin``) that continue a walker of the
+    previous frame (a bool crop), and each such part's box (pixel xyxy).
+
+    A part is the crop's non-zero pixels joined across gaps of a pixel or two. It continues a
+    walker when it is upright (``shape_reason``'s test) and overlaps one of ``walkers`` (last
+    frame's upright blobs and parts) padded by WALKER_REACH of its diagonal. The dilation that
+    joins a drone's arms and rotors also joins a walker passing within its reach to the drone:
+    the box then took in both, and the merged blob, wider than a walker, was no longer upright.
+    """
+    (ox, oy), none = origin, np.zeros(crop.shape, bool)
+    if not walkers or not crop.size:
+        return none, []
+    joined = cv2.dilate((crop > 0).astype(np.uint8), np.ones((3, 3), np.uint8))
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(joined, connectivity=8)
+    labels[crop == 0] = 0  # parts keep only their own pixels; the join fills no gap
+    drop, boxes = np.zeros(n, bool), []
+    fg_count = np.bincount(labels[crop == 255], minlength=n)
+    for k in range(1, n):
+        x, y, w, h, _ = stats[k]
+        ys, xs = np.nonzero(labels[y : y + h, x : x + w] == k)
+        if fg_count[k] < cfg.min_foreground_px or not len(xs):
+            continue
+        box = BoxXYXY(float(xs.min() + x + ox), float(ys.min() + y + oy),
+                      float(xs.max() + 1 + x + ox), float(ys.max() + 1 + y + oy))  # fmt: skip
+        if box.height <= cfg.max_height_ratio * max(1.0, box.width):
+            continue
+        for walker in walkers:
+            pad = WALKER_REACH * math.hypot(walker.width, walker.height) + 2
+            if (box.x1 < walker.x2 + pad and walker.x1 - pad < box.x2
+                    and box.y1 < walker.y2 + pad and walker.y1 - pad < box.y2):  # fmt: skip
+                drop[k] = True
+                boxes.append(box)
+                break
+    return drop[labels], boxes
+
+
 def touches(box: BoxXYXY, origin: tuple[int, int], pixels: np.ndarray, margin: int = 3) -> bool:
     """Whether any of the bool crop ``pixels`` (top-left at ``origin``) lies within ``margin``
     px of ``box`` (pixel xyxy)."""
@@ -526,6 +567,7 @@ class FrameLabeller:
         self.open_box: BoxXYXY | None = None  # the last best blob's box clear of clutter
         self.previous_index = -(10**9)
         self.staged: _Staged | None = None
+        self.walkers: list[BoxXYXY] = []  # the previous frame's upright blobs and parts
 
     def push(self, index: int, gray: np.ndarray, frame: Any = None, decide: bool = True):
         """Add frame ``index``; returns the [(frame, Decision)] that are now ready."""
@@ -693,8 +735,18 @@ class FrameLabeller:
                 if p.contrast is not None:
                     origin, faint = p.contrast
                     p.contrast = (origin, clear_cells(faint, origin, busy))
+            # A walker seen apart from the drone leaves the mask before the dilation can join
+            # the two; it is followed from frame to frame for as long as it stays upright.
+            walking, walkers = walker_parts(p.mask, p.origin, self.walkers, self.cfg)
+            if walkers:
+                p.mask = np.where(walking, np.uint8(0), p.mask)
             fg = np.where(p.mask == 255, np.uint8(255), np.uint8(0))
             blobs = find_blobs(fg, self.cfg.dilate_iterations, p.mask, p.origin) if fg.size else []
+            self.walkers = walkers + [
+                b.box for b in blobs
+                if b.foreground_px >= self.cfg.min_foreground_px
+                and shape_reason(b, self.cfg) == UPRIGHT
+            ]  # fmt: skip
             # Jump and size checks compare with the previous frame's best blob, accepted or
             # not: a wrong first label then cannot lock the track onto clutter.
             recent = p.index - self.previous_index <= self.cfg.track_gap_frames
@@ -715,7 +767,7 @@ class FrameLabeller:
                 blob, best, reason = (found, found, "") if found else (blob, best, reason)
             self.previous_box, self.previous_index = (best.box if best else None), p.index
         else:
-            self.previous_box = None
+            self.previous_box, self.walkers = None, []
         staged, self.staged = self.staged, _Staged(p, blob, reason, had_previous)
         return self._finalise(staged, self.previous_box) if staged else None
 
