@@ -259,6 +259,12 @@ def label_run(
     ] = None,
     every: Annotated[int, typer.Option(help="Label every n-th frame.")] = _L.every,
     max_frames: Annotated[int | None, typer.Option(help="Stop after this many frames.")] = None,
+    prime_seconds: Annotated[
+        float,
+        typer.Option(
+            help="First seconds whose median frame starts the slow background, s (0: off)."
+        ),
+    ] = _L.prime_seconds,
     border_margin: Annotated[
         int, typer.Option(help="Skip boxes this close to the border, px.")
     ] = _L.border_margin,

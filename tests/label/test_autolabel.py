@@ -152,7 +152,8 @@ def test_labels_do_not_depend_on_what_ran_before(tmp_path):
 def test_threaded_run_decides_as_one_thread_would(tmp_path):
     """A run decodes, subtracts and decides on three threads. Its decisions must equal those of
     ``FrameLabeller.push`` called frame by frame on this one thread, with this thread's OpenCV
-    RNG advanced first (``subtract`` seeds it in whichever thread runs the subtractor)."""
+    RNG advanced first (``subtract`` seeds it in whichever thread runs the subtractor), and
+    primed with the first ``prime_frames`` frames, as the run reads them before subtracting."""
     write_flight(tmp_path, FlightConfig(frames=150, distractors=True), seed=105)
     source = next(tmp_path.glob("flight.*"))
     threaded = run_labeller(open_source(source), LabelConfig())
@@ -160,8 +161,11 @@ def test_threaded_run_decides_as_one_thread_would(tmp_path):
     cv2.randu(np.zeros((64, 64), np.float32), 0, 1)
     opened = open_source(source)
     labeller = FrameLabeller(LabelConfig(), opened.fps)
+    frames = list(opened.frames())
+    assert labeller.prime_frames == 50  # 5 s at 10 fps
+    labeller.prime([f.image for f in frames[: labeller.prime_frames]])
     ready = []
-    for frame in opened.frames():
+    for frame in frames:
         ready += labeller.push(frame.index, frame.image, frame)
     ready += labeller.flush()
     assert [(f.index, d.reason, d.raw_box) for f, d in ready] == [

@@ -445,12 +445,15 @@ def test_first_frame_drone_is_not_learnt_as_background():
     assert lab.background[35, 45] == 180.0
 
 
-def _crafted_flight(labeller: FrameLabeller, n: int, box_at, ghost_at=None, walker_at=None) -> list:
+def _crafted_flight(
+    labeller: FrameLabeller, n: int, box_at, ghost_at=None, walker_at=None, prime: int = 0
+) -> list:
     """[(index, decision, truth)] for masks made by hand rather than by KNN: sky 180 and, where
     ``box_at(i)`` puts it ((x, y, w, h) px, or None), a dark drone (40) with mask 255 on it;
     ``ghost_at(i)`` adds mask 255 over sky (KNN's samples there still the drone);
-    ``walker_at(i)`` another dark mover, not the drone."""
-    out = []
+    ``walker_at(i)`` another dark mover, not the drone. ``prime``: the labeller is primed with
+    that many first frames, as a run does."""
+    frames = []
     for i in range(n):
         gray = np.full((240, 320), 180, np.uint8)
         mask = np.zeros((240, 320), np.uint8)
@@ -466,6 +469,11 @@ def _crafted_flight(labeller: FrameLabeller, n: int, box_at, ghost_at=None, walk
         if ghost_at is not None and ghost_at(i) is not None:
             x, y, w, h = ghost_at(i)
             mask[y : y + h, x : x + w] = 255
+        frames.append((gray, mask, truth))
+    if prime:
+        labeller.prime([gray for gray, _, _ in frames[:prime]])
+    out = []
+    for i, (gray, mask, truth) in enumerate(frames):
         out += [(j, d, t) for (j, t), d in labeller.push_mask(i, gray, mask, (i, truth))]
     return out + [(j, d, t) for (j, t), d in labeller.flush()]
 
@@ -529,6 +537,34 @@ def test_walker_that_comes_within_the_dilation_of_the_drone_stays_out_of_its_box
     assert all(d.box.iou(t) == 1.0 for _, d, t in labelled), [
         (i, d.box) for i, d, t in labelled if d.box.iou(t) < 1.0
     ]
+
+
+def test_ghost_where_the_drone_started_is_not_labelled():
+    """The drone starts at (40, 100), 12 x 12, and flies 3 px a frame; KNN, started from frame
+    0, calls its starting place foreground until frame 20. Primed with the first 30 frames
+    (each pixel under the drone for at most 4 of them), the slow background there is the sky,
+    so the ghost is dropped and every frame from the end of the warm-up (10) on is labelled
+    with the drone's own box. Unprimed, the slow background there started as frame 0, drone
+    included, so the ghost stayed: frames 10-11 were ambiguous (two blobs of one size) and
+    frames 12-19 labelled the ghost (IoU 0), which stood still and so followed the track."""
+    cfg = LabelConfig(dilate_iterations=4, min_area=0.0, clutter_seconds=3.0, prime_seconds=1.0)
+
+    def box_at(i):
+        return (40 + 3 * i, 100, 12, 12)
+
+    def ghost_at(i):
+        return (40, 100, 12, 12) if i <= 20 else None
+
+    labeller = FrameLabeller(cfg, fps=30)
+    assert labeller.prime_frames == 30
+    results = _crafted_flight(labeller, 60, box_at, ghost_at, prime=labeller.prime_frames)
+    labelled = [(i, d, t) for i, d, t in results if d.labelled]
+    assert [i for i, _, _ in labelled] == list(range(10, 59))  # the last has no next frame
+    assert all(d.box.iou(t) == 1.0 for _, d, t in labelled)
+    unprimed = _crafted_flight(FrameLabeller(cfg, fps=30), 60, box_at, ghost_at)
+    assert [i for i, d, t in unprimed if d.labelled and d.box.iou(t) == 0.0] == list(range(12, 20))
+    with pytest.raises(RuntimeError, match="before the first frame"):
+        labeller.prime([np.zeros((240, 320), np.uint8)])
 
 
 def test_walker_parts_are_upright_and_near_a_walker_of_the_last_frame():

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import csv
 import io
+import itertools
 import json
 import os
 import queue
@@ -360,8 +361,12 @@ def decide_frames(
             yield frame, decision
 
     # Three threads: decoding, the subtractor, and (here) the decisions, so the subtractor,
-    # which must see the frames one after the other, never waits for the other two.
-    for frame, mask in _prefetch(_subtracted(source.frames(), labeller, cfg.max_frames)):
+    # which must see the frames one after the other, never waits for the other two. The first
+    # frames wait here, subtracted meanwhile, until the slow background is started from them.
+    subtracted = _prefetch(_subtracted(source.frames(), labeller, cfg.max_frames))
+    first = list(itertools.islice(subtracted, labeller.prime_frames))
+    labeller.prime([frame.image for frame, _ in first])
+    for frame, mask in itertools.chain(first, subtracted):
         result.frames_read += 1
         if result.image_size is None:
             result.image_size = (frame.image.shape[1], frame.image.shape[0])

@@ -62,6 +62,7 @@ FOLLOW_REACH = 0.25
 FOLLOW_SIZE_RATIO = 1.5
 # A walker's box moves at most this share of its diagonal (+2 px) from one frame to the next.
 WALKER_REACH = 0.25
+PRIME_SAMPLES = 9  # most first frames, evenly spaced, the slow background starts as the median of
 CLUTTER_BIN_SECONDS = 0.1  # time bins in which a cell's turning busy (onset) is counted
 KNN_RNG_SEED = 0  # OpenCV RNG seed at the start of each flight (reproducible labels)
 REASONS = (
@@ -91,6 +92,9 @@ class LabelConfig:
     warmup_frames: int | None = None  # frames skipped while the model fills; None: = history
     every: int = 1  # label every n-th frame (the subtractor still sees every frame)
     max_frames: int | None = None  # stop after this many source frames
+    # s of first frames whose per-pixel median starts the slow background (a frame holds the
+    # drone where it starts); 0: off, it starts where KNN first sees background
+    prime_seconds: float = 5.0
     border_margin: int = 2  # px; a box this close to the image edge may be cut off
     ambiguity_ratio: float = 0.5  # a rival this share of the largest (area and pixels): skip
     max_jump: float = 1.5  # centre move from the previous frame's blob, in its diagonals (+10 px)
@@ -120,7 +124,7 @@ class LabelConfig:
                       "clutter_share", "history_seconds"),
             non_negative=("dilate_iterations", "min_area", "extent_threshold", "min_box_px",
                           "min_fill", "border_margin", "size_slack_px", "clutter_seconds",
-                          "warmup_frames"),
+                          "warmup_frames", "prime_seconds"),
             probability=("clutter_pixel_share", "clutter_pixel_block"),
             unit=("shadow_threshold", "max_area", "ambiguity_ratio", "max_foreground",
                   "clutter_spill"),
@@ -535,7 +539,8 @@ class FrameLabeller:
 
     ``push(index, gray, frame)`` returns the (frame, decision) pairs that became ready;
     ``flush()`` the rest at the end of the source. ``frame`` is any object; it is handed back
-    unchanged. ``push`` is ``subtract`` then ``push_mask``, which a run calls on two threads.
+    unchanged. ``push`` is ``subtract`` then ``push_mask``, which a run calls on two threads;
+    a run calls ``prime`` with the first ``prime_frames`` frames before the first ``push_mask``.
     """
 
     def __init__(self, cfg: LabelConfig, fps: float | None, size_map: SizeMap | None = None):
@@ -572,6 +577,32 @@ class FrameLabeller:
     def push(self, index: int, gray: np.ndarray, frame: Any = None, decide: bool = True):
         """Add frame ``index``; returns the [(frame, Decision)] that are now ready."""
         return self.push_mask(index, gray, self.subtract(gray), frame, decide)
+
+    @property
+    def prime_frames(self) -> int:
+        """How many of the flight's first frames ``prime`` wants (``prime_seconds``)."""
+        return round(self.cfg.prime_seconds * self.fps)
+
+    def prime(self, grays: Sequence[np.ndarray]) -> None:
+        """Start the slow background as the per-pixel median of ``grays``, the flight's first
+        frames (up to PRIME_SAMPLES of them, evenly spaced, are used), before the first frame.
+
+        KNN starts from the first frame, drone included: after the drone leaves, KNN calls the
+        sky where it started foreground (a ghost). Started from a frame too, the slow background
+        held the drone there as well, so ``drop_ghosts`` kept the ghost: boxes took it in, or,
+        standing still, it followed the track and was labelled itself.
+        Wherever the drone moves on within these frames, their median is the background; where
+        it hovers throughout, the slow background starts holding it, as it did from one frame.
+        """
+        if self.frames_seen:
+            raise RuntimeError("prime() must come before the first frame")
+        if not grays or self.cfg.extent_threshold <= 0:
+            return
+        step = max(1, math.ceil(len(grays) / PRIME_SAMPLES))
+        median = np.median(np.stack(grays[::step]), axis=0)
+        self.background = median.astype(np.float32)
+        self.background_since = np.zeros(median.shape, np.uint8)
+        self.background_known = np.full(median.shape, 255, np.uint8)
 
     def subtract(self, gray: np.ndarray) -> np.ndarray:
         """The KNN mask of the next frame: 255 foreground, 127 shadow, 0 background.
@@ -645,9 +676,10 @@ class FrameLabeller:
         more than its history: until then KNN may just have absorbed a hovering drone, and a
         drone learnt there left a faint trail behind it when it flew on.
 
-        A pixel's background is unknown until KNN first calls it background, and then set to
-        that frame's: the first frame holds the drone, and learnt from it slowly, the drone's
-        starting place stayed in the background for over a hundred frames.
+        Unless ``prime`` started it, a pixel's background is unknown until KNN first calls it
+        background, and then set to that frame's: the first frame holds the drone, and learnt
+        from it slowly, the drone's starting place stayed in the background for over a hundred
+        frames.
         """
         if self.background is None:
             self.background = np.zeros(gray.shape, np.float32)
