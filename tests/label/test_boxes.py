@@ -567,6 +567,22 @@ def test_ghost_where_the_drone_started_is_not_labelled():
         labeller.prime([np.zeros((240, 320), np.uint8)])
 
 
+def test_speck_too_small_in_the_frames_around_it_is_not_labelled():
+    """A speck flickers between 4 x 2 px (long side >= min_box_px 3) on even frames and 2 x 2
+    (too small) on odd ones. A too-small blob neither continues a track nor confirms one, so no
+    frame is labelled; before, every even frame after the warm-up was, confirmed by the too-small
+    specks around it (as a speck in V_DRONE_051's tree line was, twice)."""
+    cfg = LabelConfig(dilate_iterations=4, min_area=0.0, clutter_seconds=3.0)
+
+    def box_at(i):
+        return (100 + i, 100, 4 if i % 2 == 0 else 2, 2)
+
+    results = _crafted_flight(FrameLabeller(cfg, fps=30), 40, box_at)
+    assert not any(d.labelled for _, d, _ in results)
+    assert {d.reason for i, d, _ in results if i >= 10 and i % 2} == {B.TOO_SMALL}
+    assert {d.reason for i, d, _ in results if i >= 10 and not i % 2} == {B.UNCONFIRMED}
+
+
 def test_walker_parts_are_upright_and_near_a_walker_of_the_last_frame():
     """In a crop at (100, 50): an upright 3 x 12 part at crop (5, 5) and a wide 12 x 3 one at
     (20, 5). Last frame's walker box (104, 57)-(107, 69), 2 px off, padded by 0.25 of its

@@ -791,7 +791,10 @@ class FrameLabeller:
                 reason = continuity(blob.box, previous, self.cfg)
                 blob = None if reason else blob
             plausible, _ = candidates(blobs, self.cfg)
-            best = blob or (plausible[0] if plausible else None)
+            # The best blob, labelled or not, is what the next frame must follow and what
+            # confirms the frame before. A blob too small to be a drone is neither: a speck in
+            # a tree line, 5 x 2 px in one frame and smaller in the two around it, was labelled.
+            best = blob or (plausible[0] if plausible and reason != TOO_SMALL else None)
             if best is not None and (cleared is None or not touches(best.box, p.origin, cleared)):
                 self.open_box = best.box
             if blob is None and cleared is not None and previous is not None:
