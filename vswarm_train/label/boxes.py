@@ -279,9 +279,14 @@ def shape_reason(blob: Blob, cfg: LabelConfig) -> str:
     b = blob.box
     if blob.foreground_px < cfg.min_fill * max(1.0, b.area):
         return SCATTERED
-    if b.height > cfg.max_height_ratio * max(1.0, b.width):
+    if is_upright(b, cfg):
         return UPRIGHT
     return ""
+
+
+def is_upright(box: BoxXYXY, cfg: LabelConfig) -> bool:
+    """Whether ``box`` is over ``max_height_ratio`` times as tall as wide, like a walker."""
+    return box.height > cfg.max_height_ratio * max(1.0, box.width)
 
 
 def candidates(blobs: Sequence[Blob], cfg: LabelConfig) -> tuple[list[Blob], str]:
@@ -411,7 +416,7 @@ def walker_parts(
     previous frame (a bool crop), and each such part's box (pixel xyxy).
 
     A part is the crop's non-zero pixels joined across gaps of a pixel or two. It continues a
-    walker when it is upright (``shape_reason``'s test) and overlaps one of ``walkers`` (last
+    walker when it is upright (``is_upright``) and overlaps one of ``walkers`` (last
     frame's upright blobs and parts) padded by WALKER_REACH of its diagonal. The dilation that
     joins a drone's arms and rotors also joins a walker passing within its reach to the drone:
     the box then took in both, and the merged blob, wider than a walker, was no longer upright.
@@ -431,7 +436,7 @@ def walker_parts(
             continue
         box = BoxXYXY(float(xs.min() + x + ox), float(ys.min() + y + oy),
                       float(xs.max() + 1 + x + ox), float(ys.max() + 1 + y + oy))  # fmt: skip
-        if box.height <= cfg.max_height_ratio * max(1.0, box.width):
+        if not is_upright(box, cfg):
             continue
         for walker in walkers:
             pad = WALKER_REACH * math.hypot(walker.width, walker.height) + 2
