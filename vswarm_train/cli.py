@@ -281,7 +281,8 @@ def label_run(
         float, typer.Option(help="Px added to both widths (heights) in that ratio.")
     ] = _L.size_slack_px,
     confirm_track: Annotated[
-        bool, typer.Option(help="Label only blobs that the previous and next frames continue.")
+        bool,
+        typer.Option(help="Label only blobs on a three-frame track (in its middle or at its end)."),
     ] = _L.confirm_track,
     track_gap_frames: Annotated[
         int, typer.Option(help="Frames after which the previous blob is too old to compare with.")

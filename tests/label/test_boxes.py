@@ -546,7 +546,7 @@ def test_ghost_where_the_drone_started_is_not_labelled():
     so the ghost is dropped and every frame from the end of the warm-up (10) on is labelled
     with the drone's own box. Unprimed, the slow background there started as frame 0, drone
     included, so the ghost stayed: frames 10-11 were ambiguous (two blobs of one size) and
-    frames 12-19 labelled the ghost (IoU 0), which stood still and so followed the track."""
+    frames 12-20 labelled the ghost (IoU 0), which stood still and so followed the track."""
     cfg = LabelConfig(dilate_iterations=4, min_area=0.0, clutter_seconds=3.0, prime_seconds=1.0)
 
     def box_at(i):
@@ -559,12 +559,28 @@ def test_ghost_where_the_drone_started_is_not_labelled():
     assert labeller.prime_frames == 30
     results = _crafted_flight(labeller, 60, box_at, ghost_at, prime=labeller.prime_frames)
     labelled = [(i, d, t) for i, d, t in results if d.labelled]
-    assert [i for i, _, _ in labelled] == list(range(10, 59))  # the last has no next frame
+    assert [i for i, _, _ in labelled] == list(range(10, 60))
     assert all(d.box.iou(t) == 1.0 for _, d, t in labelled)
     unprimed = _crafted_flight(FrameLabeller(cfg, fps=30), 60, box_at, ghost_at)
-    assert [i for i, d, t in unprimed if d.labelled and d.box.iou(t) == 0.0] == list(range(12, 20))
+    assert [i for i, d, t in unprimed if d.labelled and d.box.iou(t) == 0.0] == list(range(12, 21))
     with pytest.raises(RuntimeError, match="before the first frame"):
         labeller.prime([np.zeros((240, 320), np.uint8)])
+
+
+def test_last_frame_of_a_track_is_labelled_and_a_two_frame_glitch_is_not():
+    """A drone flies from frame 0 to 30 and vanishes; a blob then shows for frames 40 and 41
+    only. Frame 30 ends a track of 21 frames past the warm-up: labelled (before, it needed a
+    next frame to continue it, and was skipped). The glitch is no three-frame track."""
+    cfg = LabelConfig(dilate_iterations=4, min_area=0.0, clutter_seconds=3.0)
+
+    def box_at(i):
+        if i <= 30:
+            return (40 + 3 * i, 100, 12, 12)
+        return (200, 50, 12, 12) if i in (40, 41) else None
+
+    results = _crafted_flight(FrameLabeller(cfg, fps=30), 50, box_at)
+    assert [i for i, d, _ in results if d.labelled] == list(range(10, 31))
+    assert [d.reason for i, d, _ in results if i in (40, 41)] == [B.UNCONFIRMED] * 2
 
 
 def test_speck_too_small_in_the_frames_around_it_is_not_labelled():

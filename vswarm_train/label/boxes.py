@@ -100,7 +100,7 @@ class LabelConfig:
     max_jump: float = 1.5  # centre move from the previous frame's blob, in its diagonals (+10 px)
     max_size_change: float = 1.8  # width or height ratio to the previous frame's blob
     size_slack_px: float = 4.0  # px added to both sides of that ratio: small masks flicker
-    confirm_track: bool = True  # label only blobs the previous and next frames' blobs continue
+    confirm_track: bool = True  # label only blobs on a track of three frames (see _finalise)
     track_gap_frames: int = 3  # frames after which the previous blob is too old to compare with
     max_foreground: float = 0.05  # foreground fraction of the frame above which it is a flood
     clutter_seconds: float = 10.0  # clutter window centred on each frame (decisions lag half)
@@ -516,6 +516,7 @@ class _Staged:
     blob: Blob | None
     reason: str
     had_previous: bool  # the previous frame had a blob this one follows
+    run: int = 0  # frames of the track ending here, this one included
 
 
 @dataclass
@@ -578,6 +579,7 @@ class FrameLabeller:
         self.previous_index = -(10**9)
         self.staged: _Staged | None = None
         self.walkers: list[BoxXYXY] = []  # the previous frame's upright blobs and parts
+        self.run = 0  # frames of the current track, up to the last decided one
 
     def push(self, index: int, gray: np.ndarray, frame: Any = None, decide: bool = True):
         """Add frame ``index``; returns the [(frame, Decision)] that are now ready."""
@@ -808,7 +810,9 @@ class FrameLabeller:
             self.previous_box, self.previous_index = (best.box if best else None), p.index
         else:
             self.previous_box, self.walkers = None, []
-        staged, self.staged = self.staged, _Staged(p, blob, reason, had_previous)
+        # frames of the track ending here, each one's blob following the one before
+        self.run = self.run + 1 if blob is not None and had_previous else int(blob is not None)
+        staged, self.staged = self.staged, _Staged(p, blob, reason, had_previous, self.run)
         return self._finalise(staged, self.previous_box) if staged else None
 
     def _follow_into_clutter(
@@ -886,11 +890,17 @@ class FrameLabeller:
             return p.frame, Decision("skipped", WARMUP, None)
         if s.blob is None:
             return p.frame, Decision("skipped", s.reason, None)
-        # A label needs a track of three frames: one glitch, or two, is not a drone.
-        if self.cfg.confirm_track and not (
-            s.had_previous
-            and next_box is not None
-            and not continuity(next_box, s.blob.box, self.cfg)
+        # A label needs a track of three frames, this one in the middle or at the end of it:
+        # one glitch, or two, is not a drone. (At the end: a drone leaving view, or going into
+        # clutter, lost its last frame, and every track its last two.)
+        if (
+            self.cfg.confirm_track
+            and s.run < 3  # the last frame of a track of three or more
+            and not (
+                s.had_previous
+                and next_box is not None
+                and not continuity(next_box, s.blob.box, self.cfg)
+            )
         ):
             return p.frame, Decision("skipped", UNCONFIRMED, None)
         raw = s.blob.box
