@@ -516,7 +516,7 @@ class _Staged:
     blob: Blob | None
     reason: str
     had_previous: bool  # the previous frame had a blob this one follows
-    run: int = 0  # frames of the track ending here, this one included
+    track_length: int = 0  # frames of the track ending here, this one included
 
 
 @dataclass
@@ -579,7 +579,7 @@ class FrameLabeller:
         self.previous_index = -(10**9)
         self.staged: _Staged | None = None
         self.walkers: list[BoxXYXY] = []  # the previous frame's upright blobs and parts
-        self.run = 0  # frames of the current track, up to the last decided one
+        self.track_length = 0  # frames of the track up to the last frame decided
 
     def push(self, index: int, gray: np.ndarray, frame: Any = None, decide: bool = True):
         """Add frame ``index``; returns the [(frame, Decision)] that are now ready."""
@@ -811,8 +811,9 @@ class FrameLabeller:
         else:
             self.previous_box, self.walkers = None, []
         # frames of the track ending here, each one's blob following the one before
-        self.run = self.run + 1 if blob is not None and had_previous else int(blob is not None)
-        staged, self.staged = self.staged, _Staged(p, blob, reason, had_previous, self.run)
+        followed = blob is not None and had_previous
+        self.track_length = self.track_length + 1 if followed else int(blob is not None)
+        staged, self.staged = self.staged, _Staged(p, blob, reason, had_previous, self.track_length)
         return self._finalise(staged, self.previous_box) if staged else None
 
     def _follow_into_clutter(
@@ -891,11 +892,11 @@ class FrameLabeller:
         if s.blob is None:
             return p.frame, Decision("skipped", s.reason, None)
         # A label needs a track of three frames, this one in the middle or at the end of it:
-        # one glitch, or two, is not a drone. (At the end: a drone leaving view, or going into
-        # clutter, lost its last frame, and every track its last two.)
+        # one glitch, or two, is not a drone. (Needing a next frame, the end of every track was
+        # skipped: a drone leaving view or going into clutter lost its last frame.)
         if (
             self.cfg.confirm_track
-            and s.run < 3  # the last frame of a track of three or more
+            and s.track_length < 3  # not the last frame of a track of three or more
             and not (
                 s.had_previous
                 and next_box is not None
