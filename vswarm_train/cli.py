@@ -262,7 +262,8 @@ def label_run(
     prime_seconds: Annotated[
         float,
         typer.Option(
-            help="First seconds whose median frame starts the slow background, s (0: off)."
+            help="First seconds whose median frame starts the slow background, s; those frames "
+            "wait in memory (0: off)."
         ),
     ] = _L.prime_seconds,
     border_margin: Annotated[

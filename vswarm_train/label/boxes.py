@@ -93,7 +93,8 @@ class LabelConfig:
     every: int = 1  # label every n-th frame (the subtractor still sees every frame)
     max_frames: int | None = None  # stop after this many source frames
     # s of first frames whose per-pixel median starts the slow background (a frame holds the
-    # drone where it starts); 0: off, it starts where KNN first sees background
+    # drone where it starts); they wait in memory until then; 0: off, each pixel starts where
+    # KNN first sees background
     prime_seconds: float = 5.0
     border_margin: int = 2  # px; a box this close to the image edge may be cut off
     ambiguity_ratio: float = 0.5  # a rival this share of the largest (area and pixels): skip
