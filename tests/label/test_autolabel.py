@@ -153,7 +153,7 @@ def test_threaded_run_decides_as_one_thread_would(tmp_path):
     """A run decodes, subtracts and decides on three threads. Its decisions must equal those of
     ``FrameLabeller.push`` called frame by frame on this one thread, with this thread's OpenCV
     RNG advanced first (``subtract`` seeds it in whichever thread runs the subtractor), and
-    primed with the first ``prime_frames`` frames, as the run reads them before subtracting."""
+    primed with the first ``prime_frames`` frames, as the run does before deciding the first."""
     write_flight(tmp_path, FlightConfig(frames=150, distractors=True), seed=105)
     source = next(tmp_path.glob("flight.*"))
     threaded = run_labeller(open_source(source), LabelConfig())
