@@ -224,16 +224,7 @@ def find_blobs(
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
     dilated = cv2.dilate(fg, kernel, iterations=dilate_iterations)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(dilated, connectivity=8)
-    ys, xs = np.nonzero(ext)
-    owner = labels[ys, xs]
-    x_min = np.full(n, np.inf)
-    y_min = np.full(n, np.inf)
-    x_max = np.full(n, -np.inf)
-    y_max = np.full(n, -np.inf)
-    np.minimum.at(x_min, owner, xs)
-    np.minimum.at(y_min, owner, ys)
-    np.maximum.at(x_max, owner, xs)
-    np.maximum.at(y_max, owner, ys)
+    x_min, y_min, x_max, y_max = label_extents(labels, ext > 0, n)
     count = np.bincount(labels[fg > 0], minlength=n)
     blobs = []
     for k in range(1, n):
@@ -252,6 +243,20 @@ def find_blobs(
         )  # fmt: skip
     blobs.sort(key=lambda b: b.dilated_area, reverse=True)
     return blobs
+
+
+def label_extents(labels: np.ndarray, pixels: np.ndarray, n: int) -> tuple[np.ndarray, ...]:
+    """Per label 0..n-1 of ``labels``, (x_min, y_min, x_max, y_max) of its ``pixels`` (a bool
+    mask of the same shape; inclusive, in the array's pixels); +-inf for a label with none."""
+    ys, xs = np.nonzero(pixels)
+    owner = labels[ys, xs]
+    x_min, y_min = np.full(n, np.inf), np.full(n, np.inf)
+    x_max, y_max = np.full(n, -np.inf), np.full(n, -np.inf)
+    np.minimum.at(x_min, owner, xs)
+    np.minimum.at(y_min, owner, ys)
+    np.maximum.at(x_max, owner, xs)
+    np.maximum.at(y_max, owner, ys)
+    return x_min, y_min, x_max, y_max
 
 
 def continuity(box: BoxXYXY, previous: BoxXYXY, cfg: LabelConfig) -> str:
@@ -426,17 +431,16 @@ def walker_parts(
     if not walkers or not crop.size:
         return none, []
     joined = cv2.dilate((crop > 0).astype(np.uint8), np.ones((3, 3), np.uint8))
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(joined, connectivity=8)
-    labels[crop == 0] = 0  # parts keep only their own pixels; the join fills no gap
+    n, labels = cv2.connectedComponents(joined, connectivity=8)
+    # parts keep only their own pixels: the join fills no gap
+    x_min, y_min, x_max, y_max = label_extents(labels, crop > 0, n)
     drop, boxes = np.zeros(n, bool), []
     fg_count = np.bincount(labels[crop == 255], minlength=n)
     for k in range(1, n):
-        x, y, w, h, _ = stats[k]
-        ys, xs = np.nonzero(labels[y : y + h, x : x + w] == k)
-        if fg_count[k] < cfg.min_foreground_px or not len(xs):
+        if fg_count[k] < cfg.min_foreground_px:
             continue
-        box = BoxXYXY(float(xs.min() + x + ox), float(ys.min() + y + oy),
-                      float(xs.max() + 1 + x + ox), float(ys.max() + 1 + y + oy))  # fmt: skip
+        box = BoxXYXY(float(x_min[k] + ox), float(y_min[k] + oy),
+                      float(x_max[k] + 1 + ox), float(y_max[k] + 1 + oy))  # fmt: skip
         if not is_upright(box, cfg):
             continue
         for walker in walkers:
@@ -446,7 +450,7 @@ def walker_parts(
                 drop[k] = True
                 boxes.append(box)
                 break
-    return drop[labels], boxes
+    return drop[labels] & (crop > 0), boxes
 
 
 def touches(box: BoxXYXY, origin: tuple[int, int], pixels: np.ndarray, margin: int = 3) -> bool:
