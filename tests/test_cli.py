@@ -206,7 +206,7 @@ def test_calibrate_fits_with_the_settings_the_flight_was_labelled_with(monkeypat
         seen["cfg"] = cfg
         raise ValueError("stop here")
 
-    monkeypatch.setattr(cli, "open_source", lambda p, topic=None: p)
+    monkeypatch.setattr(cli, "open_source", lambda p, topic=None, fps=None: p)
     monkeypatch.setattr(cli, "load_labels", lambda p: {})
     monkeypatch.setattr(cli, "run_labeller", fake_run_labeller)
     args = ["label", "calibrate", "a.mp4", "--reference", "ref", "--out", str(tmp_path / "m")]
@@ -217,6 +217,32 @@ def test_calibrate_fits_with_the_settings_the_flight_was_labelled_with(monkeypat
     (tmp_path / "bad.yaml").write_text("label_settings: {histroy: 3}\n")
     bad = runner.invoke(cli.app, [*args[:7], "--settings", str(tmp_path / "bad.yaml")])
     assert bad.exit_code == 1 and "unknown label settings ['histroy']" in bad.output
+
+
+def test_calibrate_reads_an_image_folder_at_the_frame_rate_it_was_labelled_at(
+    monkeypatch, tmp_path
+):
+    """A folder of images has no frame rate of its own (the labeller assumes 30 frames/s unless
+    `--fps`), and the labeller's windows are in seconds (priming, clutter), so `label calibrate`
+    on a folder labelled with `--fps 10` must be told 10 too, or it fits on other raw boxes."""
+    seen = {}
+
+    def fake_open_source(path, topic=None, fps=None):
+        seen["fps"] = fps
+        return path
+
+    def fake_run_labeller(source, cfg, progress=None):
+        raise ValueError("stop here")
+
+    monkeypatch.setattr(cli, "open_source", fake_open_source)
+    monkeypatch.setattr(cli, "load_labels", lambda p: {})
+    monkeypatch.setattr(cli, "run_labeller", fake_run_labeller)
+    args = ["label", "calibrate", "frames", "--reference", "ref", "--out", str(tmp_path / "m")]
+    result = runner.invoke(cli.app, [*args, "--fps", "10"])
+    assert result.exit_code == 1 and "stop here" in result.output
+    assert seen["fps"] == 10.0
+    runner.invoke(cli.app, args)
+    assert seen["fps"] is None
 
 
 def test_train_passes_config_and_hyp_overrides(monkeypatch, tmp_path):

@@ -386,6 +386,10 @@ def label_calibrate(
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Size map YAML to write.")],
     topic: Annotated[str | None, typer.Option(help="Image topic of a ROS bag.")] = None,
+    fps: Annotated[
+        float | None,
+        typer.Option(help="Frame rate of an image folder, Hz (as given to `vswarm label`)."),
+    ] = None,
     settings_file: Annotated[
         Path | None,
         typer.Option(
@@ -422,7 +426,7 @@ def label_calibrate(
     try:
         base = LabelConfig.load(settings_file) if settings_file else LabelConfig()
         cfg = dataclasses.replace(base, **overrides)
-        opened = [open_source(p, topic=topic) for p in sources]
+        opened = [open_source(p, topic=topic, fps=fps) for p in sources]
         refs = [load_labels(reference[i if len(reference) > 1 else 0]) for i in range(len(opened))]
         with _progress() as progress:
             bars = _Bars(progress)
