@@ -8,7 +8,8 @@ Targets (issue 2): synthetic, of frames where the drone is fully in view, >= 97 
 IoU >= 0.5, >= 99 % of written labels IoU >= 0.5, mean IoU >= 0.85; real, per clip and on average,
 precision@0.5 of written labels >= 0.95 with recall >= 0.6. The real clips are scored with five
 size maps: one fitted on all 12 clips, on each half (scored on the other), per clip on its first
-10 labelled frames (scored on the rest), and per clip on all its hand boxes.
+10 labelled frames (scored on the rest), and per clip on all its hand boxes. A grid search over
+linear maps then shows the best any one map reaches on every clip and on each half.
 """
 
 from __future__ import annotations
@@ -200,6 +201,7 @@ def real(cfg: LabelConfig) -> bool:
         best,
         names,
     )
+    linear_map_bounds({n: runs[n] for n in names}, half_a, half_b)
     best_ok = all(p >= 0.95 and r >= 0.6 for p, r in zip(best_ps, best_rs, strict=True))
     shared = all(p >= 0.95 and r >= 0.6 for p, r in zip(ps, rs, strict=True))
     per_clip = all(p >= 0.95 and r >= 0.6 for p, r in zip(own_ps, own_rs, strict=True))
@@ -212,6 +214,63 @@ def real(cfg: LabelConfig) -> bool:
         f"boxes {'met' if best_ok else 'NOT met'}"
     )
     return shared
+
+
+def linear_map_bounds(runs: dict, half_a: list[str], half_b: list[str]) -> None:
+    """Print the best that any one linear size map reaches on these raw boxes, over a grid of
+    maps (w_scale 0.5..1.4 by 0.05, w_offset 14..33 px by 1, h_scale 0.3..1.4 by 0.05, h_offset
+    14..33 px by 1): the highest precision of the worst clip with every clip's recall >= 0.6,
+    and each half's highest mean precision. A figure below 0.95 here is out of reach of every
+    linear map, however it is fitted: the clips' hand boxes disagree, not the fit.
+
+    IoU's overlap factors into a width part and a height part, so each clip is scored for all
+    width maps against all height maps at once.
+    """
+    wmaps = [(a, b) for a in np.arange(0.5, 1.41, 0.05) for b in np.arange(14.0, 34.0)]
+    hmaps = [(c, d) for c in np.arange(0.3, 1.41, 0.05) for d in np.arange(14.0, 34.0)]
+    precision, recall = [], []  # per clip, each (width maps, height maps)
+    for result, truth, (w, h) in runs.values():
+        raw, ref = [], []
+        for index, _, d in result.decisions:
+            if d.labelled:
+                boxes = truth.get(f"frame_{index:06d}") or []
+                b = boxes[0] if boxes else None  # one drone per frame in these clips
+                raw.append(d.raw_box.as_list())
+                ref.append([b.x1 * w, b.y1 * h, b.x2 * w, b.y2 * h] if b else [np.nan] * 4)
+        raw, ref = np.array(raw).reshape(-1, 4), np.array(ref).reshape(-1, 4)
+        pw, ow = _mapped_side(wmaps, raw[:, [0, 2]], ref[:, [0, 2]], w)
+        ph, oh = _mapped_side(hmaps, raw[:, [1, 3]], ref[:, [1, 3]], h)
+        inter = ow[:, None] * oh[None]
+        ref_area = np.nan_to_num((ref[:, 2] - ref[:, 0]) * (ref[:, 3] - ref[:, 1]))
+        good = inter >= 0.5 * (pw[:, None] * ph[None] + ref_area - inter)  # IoU >= 0.5
+        frames = sum(bool(b) for b in truth.values())
+        precision.append(good.mean(axis=2) if len(raw) else np.full(good.shape[:2], np.nan))
+        recall.append(good.sum(axis=2) / frames)
+    names = list(runs)
+    precision, recall = np.array(precision), np.array(recall)
+    worst = np.where((recall >= 0.6).all(axis=0), precision.min(axis=0), 0.0)
+    i, j = np.unravel_index(np.argmax(worst), worst.shape)
+    print(
+        "best any one linear map reaches (grid search over maps, scored on all hand boxes):\n"
+        f"  every clip: worst clip's precision {worst[i, j]:.3f} (w = {wmaps[i][0]:.2f} raw + "
+        f"{wmaps[i][1]:.0f}, h = {hmaps[j][0]:.2f} raw + {hmaps[j][1]:.0f})"
+    )
+    for half in (half_a, half_b):
+        rows = [names.index(n) for n in half]
+        mean = np.where(recall[rows].mean(axis=0) >= 0.6, precision[rows].mean(axis=0), 0.0)
+        print(f"  {half}: highest mean precision {mean.max():.3f}")
+
+
+def _mapped_side(maps: list, raw: np.ndarray, ref: np.ndarray, limit: float):
+    """Along one axis, for each (scale, offset) map and each box: the mapped raw interval's
+    length, clipped to [0, limit], and its overlap with the reference interval (0 where none).
+    ``raw`` and ``ref`` are (boxes, 2) pixel intervals; both results are (maps, boxes)."""
+    scale, offset = np.array(maps).T[:, :, None]
+    centre, length = raw.mean(axis=1), raw[:, 1] - raw[:, 0]
+    half = np.maximum(1.0, scale * length + offset) / 2
+    x1, x2 = np.maximum(0, centre - half), np.minimum(limit, centre + half)
+    overlap = np.clip(np.minimum(x2, ref[:, 1]) - np.maximum(x1, ref[:, 0]), 0, None)
+    return x2 - x1, np.nan_to_num(overlap)
 
 
 def main() -> int:
