@@ -1,13 +1,19 @@
 """Labelling speed: end-to-end `label_flight` frames/s on a 720x540 video against OpenCV KNN
 `apply` alone on the same decoded frames, in the same run.
 
-    .venv/bin/python bench/label_speed.py [--frames 300] [--repeats 3] [--threads N]
+    .venv/bin/python bench/label_speed.py [--frames 900] [--repeats 3] [--threads N]
 
 Target (issue 2): end to end >= 0.8 of KNN alone (decoding, morphology, PNG encoding and writing
 overlap the sequential subtractor). Both sides are measured twice: with OpenCV on one thread (the
 subtractor sequential, as the target puts it) and with OpenCV's own thread count (one per core),
 where KNN alone takes every core and the rest of the work can only share them. `--threads N`
 measures one setting. The exit status is that of the first setting measured.
+
+The flight is 30 s (900 frames) by default: a frame's decision waits for the clutter window to
+fill on its far side (half of `clutter_seconds`, 5 s), so the frames of the last 5 s of every
+flight are decided after the subtractor is done, one after the other, with its core idle. That
+is a fixed cost per flight: a sixth of the frames of a 30 s flight, half of a 10 s one
+(`--frames 300`).
 """
 
 from __future__ import annotations
@@ -28,7 +34,7 @@ from vswarm_train.synth import FlightConfig, write_flight
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=300)
+    parser.add_argument("--frames", type=int, default=900)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument(
         "--threads",
