@@ -974,7 +974,13 @@ class SizeMap:
 
 
 def fit_size_map(raw: Sequence[BoxXYXY], reference: Sequence[BoxXYXY]) -> SizeMap:
-    """Least-squares fit of reference width/height as a * raw + b, over paired boxes."""
+    """Least-squares fit of reference width/height as a * raw + b, over paired boxes.
+
+    Per axis, the slope is fitted only where it earns its place: where the line predicts each
+    pair left out better than the offset alone (a = 1) does. A few hand-corrected frames of a
+    distant drone have raw sizes within a pixel or two, and a line through them is set by the
+    noise of the hand boxes: its slope came out at -5.9 on one clip's first 10 frames.
+    """
     if len(raw) != len(reference) or len(raw) < 2:
         raise ValueError(f"need at least 2 paired boxes to fit a size map, got {len(raw)}")
     rw = np.array([b.width for b in raw])
@@ -983,9 +989,20 @@ def fit_size_map(raw: Sequence[BoxXYXY], reference: Sequence[BoxXYXY]) -> SizeMa
     fh = np.array([b.height for b in reference])
 
     def line(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
-        if np.ptp(x) < 1e-9:  # all raw sizes equal: the best map is a constant offset
-            return 1.0, float(np.mean(y - x))
+        n, offset = len(x), y - x
+        if n < 3 or np.ptp(x) < 1e-9:  # no slope can be fitted, or checked on a pair left out
+            return 1.0, float(np.mean(offset))
         a, b = np.polyfit(x, y, 1)
-        return float(a), float(b)
+        # Leave-one-out residuals in closed form: a line's residual over (1 - leverage), the
+        # offset's deviation from the mean times n / (n - 1). A pair of leverage 1 sets the
+        # slope alone: left out, no slope is left, so the line is not checked at all.
+        leverage = 1 / n + (x - x.mean()) ** 2 / np.sum((x - x.mean()) ** 2)
+        if np.any(leverage > 1 - 1e-9):
+            return 1.0, float(np.mean(offset))
+        line_error = np.mean(((y - (a * x + b)) / (1 - leverage)) ** 2)
+        offset_error = np.mean(((offset - offset.mean()) * n / (n - 1)) ** 2)
+        if line_error < offset_error:
+            return float(a), float(b)
+        return 1.0, float(np.mean(offset))
 
     return SizeMap(*line(rw, fw), *line(rh, fh))
