@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 from pathlib import Path
 
 import pytest
@@ -408,3 +409,25 @@ def test_detect_bad_source_is_one_line(tmp_path):
     result = runner.invoke(cli.app, ["detect", str(tmp_path / "gone.mp4"), "--weights", "w.pt"])
     assert result.exit_code == 1
     assert "gone.mp4: no such file or folder" in result.output and "Traceback" not in result.output
+
+
+def test_an_undecodable_video_is_one_line_on_stderr(tmp_path):
+    """FFmpeg, inside OpenCV, wrote its own "[mov,mp4,...] moov atom not found" to the process's
+    stderr before our error line, beyond what CliRunner sees: run the real command."""
+    import subprocess
+    import sys
+
+    video = tmp_path / "broken.mp4"
+    video.write_bytes(b"not a video\n")
+    env = {k: v for k, v in os.environ.items() if k != "OPENCV_FFMPEG_LOGLEVEL"}
+    done = subprocess.run(
+        [sys.executable, "-m", "vswarm_train", "label", str(video), "--out", str(tmp_path / "d")],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
+    assert done.returncode == 1
+    assert done.stderr.strip().splitlines() == [
+        f"error: {video}: cannot open as a video (unknown format or corrupt)"
+    ]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from pathlib import Path
 from typing import Annotated, Any, TypeVar
 
@@ -75,6 +76,14 @@ label_app = typer.Typer(
 dataset_app = typer.Typer(help="Inspect and compare label sets.", no_args_is_help=True)
 app.add_typer(label_app, name="label")
 app.add_typer(dataset_app, name="dataset")
+
+
+@app.callback()
+def quiet_ffmpeg() -> None:
+    # FFmpeg, inside OpenCV, writes its own lines ("moov atom not found", a damaged frame's
+    # macroblocks) straight to stderr, around the one-line error or the corrupt-frame warning
+    # and count the sources give. Set OPENCV_FFMPEG_LOGLEVEL (e.g. 24) to see them.
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
 
 
 def fail(message: str) -> typer.Exit:
