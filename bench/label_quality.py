@@ -220,8 +220,10 @@ def linear_map_bounds(runs: dict, half_a: list[str], half_b: list[str]) -> None:
     """Print the best that any one linear size map reaches on these raw boxes, over a grid of
     maps (w_scale 0.5..1.4 by 0.05, w_offset 14..33 px by 1, h_scale 0.3..1.4 by 0.05, h_offset
     14..33 px by 1): the highest precision of the worst clip with every clip's recall >= 0.6,
-    and each half's highest mean precision. A figure below 0.95 here is out of reach of every
-    linear map, however it is fitted: the clips' hand boxes disagree, not the fit.
+    and each half's highest mean precision. A figure below 0.95 here means that no map on the
+    grid reaches the target, however it is fitted (on half A, a finer grid around the best map,
+    w_scale by 0.025 and offsets by 0.5 px, found 0.9465): the clips' hand boxes disagree with
+    each other, not with the fit.
 
     IoU's overlap factors into a width part and a height part, so each clip is scored for all
     width maps against all height maps at once.

@@ -990,19 +990,18 @@ def fit_size_map(raw: Sequence[BoxXYXY], reference: Sequence[BoxXYXY]) -> SizeMa
 
     def line(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
         n, offset = len(x), y - x
+        offset_only = 1.0, float(offset.mean())
         if n < 3 or np.ptp(x) < 1e-9:  # no slope can be fitted, or checked on a pair left out
-            return 1.0, float(np.mean(offset))
+            return offset_only
         a, b = np.polyfit(x, y, 1)
         # Leave-one-out residuals in closed form: a line's residual over (1 - leverage), the
         # offset's deviation from the mean times n / (n - 1). A pair of leverage 1 sets the
-        # slope alone: left out, no slope is left, so the line is not checked at all.
+        # slope alone: left out, no slope is left, so the line cannot be checked.
         leverage = 1 / n + (x - x.mean()) ** 2 / np.sum((x - x.mean()) ** 2)
         if np.any(leverage > 1 - 1e-9):
-            return 1.0, float(np.mean(offset))
+            return offset_only
         line_error = np.mean(((y - (a * x + b)) / (1 - leverage)) ** 2)
         offset_error = np.mean(((offset - offset.mean()) * n / (n - 1)) ** 2)
-        if line_error < offset_error:
-            return float(a), float(b)
-        return 1.0, float(np.mean(offset))
+        return (float(a), float(b)) if line_error < offset_error else offset_only
 
     return SizeMap(*line(rw, fw), *line(rh, fh))
