@@ -244,6 +244,12 @@ def test_calibrate_reads_an_image_folder_at_the_frame_rate_it_was_labelled_at(
     assert seen["fps"] == 10.0
     runner.invoke(cli.app, args)
     assert seen["fps"] is None
+    # the settings file `vswarm label` wrote beside the flight records the rate it labelled at
+    LabelConfig().save(tmp_path / "flight.yaml", fps=10.0)
+    runner.invoke(cli.app, [*args, "--settings", str(tmp_path / "flight.yaml")])
+    assert seen["fps"] == 10.0
+    runner.invoke(cli.app, [*args, "--settings", str(tmp_path / "flight.yaml"), "--fps", "15"])
+    assert seen["fps"] == 15.0
 
 
 def test_train_passes_config_and_hyp_overrides(monkeypatch, tmp_path):

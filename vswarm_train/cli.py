@@ -37,7 +37,7 @@ from .label.autolabel import (
     run_labeller,
     summary_rows,
 )
-from .label.boxes import REASONS, LabelConfig, SizeMap
+from .label.boxes import REASONS, LabelConfig, SizeMap, labelled_fps
 from .label.compare import compare_labels, load_labels
 from .label.sources import SourceError, open_source
 from .synth import FlightConfig, write_dataset, write_flight
@@ -397,7 +397,10 @@ def label_calibrate(
     topic: Annotated[str | None, typer.Option(help="Image topic of a ROS bag.")] = None,
     fps: Annotated[
         float | None,
-        typer.Option(help="Frame rate of an image folder, Hz (as given to `vswarm label`)."),
+        typer.Option(
+            help="Frame rate of an image folder, Hz (as given to `vswarm label`; default: the "
+            "one --settings records)."
+        ),
     ] = None,
     settings_file: Annotated[
         Path | None,
@@ -435,6 +438,8 @@ def label_calibrate(
     try:
         base = LabelConfig.load(settings_file) if settings_file else LabelConfig()
         cfg = dataclasses.replace(base, **overrides)
+        if fps is None and settings_file:
+            fps = labelled_fps(settings_file)
         opened = [open_source(p, topic=topic, fps=fps) for p in sources]
         refs = [load_labels(reference[i if len(reference) > 1 else 0]) for i in range(len(opened))]
         with _progress() as progress:

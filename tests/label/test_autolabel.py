@@ -21,7 +21,7 @@ from vswarm_train.label.autolabel import (
     run_labeller,
     update_data_yaml,
 )
-from vswarm_train.label.boxes import FrameLabeller, LabelConfig
+from vswarm_train.label.boxes import FrameLabeller, LabelConfig, labelled_fps
 from vswarm_train.label.compare import compare_labels, load_labels
 from vswarm_train.label.sources import open_source
 from vswarm_train.synth import FlightConfig, write_flight
@@ -35,7 +35,7 @@ def labelled(synthetic_flight, tmp_path_factory):
 
 
 def test_outputs_read_back_by_their_consumers(labelled):
-    out, result, _ = labelled
+    out, result, flight = labelled
     assert result.labelled > 20
     pngs = sorted((out / "images" / "f0").glob("*.png"))
     txts = sorted((out / "labels" / "f0").glob("*.txt"))
@@ -56,6 +56,7 @@ def test_outputs_read_back_by_their_consumers(labelled):
     assert all(r["reason"] for r in rows if r["status"] == "skipped")
     assert cv2.imread(str(out / "report" / "f0.png")) is not None
     assert LabelConfig.load(out / "report" / "f0.yaml") == LabelConfig()  # what labelled it
+    assert labelled_fps(out / "report" / "f0.yaml") == open_source(video_of(flight)).fps
     assert read_data_yaml(out / "data.yaml")["train"] == ["images/f0"]
     assert not list(out.glob(".tmp-*"))
 

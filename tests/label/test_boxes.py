@@ -648,6 +648,18 @@ def test_label_settings_yaml_round_trip(tmp_path):
         LabelConfig.load(tmp_path / "bad.yaml")
 
 
+def test_label_settings_yaml_records_the_frame_rate_labelled_at(tmp_path):
+    """The labeller's windows are in seconds, so the frame rate a flight was labelled at is part
+    of what labelled it: an image folder has none of its own (`--fps`)."""
+    LabelConfig().save(tmp_path / "s.yaml", fps=10.0)
+    assert B.labelled_fps(tmp_path / "s.yaml") == 10.0
+    LabelConfig().save(tmp_path / "none.yaml")
+    assert B.labelled_fps(tmp_path / "none.yaml") is None
+    (tmp_path / "bad.yaml").write_text("label_settings: {}\nfps: fast\n")
+    with pytest.raises(FormatError, match=r"bad\.yaml: fps must be a positive number"):
+        B.labelled_fps(tmp_path / "bad.yaml")
+
+
 def test_clutter_pixel_block_below_grow_limit_is_refused():
     """Growing over pixels busier than those that stop the box would let a box grow over the
     pixels it must stop at."""

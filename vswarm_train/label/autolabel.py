@@ -8,7 +8,7 @@ Layout written under the dataset root (what Ultralytics, CVAT and FiftyOne read)
     annotations/<flight>.json                  COCO, with area and iscrowd
     report/<flight>.csv                        every frame: index, status, reason, box
     report/<flight>.png                        contact sheet
-    report/<flight>.yaml                       the labeller settings and size map used
+    report/<flight>.yaml                       the labeller settings, frame rate and size map used
     data.yaml                                  path/train/val/names, split by flight
 
 A flight is written to a hidden temporary folder and moved into place only when complete, so an
@@ -190,7 +190,7 @@ def label_flight(
         write_json(tmp / "annotations.json", coco_document(coco_images))
         atomic_write_text(tmp / "report.csv", report_csv(result))
         _write_png(tmp / "sheet.png", sheet.render())
-        cfg.save(tmp / "settings.yaml", size_map)
+        cfg.save(tmp / "settings.yaml", size_map, fps=source.fps)
         _move_into_place(tmp, root, name)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

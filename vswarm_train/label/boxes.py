@@ -136,11 +136,14 @@ class LabelConfig:
             ],
         )  # fmt: skip
 
-    def save(self, path, size_map: SizeMap | None = None) -> None:
-        """Write every setting (and the size map, if one was applied) as YAML."""
+    def save(self, path, size_map: SizeMap | None = None, fps: float | None = None) -> None:
+        """Write every setting (and the size map, if one was applied) as YAML, with ``fps``, the
+        source's frame rate where it has one (``labelled_fps`` reads it back)."""
         doc: dict[str, Any] = {"label_settings": dataclasses.asdict(self)}
         if size_map is not None:  # as `SizeMap.save` writes it: --size-map reads this file too
             doc["size_map"] = size_map.as_yaml()
+        if fps is not None:  # the windows in seconds were converted to frames with it
+            doc["fps"] = float(fps)
         write_yaml(path, doc)
 
     @classmethod
@@ -165,6 +168,18 @@ class LabelConfig:
 
     def resolved_warmup(self, fps: float | None) -> int:
         return self.resolved_history(fps) if self.warmup_frames is None else self.warmup_frames
+
+
+def labelled_fps(path) -> float | None:
+    """The frame rate a ``LabelConfig.save``d file records (an image folder labelled with
+    ``--fps``, a video at its own), or None where the source had none."""
+    doc = read_yaml(path)
+    fps = doc.get("fps") if isinstance(doc, dict) else None
+    if fps is None:
+        return None
+    if isinstance(fps, bool) or not isinstance(fps, int | float) or not fps > 0:
+        raise FormatError(f"{path}: fps must be a positive number, got {fps!r}")
+    return float(fps)
 
 
 @dataclass(frozen=True)
