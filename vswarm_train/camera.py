@@ -77,7 +77,12 @@ class Camera:
         return out
 
     def unproject(self, pixels: np.ndarray) -> np.ndarray:
-        """Unit bearing vectors (N, 3) for (N, 2) pixels (Newton inversion of theta_d(theta))."""
+        """Unit bearing vectors (N, 3) for (N, 2) pixels (Newton inversion of theta_d(theta)).
+
+        The ray is built from theta's sine and cosine, not as (x, y, 1) scaled by tan(theta),
+        so pixels more than 90 degrees off the axis (the corners of a fisheye image) get their
+        true direction.
+        """
         px = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
         x = (px[:, 0] - self.pu) / self.fu
         y = (px[:, 1] - self.pv) / self.fv
@@ -89,10 +94,9 @@ class Camera:
             f = theta * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) - theta_d
             df = 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
             theta = theta - f / df
-        r = np.tan(theta)
-        scale = np.where(theta_d > 1e-12, r / np.maximum(theta_d, 1e-12), 1.0)
-        rays = np.stack([x * scale, y * scale, np.ones_like(x)], axis=1)
-        return rays / np.linalg.norm(rays, axis=1, keepdims=True)
+        # sin(theta) / theta_d -> 1 at the principal point, where theta = theta_d = 0
+        scale = np.where(theta_d > 1e-12, np.sin(theta) / np.maximum(theta_d, 1e-12), 1.0)
+        return np.stack([x * scale, y * scale, np.cos(theta)], axis=1)
 
     def to_kalibr(self) -> dict:
         return {
