@@ -1,8 +1,9 @@
-"""Small charts drawn with OpenCV (no plotting dependency): line panels, histograms, an x-y chart
-(PR curve, speed/accuracy) and image sheets with boxes."""
+"""Charts and image sheets: line panels, histograms, an x-y chart (PR curve, speed/accuracy) and
+image sheets with boxes drawn with OpenCV; box plots by distance drawn with matplotlib."""
 
 from __future__ import annotations
 
+import io
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -203,3 +204,48 @@ def batch_sheet(
         r, c = divmod(k, columns)
         sheet[r * h : (r + 1) * h, c * w : (c + 1) * w] = tile
     atomic_write_bytes(path, encode_image(sheet, ".jpg"))
+
+
+def box_plot(
+    path: Path,
+    groups: Sequence[tuple[float, np.ndarray]],
+    *,
+    title: str,
+    xlabel: str,
+    ylabel: str,
+    width: float,
+    lines: Sequence[tuple[str, np.ndarray, np.ndarray]] = (),
+) -> None:
+    """Box plots of each group's values at its x position (median, quartiles, whiskers at
+    1.5 IQR), with labelled reference ``lines`` (label, xs, ys), as a PNG.
+
+    Drawn with matplotlib's object API on its Agg canvas: no display and no pyplot state, so
+    it is safe in worker processes and tests.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7, 4), dpi=120)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    kept = [(x, v) for x, v in groups if len(v)]
+    if kept:
+        ax.boxplot(
+            [v for _, v in kept],
+            positions=[x for x, _ in kept],
+            widths=0.6 * width,
+            manage_ticks=False,
+            flierprops={"markersize": 3, "alpha": 0.5},
+        )
+    for label, xs, ys in lines:
+        ax.plot(xs, ys, label=label, linewidth=1.5)
+    ax.set_title(title)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+    if lines:
+        ax.legend(loc="upper left")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    atomic_write_bytes(path, buf.getvalue())
