@@ -1,0 +1,628 @@
+"""Range and bearing of a detected drone from its box (paper §II-B-1), and their error by distance.
+
+On the drone, every detection becomes a 3D position in the camera frame that the tracker and the
+flocking controller act on. The box is in the original frame's pixels (``BoxXYXY``: x1, y1, x2,
+y2); the camera is the Kalibr pinhole + equidistant model of ``camera.Camera``; the drone's size
+``l`` (metres) is the side of the cube that holds it (the flight stack's ``object_width``).
+
+Range models (``RANGE_MODELS``), all along the unit bearing ``b`` of the box centre:
+
+- ``flightstack``: lis-epfl/vswarm ``relative_localization.py`` exactly. Two image points are
+  back-projected to unit bearings: the box centre ``(cx, cy)`` and its right-edge midpoint
+  ``(cx + w/2, cy)``, which lies on the drone's outline at its half-width; ``alpha`` is the angle
+  between them and ``d = (l / 2) / tan(alpha)``. That is the distance at which a half-width of
+  ``l / 2`` subtends ``alpha``: the plane of the drone's nearest face, so on the optical axis
+  it reads short by ``l / 2``.
+- ``paper``: the paper's formula, ``d = (l / 2) / tan(alpha) + l / 2``, to the drone's centre
+  (the flight stack has the ``+ l / 2`` commented out).
+- ``cube``: ours. The drone is a level cube of side ``l`` square to the camera axes; the range
+  is the one at which that cube, centred on a ray, projects (through the lens model) to a box of
+  the detected width, and the ray is the one whose cube box has the detected centre. Off the
+  optical axis a box also spans the cube's side face, which the two models above read as a
+  nearer drone; this one knows the bearing, so it does not. Only the width is matched, as in the
+  flight stack: a quadcopter's rotors span its width and depth, its height is smaller.
+
+Camera frame: X right, Y down, Z forward (OpenCV). ``azimuth = atan2(X, Z)`` (right of the axis
+positive), ``elevation = atan2(-Y, hypot(X, Z))`` (above positive), as in ``vswarm synth``'s truth.
+
+``run_localize`` measures these against a synthetic flight's ``truth.json``: detections matched
+to the true box per frame, errors per matched detection, and per 1 m of true range the spread of
+range and bearing errors, a fitted range sigma ``a + b d`` and a bearing sigma for the tracker's R
+(the flight stack's tracker uses a constant ``diag(0.2 m, 3 deg)^2``).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import itertools
+import json
+import math
+import os
+import shutil
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .camera import Camera
+from .formats import BoxXYXY, FormatError, atomic_write_text, next_free, read_json, write_yaml
+from .plots import box_plot
+
+RANGE_MODELS = ("flightstack", "paper", "cube")
+FLIGHTSTACK_RANGE_SIGMA_M = 0.2  # the flight stack's tracker R (extended_gmphd_filter_2d_polar)
+FLIGHTSTACK_BEARING_SIGMA_DEG = 3.0
+CUBE_ITERATIONS = 30  # fixed-point steps; the widths agree to < 1e-9 px well before this
+MATCH_IOU = 0.5  # a detection matches the true box at this IoU, or with its centre inside it
+MIN_BIN_COUNT = 3  # bins with fewer matched detections take no part in the noise fit
+
+
+class LocalizeError(ValueError):
+    """Inputs that cannot be localised against each other; the message names the file."""
+
+
+@dataclass(frozen=True)
+class Localization:
+    """Per box: unit bearing (N, 3), range (N,) in metres along it, position (N, 3) in metres,
+    azimuth and elevation (N,) in degrees; NaN where the box has no width."""
+
+    bearing: np.ndarray
+    range_m: np.ndarray
+    position_m: np.ndarray
+    azimuth_deg: np.ndarray
+    elevation_deg: np.ndarray
+
+
+def bearing_angles_deg(vectors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(azimuth, elevation) in degrees of (N, 3) camera-frame vectors (see the module)."""
+    x, y, z = vectors[:, 0], vectors[:, 1], vectors[:, 2]
+    return np.degrees(np.arctan2(x, z)), np.degrees(np.arctan2(-y, np.hypot(x, z)))
+
+
+_CUBE_CORNERS = np.array(list(itertools.product((-0.5, 0.5), repeat=3)))  # (8, 3), unit cube
+
+
+def cube_boxes(camera: Camera, centres_m: np.ndarray, side_m: float) -> np.ndarray:
+    """Pixel xyxy boxes (N, 4) of the 8 projected corners of cubes of side ``side_m`` (metres),
+    square to the camera axes, centred at (N, 3) camera-frame points."""
+    corners = centres_m[:, None, :] + side_m * _CUBE_CORNERS[None]
+    uv = camera.project(corners.reshape(-1, 3)).reshape(len(centres_m), 8, 2)
+    return np.concatenate([uv.min(axis=1), uv.max(axis=1)], axis=1)
+
+
+def _centres(boxes: np.ndarray) -> np.ndarray:
+    """(N, 2) pixel centres of (N, 4) xyxy boxes."""
+    return (boxes[:, :2] + boxes[:, 2:]) / 2
+
+
+def _half_width_angle(camera: Camera, boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit bearing of each box centre and the angle (rad) to its right-edge midpoint."""
+    centre_px = _centres(boxes)
+    right_px = centre_px + np.stack([(boxes[:, 2] - boxes[:, 0]) / 2, np.zeros(len(boxes))], 1)
+    centre = camera.unproject(centre_px)
+    edge = camera.unproject(right_px)
+    alpha = np.arccos(np.clip(np.sum(centre * edge, axis=1), -1.0, 1.0))
+    return centre, alpha
+
+
+def _cube_fit(
+    camera: Camera, boxes: np.ndarray, side_m: float, start_m: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Bearing and range at which a cube's projected box has the detected width and centre.
+
+    A fixed point: a box's width falls about as 1 / range, so the range is scaled by the ratio
+    of the cube box's width to the detected one; the image point the ray goes through is moved
+    by the offset between the two boxes' centres.
+    """
+    centre_px = _centres(boxes)
+    width = boxes[:, 2] - boxes[:, 0]
+    aim = centre_px.copy()
+    bearing = camera.unproject(aim)
+    range_m = start_m.copy()
+    for _ in range(CUBE_ITERATIONS):
+        predicted = cube_boxes(camera, range_m[:, None] * bearing, side_m)
+        range_m = range_m * (predicted[:, 2] - predicted[:, 0]) / width
+        aim = aim + centre_px - _centres(predicted)
+        bearing = camera.unproject(aim)
+    return bearing, range_m
+
+
+def localize_boxes(
+    boxes_xyxy: np.ndarray, camera: Camera, drone_size_m: float, model: str = "flightstack"
+) -> Localization:
+    """Range, bearing and position of each (N, 4) pixel xyxy box by the named range model."""
+    if model not in RANGE_MODELS:
+        raise ValueError(f"range model must be one of {RANGE_MODELS}, got {model!r}")
+    boxes = np.asarray(boxes_xyxy, dtype=np.float64).reshape(-1, 4)
+    bearing, alpha = _half_width_angle(camera, boxes)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        range_m = (drone_size_m / 2) / np.tan(alpha)
+    range_m = np.where((boxes[:, 2] > boxes[:, 0]) & np.isfinite(range_m), range_m, np.nan)
+    if model == "paper":
+        range_m = range_m + drone_size_m / 2
+    elif model == "cube":
+        ok = np.isfinite(range_m)
+        start = range_m[ok] + drone_size_m / 2
+        bearing[ok], range_m[ok] = _cube_fit(camera, boxes[ok], drone_size_m, start)
+    position = range_m[:, None] * bearing
+    azimuth, elevation = bearing_angles_deg(bearing)
+    return Localization(bearing, range_m, position, azimuth, elevation)
+
+
+def localization_fields(loc: Localization) -> dict[str, list]:
+    """Per-box lists for a JSON record: range_m, azimuth_deg, elevation_deg, position_m."""
+
+    def rounded(values: np.ndarray, digits: int) -> list:
+        return [None if not math.isfinite(v) else round(float(v), digits) for v in values]
+
+    return {
+        "range_m": rounded(loc.range_m, 4),
+        "azimuth_deg": rounded(loc.azimuth_deg, 3),
+        "elevation_deg": rounded(loc.elevation_deg, 3),
+        "position_m": [rounded(p, 4) for p in loc.position_m],
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# Truth and detections
+
+
+@dataclass(frozen=True)
+class TruthFrame:
+    """One frame of a synthetic flight where the drone is wholly in view."""
+
+    frame: int
+    box: BoxXYXY  # pixel xyxy
+    position_m: np.ndarray  # (3,) camera frame
+    range_m: float
+
+
+@dataclass(frozen=True)
+class Truth:
+    """A synthetic flight's truth: its in-view frames, frame size (px) and drone size (m)."""
+
+    frames: list[TruthFrame]
+    width: int
+    height: int
+    drone_size_m: float | None
+
+
+def read_truth(path: Path) -> Truth:
+    """The in-view frames of a ``vswarm synth`` ``truth.json``, with its frame and drone size.
+
+    A frame where the drone is cut by the image edge has a cut box, which no range model can
+    read: it is left out, as the flight stack drops detections at the edge.
+    """
+    doc = read_json(path)
+    try:
+        frames = [
+            TruthFrame(
+                int(f["index"]),
+                BoxXYXY(*(float(v) for v in f["box_xyxy"])),
+                np.array(f["position_m"], dtype=np.float64),
+                float(f["range_m"]),
+            )
+            for f in doc["frames"]
+            if f.get("in_view") and f.get("box_xyxy")
+        ]
+        size = doc.get("drone_size_m")
+        return Truth(frames, int(doc["width"]), int(doc["height"]), size and float(size))
+    except (KeyError, TypeError, ValueError, AttributeError) as e:
+        raise FormatError(f"{path}: not a vswarm synth truth.json ({e!r})") from e
+
+
+def read_detections(path: Path, source: str | None = None) -> dict[int, np.ndarray]:
+    """Per frame index, (k, 5) [x1, y1, x2, y2 px, score] from a ``detections.jsonl`` (the
+    lines of ``vswarm detect``, or any detector's written the same way: ``frame``,
+    ``boxes_xyxy_px``, optional ``scores`` and ``source``).
+
+    A file of several sources needs ``source``, the name of the one to read; a file of one
+    source is read whatever it is named.
+    """
+    by_source: dict[str | None, dict[int, np.ndarray]] = {}
+    try:
+        lines = Path(path).read_text(encoding="utf-8").splitlines()
+    except FileNotFoundError:
+        raise FormatError(f"{path}: file not found") from None
+    except UnicodeDecodeError as e:
+        raise FormatError(f"{path}: not JSON lines ({e})") from e
+    for number, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            record = json.loads(line)
+            boxes = np.array(record["boxes_xyxy_px"], dtype=np.float64).reshape(-1, 4)
+            scores = np.array(record.get("scores", [1.0] * len(boxes)), dtype=np.float64)
+            rows = np.concatenate([boxes, scores.reshape(-1, 1)], axis=1)
+            by_source.setdefault(record.get("source"), {})[int(record["frame"])] = rows
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError) as e:
+            raise FormatError(f"{path}: line {number} is not a detection record ({e})") from e
+    if source in by_source:
+        return by_source[source]
+    if len(by_source) == 1:
+        return next(iter(by_source.values()))
+    names = ", ".join(sorted(str(n) for n in by_source)) or "none"
+    raise FormatError(f"{path}: no detections of source {source!r} (it holds: {names})")
+
+
+@dataclass
+class Match:
+    """The detection of one truth frame that matches its box best."""
+
+    truth: TruthFrame
+    box: np.ndarray  # (4,) pixel xyxy
+    score: float
+    iou: float
+
+
+def match_detections(
+    truth: Sequence[TruthFrame], detections: dict[int, np.ndarray]
+) -> tuple[list[Match], int]:
+    """Per truth frame, the detection with the highest IoU among those with IoU >= 0.5 or their
+    centre inside the true box; returns the matches and the number of detections left over
+    (false positives, in frames with truth or without)."""
+    matches = []
+    used = 0
+    for t in truth:
+        best = None
+        for row in detections.get(t.frame, np.zeros((0, 5))):
+            det = BoxXYXY(*row[:4])
+            cx, cy = det.center
+            iou = det.iou(t.box)
+            inside = t.box.x1 <= cx <= t.box.x2 and t.box.y1 <= cy <= t.box.y2
+            if (iou >= MATCH_IOU or inside) and (best is None or iou > best.iou):
+                best = Match(t, row[:4].copy(), float(row[4]), iou)
+        if best is not None:
+            matches.append(best)
+            used += 1
+    total = sum(len(d) for d in detections.values())
+    return matches, total - used
+
+
+# ---------------------------------------------------------------------------------------------
+# Errors by distance and the noise fit
+
+
+@dataclass
+class Errors:
+    """Per matched detection, by one range model: true and estimated range (m), signed range
+    error (estimate - truth, m), azimuth and elevation errors (deg, signed) and the angle
+    between the estimated and true bearings (deg)."""
+
+    frame: np.ndarray
+    true_range_m: np.ndarray
+    range_m: np.ndarray
+    range_error_m: np.ndarray
+    azimuth_error_deg: np.ndarray
+    elevation_error_deg: np.ndarray
+    bearing_error_deg: np.ndarray
+
+
+def _wrap_deg(angle: np.ndarray) -> np.ndarray:
+    return (angle + 180.0) % 360.0 - 180.0
+
+
+def localization_errors(
+    matches: Sequence[Match], camera: Camera, drone_size_m: float, model: str
+) -> Errors:
+    """The errors of ``model`` on every match."""
+    boxes = np.array([m.box for m in matches]).reshape(-1, 4)
+    true_pos = np.array([m.truth.position_m for m in matches]).reshape(-1, 3)
+    loc = localize_boxes(boxes, camera, drone_size_m, model)
+    true_az, true_el = bearing_angles_deg(true_pos)
+    true_dir = true_pos / np.linalg.norm(true_pos, axis=1, keepdims=True)
+    cos = np.clip(np.sum(true_dir * loc.bearing, axis=1), -1.0, 1.0)
+    true_range = np.array([m.truth.range_m for m in matches], dtype=np.float64)
+    return Errors(
+        frame=np.array([m.truth.frame for m in matches], dtype=np.int64),
+        true_range_m=true_range,
+        range_m=loc.range_m,
+        range_error_m=loc.range_m - true_range,
+        azimuth_error_deg=_wrap_deg(loc.azimuth_deg - true_az),
+        elevation_error_deg=loc.elevation_deg - true_el,
+        bearing_error_deg=np.degrees(np.arccos(cos)),
+    )
+
+
+def _stats(values: np.ndarray) -> dict[str, float | None]:
+    if len(values) == 0:
+        return {"median": None, "p90": None}
+    return {"median": float(np.median(values)), "p90": float(np.percentile(values, 90))}
+
+
+def _rms(values: np.ndarray) -> float | None:
+    return float(np.sqrt(np.mean(values**2))) if len(values) else None
+
+
+def bins_by_range(
+    errors: Errors, truth: Sequence[TruthFrame], bin_m: float = 1.0
+) -> list[dict[str, object]]:
+    """Per ``bin_m`` metres of true range (bins [k bin_m, (k + 1) bin_m)): truth frames,
+    matched detections, detection rate, median and p90 of |range error| and |bearing error|,
+    the range error's mean (bias) and RMS, and the azimuth error's RMS."""
+    truth_bins = np.floor(np.array([t.range_m for t in truth]) / bin_m).astype(int)
+    error_bins = np.floor(errors.true_range_m / bin_m).astype(int)
+    rows = []
+    for k in sorted(set(truth_bins.tolist())):
+        pick = error_bins == k
+        frames = int(np.sum(truth_bins == k))
+        range_err = errors.range_error_m[pick]
+        rows.append(
+            {
+                "range_m": [k * bin_m, (k + 1) * bin_m],
+                "truth_frames": frames,
+                "matched": int(pick.sum()),
+                "detection_rate": float(pick.sum() / frames),
+                "range_error_m": _stats(np.abs(range_err)),
+                "range_bias_m": float(np.mean(range_err)) if len(range_err) else None,
+                "range_rms_m": _rms(range_err),
+                "bearing_error_deg": _stats(errors.bearing_error_deg[pick]),
+                "azimuth_rms_deg": _rms(errors.azimuth_error_deg[pick]),
+            }
+        )
+    return rows
+
+
+@dataclass(frozen=True)
+class Noise:
+    """Measurement noise for the tracker: range sigma ``a + b d`` (metres, d the range in
+    metres) and a constant bearing sigma (degrees)."""
+
+    range_sigma_a_m: float
+    range_sigma_b: float
+    bearing_sigma_deg: float
+    bins_used: int
+
+    def range_sigma_m(self, range_m: float) -> float:
+        return self.range_sigma_a_m + self.range_sigma_b * range_m
+
+
+def fit_range_sigma(centres_m: np.ndarray, spreads_m: np.ndarray) -> tuple[float, float]:
+    """Least-squares line ``spread = a + b d`` through per-bin (centre, spread) pairs, with
+    ``a >= 0`` (a negative offset would give a negative sigma near the camera: then the line
+    goes through the origin, ``b = sum(d s) / sum(d^2)``); one bin gives ``b = 0``."""
+    centres_m, spreads_m = np.asarray(centres_m, float), np.asarray(spreads_m, float)
+    if len(centres_m) == 0:
+        raise LocalizeError("no distance bin has enough matched detections for a noise fit")
+    if len(centres_m) == 1 or np.ptp(centres_m) == 0:
+        return float(np.mean(spreads_m)), 0.0
+    design = np.stack([np.ones_like(centres_m), centres_m], axis=1)
+    (a, b), *_ = np.linalg.lstsq(design, spreads_m, rcond=None)
+    if a < 0:
+        return 0.0, float(centres_m @ spreads_m / (centres_m @ centres_m))
+    return float(a), float(b)
+
+
+def fit_noise(errors: Errors, bins: Sequence[dict]) -> Noise:
+    """Range sigma from the bins' RMS range errors (bias included: the tracker takes each
+    measurement as unbiased, so a bias is noise to it), fitted on bins with at least
+    ``MIN_BIN_COUNT`` matches; bearing sigma the RMS azimuth error over all matches (the
+    tracker measures the azimuth alone)."""
+    used = [b for b in bins if b["matched"] >= MIN_BIN_COUNT]
+    centres = np.array([sum(b["range_m"]) / 2 for b in used])
+    a, b = fit_range_sigma(centres, np.array([b["range_rms_m"] for b in used]))
+    bearing = _rms(errors.azimuth_error_deg)
+    return Noise(a, b, float(bearing), len(used))
+
+
+# ---------------------------------------------------------------------------------------------
+# The measurement run
+
+
+@dataclass
+class LocalizeConfig:
+    """What ``run_localize`` measures and where it writes."""
+
+    drone_size: float | None = None  # m; None: the truth's drone_size_m, else 0.5
+    range_model: str = "flightstack"  # what the drone computes; every model is in summary.json
+    bin_m: float = 1.0  # m, width of the distance bins
+    project: Path = Path("runs/localize")
+    name: str = "exp"
+    exist_ok: bool = False  # write into runs/localize/<name> instead of <name>2, ...
+
+    def __post_init__(self) -> None:
+        if self.range_model not in RANGE_MODELS:
+            raise ValueError(
+                f"localize settings: range_model must be one of {RANGE_MODELS} "
+                f"(got {self.range_model!r})"
+            )
+        if (self.drone_size is not None and self.drone_size <= 0) or self.bin_m <= 0:
+            raise ValueError(
+                f"localize settings: drone_size and bin_m must be above 0 "
+                f"(got {self.drone_size!r}, {self.bin_m!r})"
+            )
+
+
+@dataclass
+class LocalizeResult:
+    folder: Path
+    range_model: str
+    drone_size_m: float
+    truth_frames: int
+    matched: int
+    false_positives: int
+    bins: dict[str, list[dict]]  # per range model
+    overall: dict[str, dict]  # per range model
+    noise: Noise
+    errors: Errors = field(repr=False)
+
+
+def _overall(errors: Errors) -> dict[str, object]:
+    relative = errors.range_error_m / errors.true_range_m
+    return {
+        "matched": len(errors.frame),
+        "range_error_m": _stats(np.abs(errors.range_error_m)),
+        "relative_range_error": _stats(np.abs(relative)),
+        "range_bias_m": float(np.mean(errors.range_error_m)) if len(errors.frame) else None,
+        "relative_range_bias": float(np.median(relative)) if len(errors.frame) else None,
+        "bearing_error_deg": _stats(errors.bearing_error_deg),
+    }
+
+
+def _errors_csv(errors: Errors, matches: Sequence[Match]) -> str:
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(
+        [
+            "frame",
+            "true_range_m",
+            "range_m",
+            "range_error_m",
+            "azimuth_error_deg",
+            "elevation_error_deg",
+            "bearing_error_deg",
+            "score",
+            "iou",
+        ]
+    )
+    for k, m in enumerate(matches):
+        writer.writerow(
+            [
+                int(errors.frame[k]),
+                f"{errors.true_range_m[k]:.4f}",
+                f"{errors.range_m[k]:.4f}",
+                f"{errors.range_error_m[k]:.4f}",
+                f"{errors.azimuth_error_deg[k]:.4f}",
+                f"{errors.elevation_error_deg[k]:.4f}",
+                f"{errors.bearing_error_deg[k]:.4f}",
+                f"{m.score:.5f}",
+                f"{m.iou:.4f}",
+            ]
+        )
+    return buf.getvalue()
+
+
+def _noise_document(noise: Noise, model: str, drone_size_m: float) -> dict:
+    return {
+        "range_model": model,
+        "drone_size_m": drone_size_m,
+        "range_sigma_m": {
+            "a": round(noise.range_sigma_a_m, 5),
+            "b": round(noise.range_sigma_b, 5),
+            "formula": "sigma(d) = a + b * d, d the range in m",
+        },
+        "bearing_sigma_deg": round(noise.bearing_sigma_deg, 4),
+        "bins_used": noise.bins_used,
+        "flightstack_constant": {
+            "range_sigma_m": FLIGHTSTACK_RANGE_SIGMA_M,
+            "bearing_sigma_deg": FLIGHTSTACK_BEARING_SIGMA_DEG,
+            "where": "extended_gmphd_filter_2d_polar.py: R = diag(std_range, std_bearing)^2",
+        },
+    }
+
+
+def _write_plots(folder: Path, errors: Errors, bin_m: float, noise: Noise, model: str) -> None:
+    """``range_error.png`` and ``bearing_error.png``: |error| by distance bin (the paper's
+    Fig. 6), with the fitted sigma and the flight stack's constant."""
+    keys = np.floor(errors.true_range_m / bin_m).astype(int)
+    bins = sorted(set(keys.tolist()))
+    xs = np.array([bins[0], bins[-1] + 1], dtype=float) * bin_m if bins else np.zeros(0)
+
+    def groups(values: np.ndarray) -> list[tuple[float, np.ndarray]]:
+        return [((k + 0.5) * bin_m, np.abs(values[keys == k])) for k in bins]
+
+    box_plot(
+        folder / "range_error.png",
+        groups(errors.range_error_m),
+        title=f"range error by distance ({model} range model)",
+        xlabel="true range (m)",
+        ylabel="|range error| (m)",
+        width=bin_m,
+        lines=[
+            ("fitted sigma a + b d", xs, noise.range_sigma_a_m + noise.range_sigma_b * xs),
+            ("flight stack's constant 0.2 m", xs, np.full(len(xs), FLIGHTSTACK_RANGE_SIGMA_M)),
+        ],
+    )
+    box_plot(
+        folder / "bearing_error.png",
+        groups(errors.bearing_error_deg),
+        title=f"bearing error by distance ({model} range model)",
+        xlabel="true range (m)",
+        ylabel="bearing error (deg)",
+        width=bin_m,
+        lines=[
+            ("fitted sigma (azimuth RMS)", xs, np.full(len(xs), noise.bearing_sigma_deg)),
+            ("flight stack's constant 3 deg", xs, np.full(len(xs), FLIGHTSTACK_BEARING_SIGMA_DEG)),
+        ],
+    )
+
+
+def run_localize(
+    truth_path: Path,
+    camera_path: Path,
+    detections: dict[int, np.ndarray],
+    lcfg: LocalizeConfig,
+    *,
+    inputs: dict[str, str] | None = None,
+) -> LocalizeResult:
+    """Match ``detections`` (per frame index, rows [x1, y1, x2, y2 px, score]) to the truth,
+    measure every range model and write ``runs/localize/<name>/``: ``errors.csv`` (the chosen
+    model), ``summary.json`` (every model by distance), ``noise.yaml`` (the fitted tracker
+    noise), ``range_error.png`` and ``bearing_error.png``.
+
+    ``inputs`` (name -> path text, e.g. the weights or detections file) is recorded in
+    summary.json.
+    """
+    camera = Camera.load(camera_path)
+    flight = read_truth(truth_path)
+    truth = flight.frames
+    if not truth:
+        raise LocalizeError(f"{truth_path}: no frame has the drone wholly in view")
+    if (camera.width, camera.height) != (flight.width, flight.height):
+        raise LocalizeError(
+            f"{camera_path}: resolution {camera.width}x{camera.height}, but {truth_path} is of "
+            f"{flight.width}x{flight.height} frames; give the camera.yaml of that flight"
+        )
+    size = lcfg.drone_size or flight.drone_size_m or 0.5
+    matches, false_positives = match_detections(truth, detections)
+    if not matches:
+        raise LocalizeError(f"{truth_path}: no detection matches the drone in any frame")
+    per_model = {m: localization_errors(matches, camera, size, m) for m in RANGE_MODELS}
+    bins = {m: bins_by_range(e, truth, lcfg.bin_m) for m, e in per_model.items()}
+    chosen = per_model[lcfg.range_model]
+    noise = fit_noise(chosen, bins[lcfg.range_model])
+    overall = {m: _overall(e) for m, e in per_model.items()}
+    summary = {
+        "inputs": {**(inputs or {}), "truth": str(truth_path), "camera": str(camera_path)},
+        "drone_size_m": size,
+        "range_model": lcfg.range_model,
+        "bin_m": lcfg.bin_m,
+        "truth_frames": len(truth),
+        "matched": len(matches),
+        "false_positives": false_positives,
+        "match": f"IoU >= {MATCH_IOU} or the detection's centre inside the true box",
+        "range_error": "estimate - truth (m); |.| medians and p90s; bias = mean",
+        "bearing_error": "angle between the estimated and the true bearing (deg)",
+        "overall": overall,
+        "bins": bins,
+    }
+
+    final = lcfg.project / lcfg.name
+    if final.exists() and not lcfg.exist_ok:
+        final = next_free(final)
+    tmp = final.with_name(f".tmp-{final.name}-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    try:
+        atomic_write_text(tmp / "errors.csv", _errors_csv(chosen, matches))
+        atomic_write_text(tmp / "summary.json", json.dumps(summary, indent=2) + "\n")
+        write_yaml(tmp / "noise.yaml", _noise_document(noise, lcfg.range_model, size))
+        _write_plots(tmp, chosen, lcfg.bin_m, noise, lcfg.range_model)
+        if final.exists():
+            shutil.rmtree(final)
+        tmp.rename(final)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return LocalizeResult(
+        final,
+        lcfg.range_model,
+        size,
+        len(truth),
+        len(matches),
+        false_positives,
+        bins,
+        overall,
+        noise,
+        chosen,
+    )
