@@ -154,3 +154,41 @@ def test_bag_video_rate_comes_from_time_stamps():
     assert _rate([Frame(k, 0.04 * k, blank) for k in range(4)]) == pytest.approx(25.0)
     assert _rate([Frame(0, 0.0, blank)]) == 10.0
     assert _rate([Frame(0, 1.0, blank), Frame(1, 1.0, blank)]) == 10.0
+
+
+def test_detect_with_a_camera_localises_every_detection(tmp_path, weights):
+    """With the flight's camera.yaml, every detection of detections.jsonl carries range_m,
+    azimuth_deg, elevation_deg and position_m (position = range along the bearing), the
+    values localize_boxes gives for its box; a camera of another resolution is refused, naming
+    its file; detect_source_boxes finds the same boxes without writing anything."""
+    from vswarm_train.camera import Camera
+    from vswarm_train.detect import detect_source_boxes
+    from vswarm_train.localize import localize_boxes
+
+    video = write_flight(tmp_path / "flight", FlightConfig(frames=4, width=160, height=120), 0)
+    camera = tmp_path / "flight" / "camera.yaml"
+    small = {"conf": 0.005, "width": 128, "height": 96, "project": tmp_path / "runs"}
+    dcfg = DetectConfig(**small, name="d", camera=camera, drone_size=0.4, range_model="paper",
+                        save_media=False)  # fmt: skip
+    out, _ = run_detect([video], weights, CFG, dcfg)
+    lines = [json.loads(line) for line in (out / "detections.jsonl").read_text().splitlines()]
+    assert sum(len(r["boxes_xyxy_px"]) for r in lines) > 0
+    cam = Camera.load(camera)
+    for r in lines:
+        boxes = np.array(r["boxes_xyxy_px"]).reshape(-1, 4)
+        loc = localize_boxes(boxes, cam, 0.4, "paper")
+        # the boxes are written to 0.01 px: a range from them differs by up to 0.2 %
+        assert r["range_m"] == pytest.approx(loc.range_m.tolist(), rel=2e-3)
+        assert r["azimuth_deg"] == pytest.approx(loc.azimuth_deg.tolist(), abs=0.01)
+        assert r["elevation_deg"] == pytest.approx(loc.elevation_deg.tolist(), abs=0.01)
+        for p, d in zip(r["position_m"], r["range_m"], strict=True):
+            assert np.linalg.norm(p) == pytest.approx(d, abs=1e-3)
+    found = detect_source_boxes(video, weights, CFG, dcfg)
+    assert sorted(found) == [r["frame"] for r in lines]
+    for r in lines:
+        assert found[r["frame"]][:, :4] == pytest.approx(np.array(r["boxes_xyxy_px"]), abs=0.01)
+    Camera(320, 240).save(tmp_path / "other.yaml")
+    other = DetectConfig(**small, name="o", camera=tmp_path / "other.yaml", save_media=False)
+    with pytest.raises(FormatError, match=r"other\.yaml: calibrated at 320x240, but flight's"):
+        run_detect([video], weights, CFG, other)
+    assert not (tmp_path / "runs" / "o").exists()

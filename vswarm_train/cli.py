@@ -25,7 +25,7 @@ from rich.progress import (
 from rich.table import Table
 from typer.core import TyperGroup
 
-from .detect import DetectConfig, run_detect
+from .detect import DetectConfig, detect_source_boxes, run_detect
 from .evaluate import EvalConfig, EvalError, run_eval
 from .export import FORMATS, ExportConfig, ExportError, check_formats
 from .export import export as run_export
@@ -40,6 +40,15 @@ from .label.autolabel import (
 from .label.boxes import REASONS, LabelConfig, SizeMap, labelled_fps
 from .label.compare import compare_labels, load_labels
 from .label.sources import SourceError, open_source
+from .localize import (
+    FLIGHTSTACK_BEARING_SIGMA_DEG,
+    FLIGHTSTACK_RANGE_SIGMA_M,
+    LocalizeConfig,
+    LocalizeError,
+    LocalizeResult,
+    read_detections,
+    run_localize,
+)
 from .synth import FlightConfig, write_dataset, write_flight
 from .train import Hyp, TrainConfig, resumed_config
 from .train import train as train_run
@@ -695,6 +704,18 @@ def sizes_table(result: dict) -> Table:
 # ---------------------------------------------------------------------------------------------
 # detect
 
+CameraOpt = Annotated[
+    Path | None,
+    typer.Option(help="Kalibr camera.yaml of the footage: adds range and bearing per detection."),
+]
+RangeModelOpt = Annotated[
+    str,
+    typer.Option(
+        help="flightstack (the drone's code: width, no depth term), paper (+ half the drone's "
+        "depth) or cube (a camera-aligned cube at the box's bearing)."
+    ),
+]
+
 
 @app.command()
 def detect(
@@ -722,8 +743,14 @@ def detect(
     name: Annotated[str, typer.Option(help="Folder under runs/detect/.")] = "exp",
     exist_ok: Annotated[bool, typer.Option(help="Replace an existing output folder.")] = False,
     show_fps: Annotated[bool, typer.Option(help="Print throughput per source.")] = False,
+    camera: CameraOpt = None,
+    drone_size: Annotated[
+        float, typer.Option(help="Side of the cube holding the drone, m (with --camera).")
+    ] = 0.5,
+    range_model: RangeModelOpt = "flightstack",
 ) -> None:
-    """Detect drones in footage: annotated images or video, YOLO txt with scores, JSON lines."""
+    """Detect drones in footage: annotated images or video, YOLO txt with scores, JSON lines
+    (with --camera, each detection's range, azimuth, elevation and position too)."""
     w, h = parse_size(img)
     dcfg = settings(
         DetectConfig,
@@ -739,6 +766,9 @@ def detect(
         project=out.parent if out else DetectConfig.project,
         name=out.name if out else name,
         exist_ok=exist_ok,
+        camera=camera,
+        drone_size=drone_size,
+        range_model=range_model,
     )
     try:
         with _progress() as progress:
@@ -774,6 +804,124 @@ def detect(
                 f"{per_batch:.1f} ms per batch of {batch} ({runtime} on {device})"
             )
     console.print(f"detect: {folder} (detections.jsonl, labels/, annotated output)")
+
+
+# ---------------------------------------------------------------------------------------------
+# localize
+
+
+@app.command()
+def localize(
+    source: Annotated[Path, typer.Argument(help="The flight: video, image folder or ROS bag.")],
+    truth: Annotated[Path, typer.Option(help="Its truth.json (vswarm synth).")],
+    camera: Annotated[Path, typer.Option(help="Its Kalibr camera.yaml.")],
+    weights: Annotated[
+        Path | None, typer.Option(help="Run this detector over SOURCE (or give --detections).")
+    ] = None,
+    detections: Annotated[
+        Path | None,
+        typer.Option(help="detections.jsonl from vswarm detect or any detector (SOURCE's lines)."),
+    ] = None,
+    drone_size: Annotated[
+        float | None,
+        typer.Option(help="Side of the cube holding the drone, m (default: the truth's, or 0.5)."),
+    ] = None,
+    range_model: RangeModelOpt = "flightstack",
+    bin_m: Annotated[float, typer.Option("--bin", help="Width of the distance bins, m.")] = 1.0,
+    cfg: ModelCfgOpt = TrainConfig.cfg,
+    conf: Annotated[float, typer.Option(help="Confidence threshold (deployment: 0.5).")] = 0.5,
+    iou: Annotated[float, typer.Option(help="NMS IoU (deployment: 0.6).")] = 0.6,
+    img: InputSizeOpt = "512x384",
+    device: InferenceDeviceOpt = "cpu",
+    name: Annotated[str, typer.Option(help="Folder under runs/localize/.")] = "exp",
+    exist_ok: Annotated[
+        bool, typer.Option(help="Write into an existing runs/localize/NAME (else NAME2, ...).")
+    ] = False,
+) -> None:
+    """Range and bearing error of detections against a synthetic flight's truth, by distance;
+    writes errors.csv, summary.json, noise.yaml (the tracker's R) and box plots."""
+    if (weights is None) == (detections is None):
+        raise fail("give exactly one of --weights and --detections")
+    lcfg = settings(
+        LocalizeConfig,
+        drone_size=drone_size,
+        range_model=range_model,
+        bin_m=bin_m,
+        name=name,
+        exist_ok=exist_ok,
+    )
+    w, h = parse_size(img)
+    dcfg = settings(DetectConfig, conf=conf, iou=iou, width=w, height=h, device=device)
+    try:
+        if weights is not None:
+            with _progress() as progress:
+                found = detect_source_boxes(source, weights, cfg, dcfg, on_frames=_Bars(progress))
+            used = {"source": str(source), "weights": str(weights)}
+        else:
+            found = read_detections(detections, source=source.stem)
+            used = {"source": str(source), "detections": str(detections)}
+        result = run_localize(truth, camera, found, lcfg, inputs=used)
+    except (SourceError, FormatError, EvalError, LocalizeError) as e:
+        raise fail(str(e)) from None
+    console.print(localize_table(result))
+    console.print(models_table(result))
+    n = result.noise
+    console.print(
+        f"noise.yaml ({result.range_model}): range sigma {n.range_sigma_a_m:.3f} + "
+        f"{n.range_sigma_b:.3f} d m, bearing sigma {n.bearing_sigma_deg:.2f} deg (the flight "
+        f"stack's tracker: {FLIGHTSTACK_RANGE_SIGMA_M} m, {FLIGHTSTACK_BEARING_SIGMA_DEG:g} deg)"
+    )
+    console.print(
+        f"localize: {result.folder} (errors.csv, summary.json, noise.yaml, range_error.png, "
+        "bearing_error.png)"
+    )
+
+
+def _fmt(value: float | None, digits: int = 3) -> str:
+    return "-" if value is None else f"{value:.{digits}f}"
+
+
+def localize_table(result: LocalizeResult) -> Table:
+    table = Table(
+        title=f"localization error by true range ({result.range_model}, drone "
+        f"{result.drone_size_m:g} m)"
+    )
+    for column in (
+        "range m", "frames", "detected", "|err| med m", "|err| p90 m", "bias m",
+        "bearing med deg", "bearing p90 deg",
+    ):  # fmt: skip
+        table.add_column(column, justify="right")
+    for b in result.bins[result.range_model]:
+        table.add_row(
+            f"{b['range_m'][0]:g}-{b['range_m'][1]:g}",
+            str(b["truth_frames"]),
+            f"{b['detection_rate']:.0%}",
+            _fmt(b["range_error_m"]["median"]),
+            _fmt(b["range_error_m"]["p90"]),
+            _fmt(b["range_bias_m"]),
+            _fmt(b["bearing_error_deg"]["median"], 2),
+            _fmt(b["bearing_error_deg"]["p90"], 2),
+        )
+    table.caption = (
+        f"{result.matched} of {result.truth_frames} in-view frames matched, "
+        f"{result.false_positives} other detections"
+    )
+    return table
+
+
+def models_table(result: LocalizeResult) -> Table:
+    table = Table(title="every range model on the same detections")
+    for column in ("model", "|rel err| med", "|rel err| p90", "rel bias med", "bearing med deg"):
+        table.add_column(column, justify="right")
+    for model, o in result.overall.items():
+        table.add_row(
+            model,
+            f"{o['relative_range_error']['median']:.1%}",
+            f"{o['relative_range_error']['p90']:.1%}",
+            f"{o['relative_range_bias']:+.1%}",
+            _fmt(o["bearing_error_deg"]["median"], 2),
+        )
+    return table
 
 
 # ---------------------------------------------------------------------------------------------

@@ -9,7 +9,8 @@ resize, [0, 1]) and the deployment thresholds. The run folder ``runs/detect/<nam
 - ``labels/<source>/frame_<index:06d>.txt``: YOLO lines ``class cx cy w h score``, normalised
   to the original frame (an empty file: nothing detected);
 - ``detections.jsonl``: one line per frame ``{source, frame, time, boxes_xyxy_px, scores}``,
-  boxes in original pixels.
+  boxes in original pixels; with a camera, per box also ``range_m``, ``azimuth_deg``,
+  ``elevation_deg`` and ``position_m`` (camera frame, metres) by ``localize.localize_boxes``.
 
 The folder is assembled as ``.tmp-<name>`` (so files inside are written plainly) and moved into
 place when every source is done.
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import tempfile
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -28,6 +30,7 @@ import cv2
 import numpy as np
 import torch
 
+from .camera import Camera
 from .data import to_input
 from .evaluate import (
     DEPLOY_CONF,
@@ -45,6 +48,7 @@ from .formats import (
     open_video_writer,
 )
 from .label.sources import FolderSource, Frame, FrameSource, open_source
+from .localize import RANGE_MODELS, localization_fields, localize_boxes
 from .plots import draw_scored_boxes
 from .settings import check_settings
 
@@ -63,6 +67,9 @@ class DetectConfig:
     project: Path = Path("runs/detect")
     name: str = "exp"
     exist_ok: bool = False
+    camera: Path | None = None  # Kalibr camera.yaml: adds range and bearing to each detection
+    drone_size: float = 0.5  # m, side of the cube holding the drone (flight stack: object_width)
+    range_model: str = "flightstack"  # see localize.RANGE_MODELS
 
     def __post_init__(self) -> None:
         check_settings(
@@ -71,6 +78,10 @@ class DetectConfig:
             at_least_one=("batch", "width", "height"),
             probability=("conf",),
             unit=("iou",),
+            positive=("drone_size",),
+            problems=[f"range_model must be one of {RANGE_MODELS}"]
+            if self.range_model not in RANGE_MODELS
+            else (),
         )
 
 
@@ -146,8 +157,10 @@ def detect_source(
     out: Path,
     jsonl,
     on_frames: Callable[[str, int, int], None] | None = None,
+    camera: Camera | None = None,
 ) -> SourceSummary:
-    """Run ``predict`` over every frame of ``source``, writing into ``out`` (see the module)."""
+    """Run ``predict`` over every frame of ``source``, writing into ``out`` (see the module);
+    with ``camera``, each detection is localised too."""
     summary = SourceSummary(source.name)
     labels = out / "labels" / source.name
     labels.mkdir(parents=True)
@@ -174,6 +187,10 @@ def detect_source(
                     "boxes_xyxy_px": [[round(v, 2) for v in b[:4]] for b in d.tolist()],
                     "scores": [round(float(s), 5) for s in d[:, 4]],
                 }
+                if camera is not None:
+                    check_camera_fits(camera, dcfg.camera, source.name, w, h)
+                    loc = localize_boxes(d[:, :4], camera, dcfg.drone_size, dcfg.range_model)
+                    record.update(localization_fields(loc))
                 jsonl.write(json.dumps(record) + "\n")
                 summary.frames += 1
                 summary.detections += len(d)
@@ -199,6 +216,38 @@ def detect_source(
     if dcfg.save_media and not as_video:
         summary.outputs.append(f"{source.name}/")
     return summary
+
+
+def check_camera_fits(camera: Camera, path: Path | None, source: str, width: int, height: int):
+    """A camera calibrated at another resolution would give wrong bearings: refuse it."""
+    if (camera.width, camera.height) != (width, height):
+        raise FormatError(
+            f"{path}: calibrated at {camera.width}x{camera.height}, but {source}'s frames are "
+            f"{width}x{height}"
+        )
+
+
+def detect_source_boxes(
+    source: Path,
+    weights: Path,
+    cfg: Path,
+    dcfg: DetectConfig,
+    on_frames: Callable[[str, int, int], None] | None = None,
+) -> dict[int, np.ndarray]:
+    """Per frame index of one source, its (k, 5) detections [x1, y1, x2, y2 px, score], kept in
+    memory (nothing written): what ``vswarm localize --weights`` measures."""
+    opened = open_source(Path(source), topic=dcfg.topic, same_size=False)
+    ecfg = EvalConfig(device=dcfg.device, runtime=dcfg.runtime, batch=dcfg.batch)
+    out: dict[int, np.ndarray] = {}
+    with tempfile.TemporaryDirectory(prefix="vswarm-detect-") as tmp:
+        predict = make_predictor(weights, cfg, ecfg, dcfg.width, dcfg.height, Path(tmp))
+        for batch in _batches(opened.frames(), dcfg.batch):
+            images = [f.image for f in batch]
+            dets = detect_frames(predict, images, dcfg.width, dcfg.height, dcfg.conf, dcfg.iou)
+            out.update((f.index, d) for f, d in zip(batch, dets, strict=True))
+            if on_frames:
+                on_frames(opened.name, len(out), len(opened))
+    return out
 
 
 def run_detect(
@@ -231,6 +280,7 @@ def run_detect(
         raise FormatError(f"two sources are both named {repeated[0]!r}: give each a --source-name")
     for source in opened:
         source.on_warning = on_warning
+    camera = Camera.load(dcfg.camera) if dcfg.camera is not None else None
     ecfg = EvalConfig(device=dcfg.device, runtime=dcfg.runtime, batch=dcfg.batch)
     tmp = dcfg.project / f".tmp-{dcfg.name}"
     shutil.rmtree(tmp, ignore_errors=True)
@@ -238,7 +288,9 @@ def run_detect(
     try:
         predict = make_predictor(weights, cfg, ecfg, dcfg.width, dcfg.height, tmp)
         with open(tmp / "detections.jsonl", "w") as jsonl:
-            summaries = [detect_source(s, predict, dcfg, tmp, jsonl, on_frames) for s in opened]
+            summaries = [
+                detect_source(s, predict, dcfg, tmp, jsonl, on_frames, camera) for s in opened
+            ]
         for leftover in tmp.glob("*.onnx"):  # the runtime's temporary export
             leftover.unlink()
         if final.exists():
