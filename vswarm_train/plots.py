@@ -236,6 +236,7 @@ def box_plot(
             widths=0.6 * width,
             manage_ticks=False,
             flierprops={"markersize": 3, "alpha": 0.5},
+            medianprops={"color": "black"},
         )
     for label, xs, ys in lines:
         ax.plot(xs, ys, label=label, linewidth=1.5)
