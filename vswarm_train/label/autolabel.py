@@ -17,7 +17,9 @@ interrupted run leaves no half flight; an existing flight is replaced only with 
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import fcntl
 import io
 import itertools
 import json
@@ -35,6 +37,7 @@ from typing import TypeVar
 import cv2
 import numpy as np
 
+from ..faults import kill_point
 from ..formats import (
     BoxXYXY,
     atomic_write_text,
@@ -43,11 +46,13 @@ from ..formats import (
     format_yolo_line,
     labelme_document,
     read_data_yaml,
+    stale_temporaries,
     write_data_yaml,
+    write_file,
     write_json,
 )
 from .boxes import REASONS, Decision, FrameLabeller, LabelConfig, SizeMap, fit_size_map
-from .sources import Frame, FrameSource, open_source
+from .sources import Frame, FrameSource, SourceError, open_source
 
 LAYOUT_FOLDERS = ("images", "labels", "labelme")
 T = TypeVar("T")
@@ -90,6 +95,56 @@ def flight_exists(root: Path, name: str) -> bool:
     return any(p.exists() for p in flight_paths(root, name))
 
 
+@contextlib.contextmanager
+def dataset_lock(root: Path) -> Iterator[None]:
+    """An exclusive lock on the dataset folder (flock on the folder itself, so no lock file is
+    left behind), held while ``data.yaml`` is read, merged and rewritten: several ``vswarm
+    label`` processes writing flights into one dataset each add theirs."""
+    root.mkdir(parents=True, exist_ok=True)
+    fd = os.open(root, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # closing releases the lock
+
+
+def recover_dataset(root: Path) -> list[str]:
+    """Undo what a killed ``vswarm label`` left in ``root``; returns one message per repair.
+
+    A flight is assembled in ``.tmp-<flight>-<pid>/``, moved into place part by part, then
+    merged into ``data.yaml``. A temporary folder whose process is gone is removed; so is that
+    flight wherever it is not whole and listed in ``data.yaml`` (half moved, or moved but not
+    merged): the same command again labels it anew. Other litter of dead processes (atomic
+    writes' temporary files) is removed too.
+    """
+    messages = []
+    with dataset_lock(root):
+        listed = set()
+        if (root / "data.yaml").exists():
+            doc = read_data_yaml(root / "data.yaml")
+            listed = {Path(e).name for e in [*doc["train"], *doc["val"]]}
+        for entry in stale_temporaries(root):
+            messages.append(f"{entry}: removed, left by a process that is gone")
+            if not entry.is_dir():
+                entry.unlink(missing_ok=True)
+                continue
+            shutil.rmtree(entry)
+            name = entry.name[len(".tmp-") :].rsplit("-", 1)[0]
+            parts = [p for p in flight_paths(root, name) if p.exists()]
+            whole = len(parts) == len(flight_paths(root, name))
+            if parts and not (whole and name in listed):
+                for path in parts:
+                    if path.is_dir():
+                        shutil.rmtree(path)
+                    else:
+                        path.unlink()
+                if name in listed:
+                    _drop_from_data_yaml(root, name)
+                messages.append(f"{root}: flight {name!r} was half written by it; removed")
+    return messages
+
+
 def _prefetch(items: Iterator[T], depth: int = 8) -> Iterator[T]:
     """Run ``items`` (decoding, the subtractor) in a background thread, ``depth`` items ahead."""
     q: queue.Queue = queue.Queue(maxsize=depth)
@@ -130,16 +185,16 @@ def _prefetch(items: Iterator[T], depth: int = 8) -> Iterator[T]:
 
 def _write_png(path: Path, image: np.ndarray) -> None:
     # Plain write: the flight's temporary folder, moved into place whole, is the atomic unit.
-    path.write_bytes(encode_image(image, ".png"))
+    write_file(path, encode_image(image, ".png"))
 
 
 def _write_frame(tmp: Path, flight: str, stem: str, image: np.ndarray, box: BoxXYXY) -> None:
     """PNG, YOLO txt and LabelMe JSON of one accepted frame (run in the writer pool)."""
     h, w = image.shape
     _write_png(tmp / "images" / f"{stem}.png", image)
-    (tmp / "labels" / f"{stem}.txt").write_text(format_yolo_line(0, box, w, h) + "\n")
+    write_file(tmp / "labels" / f"{stem}.txt", (format_yolo_line(0, box, w, h) + "\n").encode())
     doc = labelme_document(f"../../images/{flight}/{stem}.png", w, h, [box])
-    (tmp / "labelme" / f"{stem}.json").write_text(json.dumps(doc, indent=2) + "\n")
+    write_file(tmp / "labelme" / f"{stem}.json", (json.dumps(doc, indent=2) + "\n").encode())
 
 
 def label_flight(
@@ -187,6 +242,10 @@ def label_flight(
                     pending = [f for f in pending if f not in done]
             for f in pending:
                 f.result()
+        if result.frames_read == 0:
+            raise SourceError(
+                f"{source.path}: no frame could be decoded ({source.corrupt_frames} corrupt)"
+            )
         write_json(tmp / "annotations.json", coco_document(coco_images))
         atomic_write_text(tmp / "report.csv", report_csv(result))
         _write_png(tmp / "sheet.png", sheet.render())
@@ -206,6 +265,7 @@ def _move_into_place(tmp: Path, root: Path, name: str) -> None:
     for folder in LAYOUT_FOLDERS:
         (root / folder).mkdir(parents=True, exist_ok=True)
         os.replace(tmp / folder, root / folder / name)
+        kill_point("label.move")
     for src, dst in (
         ("annotations.json", f"annotations/{name}.json"),
         ("report.csv", f"report/{name}.csv"),
@@ -214,6 +274,7 @@ def _move_into_place(tmp: Path, root: Path, name: str) -> None:
     ):
         (root / dst).parent.mkdir(parents=True, exist_ok=True)
         os.replace(tmp / src, root / dst)
+        kill_point("label.move")
 
 
 def report_csv(result: FlightResult) -> str:
@@ -300,6 +361,14 @@ class ContactSheet:
 # The dataset YAML, split by flight
 
 
+def _drop_from_data_yaml(root: Path, name: str) -> None:
+    doc = read_data_yaml(root / "data.yaml")
+    entry = f"images/{name}"
+    train = [t for t in doc["train"] if t != entry]
+    val = [v for v in doc["val"] if v != entry]
+    write_data_yaml(root / "data.yaml", root.resolve(), train, val)
+
+
 def update_data_yaml(
     root: Path, flights: Sequence[str], val_flights: Sequence[str] = (), val_fraction: float = 0.0
 ) -> dict:
@@ -307,7 +376,7 @@ def update_data_yaml(
 
     A flight keeps its split if the YAML had it, goes to val if named in ``val_flights``, else to
     val while the val share of flights is below ``val_fraction``. Splits are by flight, never by
-    frame: neighbouring frames are near duplicates.
+    frame: neighbouring frames are near duplicates. The caller holds ``dataset_lock``.
     """
     path = root / "data.yaml"
     train: list[str] = []
@@ -387,6 +456,7 @@ def _subtracted(
         for frame in decoded:
             if max_frames is not None and frame.index >= max_frames:
                 return
+            kill_point("label.read")
             yield frame, labeller.subtract(frame.image)
     finally:
         decoded.close()
@@ -474,6 +544,9 @@ def label_dataset(
     """
     if names and len(names) != len(sources):
         raise ValueError(f"{len(names)} --name for {len(sources)} sources: give one per source")
+    for message in recover_dataset(out) if out.is_dir() else ():
+        if on_warning:
+            on_warning(message)
     opened = [
         open_source(p, topic=topic, name=names[i] if names else None, fps=fps)
         for i, p in enumerate(sources)
@@ -500,6 +573,10 @@ def label_dataset(
             if on_progress:
                 on_progress(name, done, total)
 
-        results.append(label_flight(s, out, cfg, size_map, overwrite=overwrite, progress=report))
-    update_data_yaml(out, [r.name for r in results if r.labelled], val_flights, val_fraction)
+        result = label_flight(s, out, cfg, size_map, overwrite=overwrite, progress=report)
+        results.append(result)
+        # Merged flight by flight: a run killed later keeps the flights it finished listed.
+        with dataset_lock(out):
+            flights = [result.name] if result.labelled else []
+            update_data_yaml(out, flights, val_flights, val_fraction)
     return results

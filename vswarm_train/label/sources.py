@@ -92,6 +92,7 @@ class VideoSource(FrameSource):
 
     def __init__(self, path: Path, name: str | None = None):
         super().__init__(path, name)
+        self.cut_at: int | None = None  # first missing frame of a video cut short
         cap = cv2.VideoCapture(str(self.path))
         if not cap.isOpened():
             raise SourceError(f"{self.path}: cannot open as a video (unknown format or corrupt)")
@@ -109,20 +110,30 @@ class VideoSource(FrameSource):
     def frames(self) -> Iterator[Frame]:
         cap = cv2.VideoCapture(str(self.path))
         fps = self.fps or 30.0
-        index, failures, shape = 0, 0, None
+        index, shape = 0, None
+        failed: list[int] = []  # frames that did not decode since the last one that did
         try:
             while True:
                 ok, image = cap.read()
                 if not ok or image is None:
                     # A read fails at the end, and also on a corrupt frame in the middle: keep
-                    # trying while the container says frames remain.
-                    failures += 1
-                    if index >= self.count - 1 or failures > self.MAX_CONSECUTIVE_FAILURES:
+                    # trying while the container says frames remain. Failures that no good
+                    # frame follows are the video's end: cut short if before its frame count.
+                    if index >= self.count - 1 or len(failed) >= self.MAX_CONSECUTIVE_FAILURES:
+                        start = failed[0] if failed else index
+                        if start < self.count - 1:
+                            self.cut_at = start
+                            self.on_warning(
+                                f"{self.path}: cut short: no frame decodes from frame {start} "
+                                f"on ({self.count - start} of its {self.count} frames missing)"
+                            )
                         return
-                    self._corrupt(f"frame {index}")
+                    failed.append(index)
                     index += 1
                     continue
-                failures = 0
+                for k in failed:
+                    self._corrupt(f"frame {k}")
+                failed = []
                 gray = to_gray(image)
                 shape = check_size(gray, shape, f"{self.path}: frame {index}", "earlier frames")
                 yield Frame(index, index / fps, gray)
@@ -146,6 +157,8 @@ class FolderSource(FrameSource):
         self.fps = fps
         self.same_size = same_size
         if self.path.is_file():
+            if cv2.imread(str(self.path), cv2.IMREAD_UNCHANGED) is None:
+                raise SourceError(f"{self.path}: not an image OpenCV can decode")
             self.files = [self.path]
         else:
             self.files = sorted(
