@@ -14,6 +14,7 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -258,6 +259,27 @@ def save_darknet_weights(model: Darknet, path: Path, seen: int = 0) -> None:
     write_weights(path, arrays, seen)
 
 
+_TORCH_BOILERPLATE = ("Weights only load failed", "Please file an issue", "Check the documentation")
+
+
+def load_tensor_file(path: Path) -> Any:
+    """``torch.load`` with ``weights_only=True``: tensors and plain types, never code. A file
+    that is no checkpoint, or whose pickle asks to call something outside torch's allow-list
+    (``os.system`` and the like), is refused with a FormatError naming it and the reason."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise FormatError(f"{path}: file not found") from None
+    except Exception as e:
+        lines = [line.strip() for line in str(e).splitlines() if line.strip()]
+        reason = [line.removeprefix("WeightsUnpickler error: ") for line in lines
+                  if not line.startswith(_TORCH_BOILERPLATE)]  # fmt: skip
+        detail = "; ".join(r for r in reason if r) or type(e).__name__
+        raise FormatError(
+            f"{path}: not a checkpoint of plain tensors, not loaded ({detail})"
+        ) from e
+
+
 def load_weights_into(model: Darknet, weights: Path, cfg_name: str = "the cfg") -> str:
     """Fill ``model`` from our ``.pt`` (EMA weights when present, float32) or any other file as
     Darknet ``.weights`` (``.weights``, ``.conv.15``...); returns what was loaded.
@@ -269,10 +291,7 @@ def load_weights_into(model: Darknet, weights: Path, cfg_name: str = "the cfg") 
         raise FormatError(f"{weights}: weights file not found")
     if weights.suffix != ".pt":
         return load_darknet_weights(model, weights).summary()
-    try:
-        state = torch.load(weights, map_location="cpu", weights_only=True)
-    except Exception as e:
-        raise FormatError(f"{weights}: not a checkpoint ({e})") from e
+    state = load_tensor_file(weights)
     sd = (state.get("ema") or state.get("model")) if isinstance(state, dict) else None
     if not isinstance(sd, dict):
         raise FormatError(f"{weights}: holds no 'model' or 'ema' state dict")

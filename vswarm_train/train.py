@@ -15,6 +15,7 @@ import io
 import math
 import os
 import random
+import shutil
 import signal
 import time
 from collections.abc import Callable
@@ -30,7 +31,7 @@ from torch import nn
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data.distributed import DistributedSampler
 
-from .darknet import build_model, load_weights_into
+from .darknet import build_model, load_tensor_file, load_weights_into
 from .data import (
     AugmentConfig,
     YoloDataset,
@@ -42,7 +43,15 @@ from .data import (
     to_input,
 )
 from .evaluate import Metrics, evaluate
-from .formats import FormatError, atomic_write_bytes, next_free, read_yaml, write_yaml
+from .faults import kill_point
+from .formats import (
+    FormatError,
+    atomic_write_bytes,
+    next_free,
+    read_yaml,
+    remove_stale_temporaries,
+    write_yaml,
+)
 from .loss import build_targets, compute_loss
 from .plots import batch_sheet, histogram_panels, line_panels
 from .settings import check_settings
@@ -354,6 +363,7 @@ def train_one_epoch(
         seen += len(images)
         if on_batch:
             on_batch(count, len(loader), totals[0] / count, totals[1] / count)
+        kill_point("train.batch")
         fetched = time.perf_counter()
         if stop():
             break
@@ -388,38 +398,92 @@ def checkpoint_state(epoch, model, ema, optimizer, scheduler, iteration, best, h
     }
 
 
-def save_checkpoint(path: Path, state: dict) -> None:
+def previous_checkpoint(path: Path) -> Path:
+    """Where ``save_checkpoint(..., keep_previous=True)`` keeps the one before: last.prev.pt."""
+    return path.with_name(f"{path.stem}.prev{path.suffix}")
+
+
+def save_checkpoint(path: Path, state: dict, keep_previous: bool = False) -> None:
+    """Write ``state`` to ``path`` atomically; with ``keep_previous``, the checkpoint it
+    replaces stays as ``last.prev.pt`` (a hard link, so no copy and no moment without either),
+    for a resume to fall back on when ``last.pt`` is later found unreadable."""
     buffer = io.BytesIO()
     torch.save(state, buffer)
+    previous = previous_checkpoint(path)
+    # Already the same file where a run was killed between the two renames (a rename onto a
+    # hard link of the same file does nothing and would leave the link behind).
+    if keep_previous and path.exists() and not (previous.exists() and previous.samefile(path)):
+        link = path.with_name(f".{previous.name}.{os.getpid()}.link.tmp")
+        link.unlink(missing_ok=True)
+        try:
+            os.link(path, link)
+        except OSError:  # a file system without hard links: copy
+            shutil.copyfile(path, link)
+        os.replace(link, previous)
     atomic_write_bytes(path, buffer.getvalue())
 
 
 def load_checkpoint(path: Path) -> dict:
+    state = load_tensor_file(path)
+    if not isinstance(state, dict) or "epoch" not in state:
+        raise FormatError(f"{path}: not a vswarm training checkpoint (no 'epoch')")
+    return state
+
+
+def load_resume_checkpoint(run_dir: Path, log: Callable[[str], None]) -> dict | None:
+    """``weights/last.pt`` of a run, or, when it cannot be read (cut short by a full disk or a
+    copy), the checkpoint before it, ``last.prev.pt``, with a one-line warning; None for a run
+    killed before its first checkpoint (it starts again from its first epoch)."""
+    last = run_dir / "weights" / "last.pt"
+    if not last.exists() and not previous_checkpoint(last).exists():
+        if not (run_dir / "args.yaml").exists():
+            raise FormatError(f"{last}: file not found")
+        log(f"warning: {last}: no checkpoint yet; the run starts again from its first epoch")
+        return None
     try:
-        return torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise FormatError(f"{path}: file not found") from None
-    except Exception as e:
-        raise FormatError(f"{path}: not a vswarm checkpoint ({e})") from e
+        return load_checkpoint(last)
+    except FormatError as e:
+        previous = previous_checkpoint(last)
+        if not previous.exists():
+            raise
+        state = load_checkpoint(previous)
+        log(f"warning: {e}; resuming from {previous} (epoch {state['epoch'] + 1}) instead")
+        return state
 
 
 # ---------------------------------------------------------------------------------------------
 # The run
 
 
-def prepare_run(
-    cfg: TrainConfig, hyp: Hyp, main: bool = True
-) -> tuple[Path | None, dict | None, Hyp]:
-    """The run folder, the checkpoint to resume from (or None) and the hyperparameters to use
-    (a resume keeps its own). A new run records ``args.yaml`` and ``hyp.yaml``; only the main
-    process of a distributed run creates the folder (the others get None)."""
-    if cfg.resume:
-        run_dir = Path(cfg.resume)
-        state = load_checkpoint(run_dir / "weights" / "last.pt")
-        return run_dir, state, Hyp(**state["hyp"])
-    if not main:
-        return None, None, hyp
+def remove_run_litter(run_dir: Path, log: Callable[[str], None]) -> None:
+    """Temporary files a killed run left in its folder (a checkpoint or results.csv cut off
+    before its rename): removed, each named."""
+    for folder in (run_dir, run_dir / "weights"):
+        for path in remove_stale_temporaries(folder):
+            log(f"removed {path}, left by a run that was killed")
+
+
+def resume_state(
+    cfg: TrainConfig, main: bool, log: Callable[[str], None]
+) -> tuple[dict | None, Hyp]:
+    """The checkpoint a resumed run continues from (None where it was killed before its
+    first) and its own hyperparameters; the main process first clears the killed run's
+    litter."""
+    run_dir = Path(cfg.resume)
+    if main:
+        remove_run_litter(run_dir, log)
+    state = load_resume_checkpoint(run_dir, log)
+    if state is None:
+        return None, Hyp.load(run_dir / "hyp.yaml")
+    return state, Hyp(**state["hyp"])
+
+
+def new_run_folder(cfg: TrainConfig, hyp: Hyp, log: Callable[[str], None]) -> Path:
+    """``runs/train/<name>`` (``<name>2``... unless ``exist_ok``) with ``args.yaml`` and
+    ``hyp.yaml``: made once the model, its weights and the data have loaded, so a bad input
+    leaves no run behind."""
     run_dir = cfg.project / cfg.name if cfg.exist_ok else next_free(cfg.project / cfg.name)
+    remove_run_litter(run_dir, log)
     (run_dir / "weights").mkdir(parents=True, exist_ok=True)
     # Field by field: asdict() would deep-copy the log callable (a console with a lock).
     args = {
@@ -433,7 +497,7 @@ def prepare_run(
         {k: str(v.resolve()) if isinstance(v, Path) else v for k, v in args.items()},
     )
     write_yaml(run_dir / "hyp.yaml", dataclasses.asdict(hyp))
-    return run_dir, None, hyp
+    return run_dir
 
 
 def distributed_setup(requested: str) -> tuple[int, int, torch.device]:
@@ -509,13 +573,17 @@ def train(cfg: TrainConfig, hyp: Hyp) -> dict:
     if cfg.batch % world:
         raise ValueError(f"--batch {cfg.batch} does not divide over {world} processes")
     torch.manual_seed(cfg.seed)
-    run_dir, resume_state, hyp = prepare_run(cfg, hyp, main)
+    state, hyp = resume_state(cfg, main, log) if cfg.resume else (None, hyp)
     model = build_model(cfg.cfg).to(device)
-    if cfg.weights and not resume_state:
+    if cfg.weights and not state:
         log(f"weights: {cfg.weights}: {load_weights_into(model, Path(cfg.weights), str(cfg.cfg))}")
     train_ds, val_ds = make_datasets(
         dataclasses.replace(cfg, log=log), hyp, model.yolo_layers[0].no - 5
     )
+    if cfg.resume:
+        run_dir: Path | None = Path(cfg.resume)
+    else:  # only the main process of a distributed run writes
+        run_dir = new_run_folder(cfg, hyp, log) if main else None
     loader_args = {
         "batch_size": cfg.batch // world,
         "num_workers": cfg.workers,
@@ -532,8 +600,8 @@ def train(cfg: TrainConfig, hyp: Hyp) -> dict:
     ema = ModelEMA(model, hyp.ema_decay, *ema_settings(hyp, updates)) if main else None
     warmup = warmup_iterations(hyp, batches, cfg.epochs)
     start, iteration, best = 0, 0, -1.0
-    if resume_state:
-        start, iteration, best = restore(resume_state, model, ema, optimizer, scheduler)
+    if state:
+        start, iteration, best = restore(state, model, ema, optimizer, scheduler)
         log(f"resuming {run_dir} at epoch {start + 1}")
     net = (
         DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
@@ -605,10 +673,12 @@ def train(cfg: TrainConfig, hyp: Hyp) -> dict:
             state = checkpoint_state(
                 epoch, model, ema, optimizer, scheduler, iteration, max(best, fitness), hyp, cfg
             )
-            save_checkpoint(run_dir / "weights" / "last.pt", state)
+            # best.pt first: a run killed between the two resumes from the last.pt before, whose
+            # best fitness does not yet count this epoch, so best.pt is never owed.
             if fitness > best:
                 best = fitness
                 save_checkpoint(run_dir / "weights" / "best.pt", state)
+            save_checkpoint(run_dir / "weights" / "last.pt", state, keep_previous=True)
             log(format_epoch(row, cfg.epochs, stats["images_per_s"] * world, stats["data_share"]))
     finally:
         for s, handler in previous.items():
