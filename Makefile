@@ -1,4 +1,5 @@
-# vswarm-train: `make install`, `make test`, `make demo`, `make lint`, `make bench`.
+# vswarm-train: `make install`, `make test` (`make test-faults`: the fault suite alone), `make demo`,
+# `make lint`, `make bench`.
 PYTHON ?= python3
 VENV ?= .venv
 # CPU build from this machine's disk; a GPU user overrides, e.g. make install TORCH_SPEC=torch
@@ -6,7 +7,7 @@ TORCH_SPEC ?= torch==2.13.0
 BIN := $(VENV)/bin
 DEMO := data/demo
 
-.PHONY: install test lint format demo bench clean
+.PHONY: install test test-faults lint format demo bench clean
 
 $(BIN)/vswarm: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -19,6 +20,9 @@ install: $(BIN)/vswarm
 
 test: install
 	$(BIN)/python -m pytest -q
+
+test-faults: install
+	$(BIN)/python -m pytest -q -m faults
 
 lint: install
 	$(BIN)/ruff check .

@@ -1,5 +1,5 @@
 """``python -m vswarm_train`` (and ``torchrun -m vswarm_train``) runs the CLI."""
 
-from .cli import app
+from .cli import main
 
-app()
+main()

@@ -71,7 +71,20 @@ class DefaultCommandGroup(TyperGroup):
         return super().parse_args(ctx, args)
 
 
+class ErrorsAsOneLine(TyperGroup):
+    """The top-level group: an error of the operating system in any command (a full disk, a
+    read-only folder, a file that went away) is one line naming the file, exit status 1."""
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except OSError as e:
+            where = f"{e.filename}: " if e.filename else ""
+            raise fail(f"{where}{e.strerror or e}") from None
+
+
 app = typer.Typer(
+    cls=ErrorsAsOneLine,
     help="vswarm-train: autolabel tripod drone footage, train, evaluate and export a detector.",
     no_args_is_help=True,
     add_completion=False,
