@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -11,6 +12,9 @@ from vswarm_train.synth import FlightConfig, write_flight
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 REAL = SHARED / "real" / "halmstad-dev"
 WEIGHTS = SHARED / "weights" / "yolov3-tiny.weights"
+# Two of the Halmstad clips with their hand boxes, committed (CC0): a bare clone tests on them.
+CLIPS = Path(__file__).resolve().parent / "data" / "halmstad"
+REQUIRE_SHARED = "VSWARM_REQUIRE_SHARED"  # CI sets it: a missing ../shared then fails the test
 
 
 @pytest.fixture(scope="session")
@@ -25,8 +29,13 @@ def video_of(folder: Path) -> Path:
     return next(folder.glob("flight.*"))
 
 
-def require_real() -> Path:
-    """The shared real clips; these tests need ../shared, which CI lays beside the clone."""
-    if not REAL.exists():
-        pytest.fail(f"{REAL} is missing: the real-footage tests need the shared folder")
-    return REAL
+def require_shared(path: Path) -> Path:
+    """``path`` inside ../shared, which a user's clone does not have: there the test is skipped
+    (saying so); under ``VSWARM_REQUIRE_SHARED`` (CI, which lays ../shared beside the clone) a
+    missing path fails it."""
+    if path.exists():
+        return path
+    message = f"{path} is missing: this test needs the shared folder beside the clone"
+    if os.environ.get(REQUIRE_SHARED):
+        pytest.fail(message)
+    pytest.skip(f"{message} (set {REQUIRE_SHARED}=1 to make this a failure)")

@@ -173,9 +173,9 @@ def test_settings_out_of_range_are_one_line_errors(args, message, tmp_path, monk
 
 
 def test_calibrate_on_a_real_clip(tmp_path):
-    from tests.conftest import require_real
+    from tests.conftest import CLIPS
 
-    real = require_real()
+    real = CLIPS
     out = tmp_path / "map.yaml"
     result = runner.invoke(
         cli.app,

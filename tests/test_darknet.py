@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from tests.conftest import WEIGHTS
+from tests.conftest import WEIGHTS, require_shared
 from vswarm_train.darknet import (
     build_model,
     cfg_text,
@@ -20,6 +20,7 @@ from vswarm_train.darknet import (
     write_weights,
 )
 from vswarm_train.formats import FormatError
+from vswarm_train.model import Darknet
 
 CFG = Path(__file__).resolve().parents[1] / "configs" / "yolov3-tiny.cfg"
 
@@ -53,21 +54,53 @@ def test_weights_round_trip_is_exact(tmp_path):
             assert torch.equal(sa[k], sb[k]), k
 
 
-def test_coco_weights_transfer_skips_the_heads():
-    """The real 80-class yolov3-tiny.weights: 11 convolutions transferred, heads 15 and 22 (255
-    filters) skipped by shape and left initialised; the first conv's BN beta is the file's
-    first 16 floats."""
-    if not WEIGHTS.exists():
-        pytest.fail(f"{WEIGHTS} is missing: this test needs the shared folder")
+def coco_like_weights(path: Path) -> Darknet:
+    """An 80-class yolov3-tiny (heads of 255 = 3 x (5 + 80) filters) with random weights,
+    written by our Darknet writer as the COCO ``yolov3-tiny.weights`` is laid out; returns it."""
+    text = CFG.read_text().replace("classes=1", "classes=80").replace("filters=18", "filters=255")
+    (path.parent / "coco.cfg").write_text(text)
+    torch.manual_seed(5)
+    model = build_model(path.parent / "coco.cfg")
+    with torch.no_grad():
+        for module in model.modules():
+            if isinstance(module, torch.nn.BatchNorm2d):
+                module.running_mean.uniform_(-1, 1)
+                module.running_var.uniform_(0.5, 2)
+    save_darknet_weights(model, path)
+    return model
+
+
+def test_coco_weights_transfer_skips_the_heads(tmp_path):
+    """An 80-class Darknet file of the COCO layout (35,434,956 bytes, as the real one), written
+    by our writer: 11 convolutions transferred, heads 15 and 22 (255 filters) skipped by shape
+    and left initialised; every transferred tensor is the file's, BN statistics included."""
+    coco = coco_like_weights(tmp_path / "coco.weights")
+    assert (tmp_path / "coco.weights").stat().st_size == 35_434_956
     m = build_model(CFG)
-    report = load_darknet_weights(m, WEIGHTS)
+    report = load_darknet_weights(m, tmp_path / "coco.weights")
     assert report.loaded == [0, 2, 4, 6, 8, 10, 12, 13, 14, 18, 21]
     assert report.skipped == [15, 22] and report.source_out_channels == {15: 255, 22: 255}
-    values = read_weights(WEIGHTS).values
-    assert np.array_equal(m.module_list[0].BatchNorm2d.bias.detach().numpy(), values[:16])
+    ours, theirs = m.state_dict(), coco.state_dict()
+    for key, tensor in ours.items():
+        if key.startswith(("module_list.15.", "module_list.22.")):
+            continue
+        if not key.endswith("num_batches_tracked"):
+            assert torch.equal(tensor, theirs[key]), key
     bias = m.module_list[15].Conv2d.bias.view(3, 6)
     assert torch.all(bias[:, 4] == -4.5) and torch.all(bias[:, 5] == 20.0)
-    # layer 14's weights are the last body floats before the first 255-filter head
+
+
+def test_the_real_coco_weights_transfer_skips_the_heads():
+    """The real 80-class yolov3-tiny.weights of ../shared: the same transfer; the first conv's
+    BN beta is the file's first 16 floats, and layer 14's weights the last body floats before
+    the first 255-filter head."""
+    weights = require_shared(WEIGHTS)
+    m = build_model(CFG)
+    report = load_darknet_weights(m, weights)
+    assert report.loaded == [0, 2, 4, 6, 8, 10, 12, 13, 14, 18, 21]
+    assert report.skipped == [15, 22] and report.source_out_channels == {15: 255, 22: 255}
+    values = read_weights(weights).values
+    assert np.array_equal(m.module_list[0].BatchNorm2d.bias.detach().numpy(), values[:16])
     w14 = m.module_list[14].Conv2d.weight.detach().numpy().ravel()
     head = 255 * 512 + 255
     end_of_14 = len(values) - (
@@ -111,7 +144,7 @@ def test_load_weights_into_reads_checkpoints_and_darknet_files(tmp_path):
     dst = build_model(CFG)
     assert load_weights_into(dst, tmp_path / "c.pt") == "all 70 tensors"
     assert torch.equal(dst.module_list[0].Conv2d.weight, src.module_list[0].Conv2d.weight)
-    if WEIGHTS.exists():
-        assert "skipped by shape: 15" in load_weights_into(build_model(CFG), WEIGHTS)
+    coco_like_weights(tmp_path / "coco.weights")
+    assert "skipped by shape: 15" in load_weights_into(build_model(CFG), tmp_path / "coco.weights")
     with pytest.raises(FormatError, match=r"nope\.pt: weights file not found"):
         load_weights_into(dst, tmp_path / "nope.pt")

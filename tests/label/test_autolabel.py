@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from pycocotools.coco import COCO
 
-from tests.conftest import require_real, video_of
+from tests.conftest import CLIPS, REAL, require_shared, video_of
 from vswarm_train.formats import read_data_yaml, read_yolo
 from vswarm_train.label.autolabel import (
     DatasetError,
@@ -97,7 +97,7 @@ def test_val_fraction_splits_by_flight(tmp_path):
 
 def test_real_clip_labelled_and_scored():
     """V_DRONE_001 (a close F450): with a size map fitted on its hand boxes, most labels match."""
-    real = require_real()
+    real = CLIPS
     src = open_source(real / "videos" / "V_DRONE_001.mp4")
     truth = load_labels(real / "yolo" / "V_DRONE_001")
     result = run_labeller(src, LabelConfig())
@@ -117,7 +117,7 @@ def test_distant_drone_against_the_sky_is_labelled_on_the_drone():
     test with OpenCV's tau = 0.5 calls shadow (no label at all). With the default tau every
     written label's centre lies inside the hand box of its frame, and over half the frames are
     labelled (0.45 while boxes under 4 px were "too small": the drone is often 3 px long)."""
-    real = require_real()
+    real = CLIPS
     truth = load_labels(real / "yolo" / "V_DRONE_010")
     result = run_labeller(open_source(real / "videos" / "V_DRONE_010.mp4"), LabelConfig())
     labelled = [(i, d) for i, _, d in result.decisions if d.labelled]
@@ -131,6 +131,23 @@ def test_distant_drone_against_the_sky_is_labelled_on_the_drone():
         open_source(real / "videos" / "V_DRONE_010.mp4"), LabelConfig(shadow_threshold=0.5)
     )
     assert opencv.labelled < 0.05 * len(truth)
+
+
+def test_every_shared_clip_is_labelled_on_the_drone():
+    """The twelve Halmstad clips of ../shared (where present; CI has them): with the default
+    settings at least 60 % of each clip's frames are labelled (the fewest: V_DRONE_051, 196 of
+    309) and no label's centre lies outside the hand box of its frame."""
+    real = require_shared(REAL)
+    for video in sorted((real / "videos").glob("*.mp4")):
+        truth = load_labels(real / "yolo" / video.stem)
+        result = run_labeller(open_source(video), LabelConfig())
+        w, h = result.image_size
+        labelled = [(i, d) for i, _, d in result.decisions if d.labelled]
+        assert len(labelled) >= 0.6 * len(truth), video.stem
+        for i, d in labelled:
+            (b,) = truth[f"frame_{i:06d}"]
+            cx, cy = d.box.center
+            assert b.x1 * w <= cx <= b.x2 * w and b.y1 * h <= cy <= b.y2 * h, (video.stem, i)
 
 
 def test_labels_do_not_depend_on_what_ran_before(tmp_path):
