@@ -49,6 +49,7 @@ from .localize import (
     read_detections,
     run_localize,
 )
+from .shipped import PAPER_HYP
 from .synth import FlightConfig, write_dataset, write_flight
 from .train import Hyp, TrainConfig, resumed_config
 from .train import train as train_run
@@ -516,7 +517,7 @@ def dataset_compare(
 # ---------------------------------------------------------------------------------------------
 # train
 
-DEFAULT_HYP = Path(__file__).resolve().parents[1] / "configs" / "hyp.yaml"
+DEFAULT_HYP = PAPER_HYP
 
 
 @app.command()

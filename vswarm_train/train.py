@@ -55,6 +55,7 @@ from .formats import (
 from .loss import build_targets, compute_loss
 from .plots import batch_sheet, histogram_panels, line_panels
 from .settings import check_settings
+from .shipped import MODEL_CFG
 
 RESULTS_COLUMNS = [
     "epoch",
@@ -138,7 +139,7 @@ class TrainConfig:
     """What to train on and where to write; no hyperparameters here (see ``Hyp``)."""
 
     data: Path | None = None  # dataset YAML; a resume takes its run's own
-    cfg: Path = Path(__file__).resolve().parents[1] / "configs" / "yolov3-tiny.cfg"
+    cfg: Path = MODEL_CFG
     weights: Path | None = None  # our .pt, or Darknet .weights / .conv.15; None: from scratch
     epochs: int = 77  # paper
     batch: int = 64  # images per iteration (accumulated to Hyp.nominal_batch)
