@@ -14,6 +14,7 @@ import yaml
 from vswarm_train.darknet import build_model
 from vswarm_train.data import AugmentConfig, YoloDataset, collate, load_split, to_input
 from vswarm_train.evaluate import evaluate
+from vswarm_train.loss import compute_loss
 from vswarm_train.synth import FlightConfig, write_dataset
 from vswarm_train.train import (
     Hyp,
@@ -153,6 +154,26 @@ def test_resume_equals_uninterrupted(tiny_data, tmp_path, hyp):
     assert wa["ema_updates"] == wc["ema_updates"] and wa["iteration"] == wc["iteration"]
     for k, v in wa["ema"].items():
         assert torch.allclose(v.float(), wc["ema"][k].float(), atol=1e-5), k
+
+
+@pytest.mark.parametrize(("target", "ratios"), [("giou", [0, 0.5, 1, 1]), ("one", [0] * 4)])
+def test_objectness_target_giou_ramps_in_and_one_stays(tiny_data, tmp_path, monkeypatch,
+                                                       target, ratios):  # fmt: skip
+    """Two epochs of two batches (8 images, batch 4) with a 2-batch warm-up: the GIoU target's
+    share is ni / 2 at batch ni = 0, 1, 2, 3: 0, 0.5, 1, 1; with obj_target "one" it is 0
+    throughout, so positives aim at objectness 1."""
+    import vswarm_train.train as train_module
+
+    seen = []
+
+    def recording(*args, giou_ratio, **kwargs):
+        seen.append(giou_ratio)
+        return compute_loss(*args, giou_ratio=giou_ratio, **kwargs)
+
+    monkeypatch.setattr(train_module, "compute_loss", recording)
+    hyp = Hyp(warmup_iterations=2, warmup_epochs=0, warmup_max_fraction=1.0, obj_target=target)
+    train(_cfg(tiny_data, tmp_path, target, epochs=2), hyp)
+    assert seen == ratios
 
 
 def test_resume_from_another_directory(tiny_data, tmp_path, monkeypatch):

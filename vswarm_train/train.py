@@ -71,6 +71,7 @@ RESULTS_COLUMNS = [
 
 
 OPTIMIZERS = ("sgd", "adamw")
+OBJ_TARGETS = ("giou", "one")  # objectness target at positives: the box's GIoU (paper), or 1
 
 
 @dataclass
@@ -100,6 +101,7 @@ class Hyp:
     flip_lr: float = 0.5
     multiscale: bool = True
     optimizer: str = "sgd"
+    obj_target: str = "giou"
 
     def __post_init__(self) -> None:
         check_settings(
@@ -112,8 +114,12 @@ class Hyp:
             unit=("lrf", "anchor_iou", "ema_ramp_max_fraction", "ema_window_max_fraction"),
             probability=("momentum", "warmup_momentum", "warmup_max_fraction", "ema_decay",
                          "flip_lr"),
-            problems=[f"optimizer must be one of {OPTIMIZERS}, got {self.optimizer!r}"]
-            if self.optimizer not in OPTIMIZERS else (),
+            problems=[
+                *([f"optimizer must be one of {OPTIMIZERS}"]
+                  if self.optimizer not in OPTIMIZERS else []),
+                *([f"obj_target must be one of {OBJ_TARGETS}"]
+                  if self.obj_target not in OBJ_TARGETS else []),
+            ],
         )  # fmt: skip
 
     @classmethod
@@ -341,7 +347,9 @@ def train_one_epoch(
             [y.stride for y in layers],
             hyp.anchor_iou,
         )
-        parts = compute_loss(heads, lt, hyp.giou, hyp.obj, giou_ratio=min(1.0, ni / warmup_iters))
+        # The GIoU objectness target ramps in from 1 over the warm-up; "one" keeps it at 1.
+        ratio = min(1.0, ni / warmup_iters) if hyp.obj_target == "giou" else 0.0
+        parts = compute_loss(heads, lt, hyp.giou, hyp.obj, giou_ratio=ratio)
         if not torch.isfinite(parts.total):
             raise FloatingPointError(f"epoch {epoch}, iteration {ni}: loss is {float(parts.total)}")
         # DDP averages gradients over processes: scale by the global share of the nominal batch.
