@@ -1,5 +1,7 @@
-"""Charts and image sheets: line panels, histograms, an x-y chart (PR curve, speed/accuracy) and
-image sheets with boxes drawn with OpenCV; box plots by distance drawn with matplotlib."""
+"""Charts drawn with matplotlib (line panels for results.png, histograms for labels.png, an x-y
+chart for the PR curve and speed/accuracy, box plots by distance), each with ticks, grid, units
+and legend; image sheets with boxes (contact sheets, train_batch0.jpg, predictions) in OpenCV,
+the right tool for pictures."""
 
 from __future__ import annotations
 
@@ -13,85 +15,57 @@ import numpy as np
 
 from .formats import atomic_write_bytes, encode_image
 
-PANEL = (320, 200)  # width, height in px
-MARGIN = 30
+
+def _figure(panels: int = 1, columns: int = 4, panel_in: tuple[float, float] = (3.6, 2.7)):
+    """A matplotlib figure of ``panels`` axes in rows of ``columns`` (unused ones hidden), on
+    its own Agg canvas: no display and no pyplot state, safe in workers and tests."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    rows, cols = math.ceil(panels / columns), min(columns, panels)
+    fig = Figure(figsize=(panel_in[0] * cols, panel_in[1] * rows), dpi=100)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(rows, cols, squeeze=False).ravel()
+    for ax in axes[panels:]:
+        ax.set_visible(False)
+    return fig, axes[:panels]
 
 
-def _panel(title: str) -> np.ndarray:
-    img = np.full((PANEL[1], PANEL[0], 3), 255, np.uint8)
-    cv2.putText(img, title, (8, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (40, 40, 40), 1, cv2.LINE_AA)
-    cv2.rectangle(img, (MARGIN, MARGIN), (PANEL[0] - 10, PANEL[1] - MARGIN), (200, 200, 200), 1)
-    return img
+def _save_figure(path: Path, fig):
+    """Write ``fig`` as a PNG (atomically) and return it, so a caller can read what it shows."""
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    atomic_write_bytes(path, buf.getvalue())
+    return fig
 
 
-def _label(img: np.ndarray, text: str, x: int, y: int) -> None:
-    cv2.putText(img, text, (x, y), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (90, 90, 90), 1, cv2.LINE_AA)
+def line_panels(
+    path: Path, x: Sequence[float], series: dict[str, Sequence[float | None]], xlabel="epoch"
+):
+    """One panel per series against ``x`` (None and NaN values are gaps), e.g. results.csv's
+    columns, with ticks and a grid, as Ultralytics' results.png."""
+    fig, axes = _figure(max(len(series), 1))
+    for ax, (title, ys) in zip(axes, series.items(), strict=False):
+        values = [np.nan if v is None else float(v) for v in ys]
+        ax.plot(x, values, marker="o", markersize=3, linewidth=1.5)
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel(xlabel)
+        ax.grid(True, alpha=0.3)
+    return _save_figure(path, fig)
 
 
-def _grid(panels: Sequence[np.ndarray], columns: int = 4) -> np.ndarray:
-    rows = math.ceil(len(panels) / columns)
-    sheet = np.full((rows * PANEL[1], min(columns, len(panels)) * PANEL[0], 3), 255, np.uint8)
-    for k, p in enumerate(panels):
-        r, c = divmod(k, columns)
-        sheet[r * PANEL[1] : (r + 1) * PANEL[1], c * PANEL[0] : (c + 1) * PANEL[0]] = p
-    return sheet
-
-
-def _save(path: Path, image: np.ndarray) -> None:
-    atomic_write_bytes(path, encode_image(image, ".png"))
-
-
-def line_panels(path: Path, x: Sequence[float], series: dict[str, Sequence[float | None]]) -> None:
-    """One panel per series against ``x`` (None values are gaps), e.g. results.csv columns."""
-    panels = []
-    x0, x1 = (min(x), max(x)) if x else (0, 1)
-    for title, ys in series.items():
-        img = _panel(title)
-        points = [(a, b) for a, b in zip(x, ys, strict=True) if b is not None and math.isfinite(b)]
-        if points:
-            lo = min(b for _, b in points)
-            hi = max(b for _, b in points)
-            hi = hi if hi > lo else lo + 1e-9
-
-            def to_px(a: float, b: float, lo=lo, hi=hi) -> tuple[int, int]:
-                u = MARGIN + (a - x0) / max(x1 - x0, 1e-9) * (PANEL[0] - 10 - MARGIN)
-                v = PANEL[1] - MARGIN - (b - lo) / (hi - lo) * (PANEL[1] - 2 * MARGIN)
-                return round(u), round(v)
-
-            pts = np.array([to_px(a, b) for a, b in points], np.int32)
-            cv2.polylines(img, [pts], False, (200, 80, 20), 2, cv2.LINE_AA)
-            for p in pts:
-                cv2.circle(img, tuple(int(v) for v in p), 2, (200, 80, 20), -1)
-            _label(img, f"{hi:.4g}", 2, MARGIN + 4)
-            _label(img, f"{lo:.4g}", 2, PANEL[1] - MARGIN)
-        _label(img, f"{x0:g}", MARGIN, PANEL[1] - 10)
-        _label(img, f"{x1:g}", PANEL[0] - 40, PANEL[1] - 10)
-        panels.append(img)
-    _save(path, _grid(panels))
-
-
-def histogram_panels(path: Path, values: dict[str, np.ndarray], bins: int = 30) -> None:
+def histogram_panels(path: Path, values: dict[str, np.ndarray], bins: int = 30):
     """One histogram per named array of values in [0, 1] (box positions and sizes)."""
-    panels = []
-    for title, v in values.items():
-        img = _panel(f"{title} (n={len(v)})")
-        counts, _ = np.histogram(np.clip(v, 0, 1), bins=bins, range=(0, 1))
-        top = max(int(counts.max()), 1) if len(counts) else 1
-        width = (PANEL[0] - 10 - MARGIN) / bins
-        for k, c in enumerate(counts):
-            h = c / top * (PANEL[1] - 2 * MARGIN)
-            x = MARGIN + k * width
-            cv2.rectangle(
-                img,
-                (round(x), round(PANEL[1] - MARGIN - h)),
-                (round(x + width) - 1, PANEL[1] - MARGIN),
-                (60, 140, 60),
-                -1,
-            )
-        _label(img, "0", MARGIN, PANEL[1] - 10)
-        _label(img, "1", PANEL[0] - 20, PANEL[1] - 10)
-        panels.append(img)
-    _save(path, _grid(panels))
+    fig, axes = _figure(max(len(values), 1))
+    for ax, (title, v) in zip(axes, values.items(), strict=False):
+        ax.hist(np.clip(np.asarray(v, float), 0, 1), bins=bins, range=(0, 1), color="tab:green")
+        ax.set_title(f"{title} (n={len(v)})", fontsize=10)
+        ax.set_xlabel("share of the image side")
+        ax.set_ylabel("boxes")
+        ax.set_xlim(0, 1)
+        ax.grid(True, alpha=0.3)
+    return _save_figure(path, fig)
 
 
 def xy_chart(
@@ -102,45 +76,29 @@ def xy_chart(
     labels: Sequence[str] = (),
     limits: tuple[float, float, float, float] | None = None,
     marker: tuple[float, float] | None = None,
-    size: tuple[int, int] = (480, 360),
-) -> None:
-    """One polyline through ``points`` (x, y), each optionally labelled, on axes named
-    ``axes`` = (x, y) over ``limits`` = (x0, x1, y0, y1) (default: the points' range), with an
-    optional highlighted ``marker`` point (e.g. the deployment threshold on a PR curve)."""
-    w, h = size
-    img = np.full((h, w, 3), 255, np.uint8)
-    left, right, top, bottom = 50, 20, 30, 40
-    if limits is None:
-        xs = [p[0] for p in points] or [0.0, 1.0]
-        ys = [p[1] for p in points] or [0.0, 1.0]
-        pad_x = (max(xs) - min(xs)) * 0.1 or 1.0
-        pad_y = (max(ys) - min(ys)) * 0.1 or 0.1
-        limits = (min(xs) - pad_x, max(xs) + pad_x, min(ys) - pad_y, max(ys) + pad_y)
-    x0, x1, y0, y1 = limits
-
-    def to_px(x: float, y: float) -> tuple[int, int]:
-        u = left + (x - x0) / max(x1 - x0, 1e-12) * (w - left - right)
-        v = h - bottom - (y - y0) / max(y1 - y0, 1e-12) * (h - top - bottom)
-        return round(u), round(v)
-
-    cv2.rectangle(img, (left, top), (w - right, h - bottom), (200, 200, 200), 1)
-    cv2.putText(img, title, (left, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (40, 40, 40), 1, cv2.LINE_AA)
-    _label(img, axes[0], w // 2 - 30, h - 8)
-    _label(img, axes[1], 4, top - 6)
-    _label(img, f"{x0:.3g}", left - 10, h - bottom + 14)
-    _label(img, f"{x1:.3g}", w - right - 30, h - bottom + 14)
-    _label(img, f"{y0:.3g}", 4, h - bottom)
-    _label(img, f"{y1:.3g}", 4, top + 8)
+    marker_label: str = "deployment threshold",
+):
+    """One line through ``points`` (x, y), each optionally labelled, on axes named ``axes`` =
+    (x, y) over ``limits`` = (x0, x1, y0, y1) (default: the points' range), with an optional
+    circled ``marker`` point (e.g. the deployment threshold on a PR curve)."""
+    fig, (ax,) = _figure(1, panel_in=(6.4, 4.8))
     if points:
-        pts = np.array([to_px(x, y) for x, y in points], np.int32)
-        cv2.polylines(img, [pts], False, (200, 80, 20), 2, cv2.LINE_AA)
-        for k, p in enumerate(pts):
-            cv2.circle(img, (int(p[0]), int(p[1])), 3, (200, 80, 20), -1)
-            if k < len(labels):
-                _label(img, labels[k], int(p[0]) + 5, int(p[1]) - 5)
+        xs, ys = zip(*points, strict=True)
+        ax.plot(xs, ys, marker="o" if labels else None, markersize=4, linewidth=1.8)
+        for (px, py), text in zip(points, labels, strict=False):
+            ax.annotate(text, (px, py), textcoords="offset points", xytext=(5, 5), fontsize=9)
     if marker is not None:
-        cv2.circle(img, to_px(*marker), 6, (30, 30, 220), 2, cv2.LINE_AA)
-    _save(path, img)
+        ax.plot(*marker, "o", markersize=11, markerfacecolor="none", markeredgecolor="tab:red",
+                markeredgewidth=2, label=marker_label)  # fmt: skip
+        ax.legend(loc="lower left")
+    if limits is not None:
+        ax.set_xlim(limits[0], limits[1])
+        ax.set_ylim(limits[2], limits[3])
+    ax.set_title(title, fontsize=10)
+    ax.set_xlabel(axes[0])
+    ax.set_ylabel(axes[1])
+    ax.grid(True, alpha=0.3)
+    return _save_figure(path, fig)
 
 
 TRUE_COLOUR = (0, 220, 0)  # BGR
@@ -215,19 +173,10 @@ def box_plot(
     ylabel: str,
     width: float,
     lines: Sequence[tuple[str, np.ndarray, np.ndarray]] = (),
-) -> None:
+):
     """Box plots of each group's values at its x position (median, quartiles, whiskers at
-    1.5 IQR), with labelled reference ``lines`` (label, xs, ys), as a PNG.
-
-    Drawn with matplotlib's object API on its Agg canvas: no display and no pyplot state, so
-    it is safe in worker processes and tests.
-    """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(7, 4), dpi=120)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot()
+    1.5 IQR), with labelled reference ``lines`` (label, xs, ys), as a PNG."""
+    fig, (ax,) = _figure(1, panel_in=(7.0, 4.0))
     kept = [(x, v) for x, v in groups if len(v)]
     if kept:
         ax.boxplot(
@@ -246,7 +195,4 @@ def box_plot(
     ax.grid(True, alpha=0.3)
     if lines:
         ax.legend(loc="upper left")
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    atomic_write_bytes(path, buf.getvalue())
+    return _save_figure(path, fig)
