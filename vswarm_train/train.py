@@ -582,9 +582,9 @@ def train(cfg: TrainConfig, hyp: Hyp) -> dict:
     if cfg.batch % world:
         raise ValueError(f"--batch {cfg.batch} does not divide over {world} processes")
     torch.manual_seed(cfg.seed)
-    state, hyp = resume_state(cfg, main, log) if cfg.resume else (None, hyp)
+    resumed, hyp = resume_state(cfg, main, log) if cfg.resume else (None, hyp)
     model = build_model(cfg.cfg).to(device)
-    if cfg.weights and not state:
+    if cfg.weights and not resumed:
         log(f"weights: {cfg.weights}: {load_weights_into(model, Path(cfg.weights), str(cfg.cfg))}")
     train_ds, val_ds = make_datasets(
         dataclasses.replace(cfg, log=log), hyp, model.yolo_layers[0].no - 5
@@ -609,8 +609,8 @@ def train(cfg: TrainConfig, hyp: Hyp) -> dict:
     ema = ModelEMA(model, hyp.ema_decay, *ema_settings(hyp, updates)) if main else None
     warmup = warmup_iterations(hyp, batches, cfg.epochs)
     start, iteration, best = 0, 0, -1.0
-    if state:
-        start, iteration, best = restore(state, model, ema, optimizer, scheduler)
+    if resumed:
+        start, iteration, best = restore(resumed, model, ema, optimizer, scheduler)
         log(f"resuming {run_dir} at epoch {start + 1}")
     net = (
         DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
