@@ -49,6 +49,7 @@ import numpy as np
 from .camera import Camera
 from .formats import BoxXYXY, FormatError, atomic_write_text, next_free, read_json, write_yaml
 from .plots import box_plot
+from .settings import check_settings
 
 RANGE_MODELS = ("flightstack", "paper", "cube")
 FLIGHTSTACK_RANGE_SIGMA_M = 0.2  # the flight stack's tracker R (extended_gmphd_filter_2d_polar)
@@ -374,9 +375,6 @@ class Noise:
     bearing_sigma_deg: float
     bins_used: int
 
-    def range_sigma_m(self, range_m: float) -> float:
-        return self.range_sigma_a_m + self.range_sigma_b * range_m
-
 
 def fit_range_sigma(centres_m: np.ndarray, spreads_m: np.ndarray) -> tuple[float, float]:
     """Least-squares line ``spread = a + b d`` through per-bin (centre, spread) pairs, with
@@ -422,16 +420,14 @@ class LocalizeConfig:
     exist_ok: bool = False  # write into runs/localize/<name> instead of <name>2, ...
 
     def __post_init__(self) -> None:
-        if self.range_model not in RANGE_MODELS:
-            raise ValueError(
-                f"localize settings: range_model must be one of {RANGE_MODELS} "
-                f"(got {self.range_model!r})"
-            )
-        if (self.drone_size is not None and self.drone_size <= 0) or self.bin_m <= 0:
-            raise ValueError(
-                f"localize settings: drone_size and bin_m must be above 0 "
-                f"(got {self.drone_size!r}, {self.bin_m!r})"
-            )
+        check_settings(
+            "localize settings",
+            self,
+            positive=("drone_size", "bin_m"),
+            problems=[f"range_model must be one of {RANGE_MODELS}"]
+            if self.range_model not in RANGE_MODELS
+            else (),
+        )
 
 
 @dataclass
