@@ -240,8 +240,9 @@ def test_eval_writes_curve_and_previews_with_true_boxes(tmp_path):
 def test_eval_rejects_bad_input_with_one_line(tmp_path):
     """A class id out of range names the label file and line; an ONNX file at another input
     size, a runtime we do not have and a missing weights file each say what is wrong."""
-    from vswarm_train.evaluate import EvalConfig, EvalError, run_eval
+    from vswarm_train.evaluate import EvalConfig, run_eval
     from vswarm_train.formats import FormatError
+    from vswarm_train.runtime import EvalError
     from vswarm_train.synth import FlightConfig, write_dataset
 
     data = write_dataset(tmp_path / "ds", 6, 1, FlightConfig(width=160, height=120))
@@ -280,7 +281,8 @@ def test_eval_rejects_bad_input_with_one_line(tmp_path):
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="the error is for machines without CUDA")
 def test_eval_on_missing_cuda_says_so(tmp_path):
-    from vswarm_train.evaluate import EvalConfig, EvalError, run_eval
+    from vswarm_train.evaluate import EvalConfig, run_eval
+    from vswarm_train.runtime import EvalError
     from vswarm_train.synth import FlightConfig, write_dataset
 
     data = write_dataset(tmp_path / "ds", 6, 1, FlightConfig(width=160, height=120))

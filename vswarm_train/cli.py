@@ -26,7 +26,7 @@ from rich.table import Table
 from typer.core import TyperGroup
 
 from .detect import DetectConfig, detect_source_boxes, run_detect
-from .evaluate import EvalConfig, EvalError, run_eval
+from .evaluate import EvalConfig, run_eval
 from .export import FORMATS, ExportConfig, ExportError, check_formats
 from .export import export as run_export
 from .formats import FormatError
@@ -49,6 +49,7 @@ from .localize import (
     read_detections,
     run_localize,
 )
+from .runtime import EvalError
 from .shipped import PAPER_HYP
 from .synth import FlightConfig, write_dataset, write_flight
 from .train import Hyp, TrainConfig, resumed_config

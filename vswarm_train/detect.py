@@ -32,14 +32,7 @@ import torch
 
 from .camera import Camera
 from .data import to_input
-from .evaluate import (
-    DEPLOY_CONF,
-    DEPLOY_IOU,
-    EvalConfig,
-    flight_input,
-    make_predictor,
-    postprocess,
-)
+from .evaluate import flight_input, postprocess
 from .formats import (
     BoxXYXY,
     FormatError,
@@ -50,7 +43,9 @@ from .formats import (
 from .label.sources import FolderSource, Frame, FrameSource, open_source
 from .localize import RANGE_MODELS, localization_fields, localize_boxes
 from .plots import draw_scored_boxes
+from .runtime import make_predictor
 from .settings import check_settings
+from .thresholds import DEPLOY_CONF, DEPLOY_IOU
 
 
 @dataclass
@@ -218,6 +213,13 @@ def detect_source(
     return summary
 
 
+def detector(weights: Path, cfg: Path, dcfg: DetectConfig, tmp: Path):
+    """``weights`` as a batch -> decoded rows function at the detection settings' size, runtime,
+    device and batch (a temporary ONNX file, for onnxruntime, goes in ``tmp``)."""
+    return make_predictor(weights, cfg, width=dcfg.width, height=dcfg.height, tmp=tmp,
+                          runtime=dcfg.runtime, device=dcfg.device, batch=dcfg.batch)  # fmt: skip
+
+
 def check_camera_fits(camera: Camera, path: Path | None, source: str, width: int, height: int):
     """A camera calibrated at another resolution would give wrong bearings: refuse it."""
     if (camera.width, camera.height) != (width, height):
@@ -237,10 +239,9 @@ def detect_source_boxes(
     """Per frame index of one source, its (k, 5) detections [x1, y1, x2, y2 px, score], kept in
     memory (nothing written): what ``vswarm localize --weights`` measures."""
     opened = open_source(Path(source), topic=dcfg.topic, same_size=False)
-    ecfg = EvalConfig(device=dcfg.device, runtime=dcfg.runtime, batch=dcfg.batch)
     out: dict[int, np.ndarray] = {}
     with tempfile.TemporaryDirectory(prefix="vswarm-detect-") as tmp:
-        predict = make_predictor(weights, cfg, ecfg, dcfg.width, dcfg.height, Path(tmp))
+        predict = detector(weights, cfg, dcfg, Path(tmp))
         for batch in _batches(opened.frames(), dcfg.batch):
             images = [f.image for f in batch]
             dets = detect_frames(predict, images, dcfg.width, dcfg.height, dcfg.conf, dcfg.iou)
@@ -281,12 +282,11 @@ def run_detect(
     for source in opened:
         source.on_warning = on_warning
     camera = Camera.load(dcfg.camera) if dcfg.camera is not None else None
-    ecfg = EvalConfig(device=dcfg.device, runtime=dcfg.runtime, batch=dcfg.batch)
     tmp = dcfg.project / f".tmp-{dcfg.name}"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     try:
-        predict = make_predictor(weights, cfg, ecfg, dcfg.width, dcfg.height, tmp)
+        predict = detector(weights, cfg, dcfg, tmp)
         with open(tmp / "detections.jsonl", "w") as jsonl:
             summaries = [
                 detect_source(s, predict, dcfg, tmp, jsonl, on_frames, camera) for s in opened

@@ -10,7 +10,6 @@ import contextlib
 import dataclasses
 import io
 import tempfile
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,7 +20,6 @@ import torch
 from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 
-from .darknet import load_model
 from .data import (
     collate,
     into_padded,
@@ -33,13 +31,10 @@ from .data import (
 )
 from .formats import BoxXYXY, atomic_write_text, coco_document, next_free, write_json
 from .plots import batch_sheet, xy_chart
+from .runtime import EvalError, latency_ms, make_predictor
 from .settings import check_settings
+from .thresholds import DEPLOY_CONF, DEPLOY_IOU, EVAL_CONF, EVAL_IOU, PREVIEW_CONF
 
-EVAL_CONF = 0.001  # reference §6
-EVAL_IOU = 0.6
-DEPLOY_CONF = 0.5  # the paper's deployment thresholds
-DEPLOY_IOU = 0.6
-PREVIEW_CONF = 0.1  # val_batch<k>_pred.jpg also shows weaker detections, in another colour
 COCO_MAX_DETS = 100  # pycocotools scores AP on the 100 best detections per image: keep no more
 
 
@@ -259,34 +254,6 @@ class PlainResize(torch.utils.data.Dataset):
         return width / self.width, height / self.height
 
 
-class EvalError(RuntimeError):
-    """Weights, runtime or device that cannot be evaluated; the message names the problem."""
-
-
-def onnx_predictor(path: Path, device: str = "cpu") -> Callable[[torch.Tensor], torch.Tensor]:
-    """A function from an input batch to decoded rows, running ``path`` with onnxruntime
-    (CUDAExecutionProvider for a ``cuda`` device)."""
-    import onnxruntime
-
-    provider = "CUDAExecutionProvider" if device.startswith("cuda") else "CPUExecutionProvider"
-    if provider not in onnxruntime.get_available_providers():
-        raise EvalError(f"{path}: onnxruntime here has no {provider} (device {device})")
-    try:
-        session = onnxruntime.InferenceSession(str(path), providers=[provider])
-    except Exception as e:  # onnxruntime raises its own exception types for a bad file
-        raise EvalError(f"{path}: onnxruntime cannot load it ({e})") from e
-    fixed = session.get_inputs()[0].shape[0]  # an int for a fixed-batch file
-
-    def predict(x: torch.Tensor) -> torch.Tensor:
-        n = len(x)
-        if isinstance(fixed, int) and n < fixed:  # a short last batch: pad, then drop the pad
-            x = torch.cat([x, x[-1:].expand(fixed - n, -1, -1, -1)])
-        return torch.from_numpy(session.run(None, {"images": x.cpu().numpy()})[0][:n])
-
-    predict.input_shape = tuple(session.get_inputs()[0].shape)
-    return predict
-
-
 @dataclass
 class SplitScores:
     metrics: Metrics
@@ -381,70 +348,6 @@ class EvalConfig:
         )
 
 
-RUNTIMES = ("pytorch", "onnxruntime")
-
-
-def latency_ms(
-    predict, batch: int, width: int, height: int, repeats: int = 20, warmup: int = 5
-) -> list[float]:
-    """Per-batch latencies (ms) of ``predict`` on random input, after ``warmup`` runs (a fresh
-    onnxruntime session is slow on its first few); the output is copied to the host, so a CUDA
-    run is timed to its end."""
-    x = torch.rand(batch, 3, height, width)
-    for _ in range(warmup):
-        predict(x).cpu()
-    out = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        predict(x).cpu()
-        out.append((time.perf_counter() - t0) * 1000)
-    return out
-
-
-def _torch_device(name: str) -> torch.device:
-    try:
-        device = torch.device(name)
-    except RuntimeError as e:
-        raise EvalError(f"--device {name!r}: {e}") from None
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise EvalError(f"--device {name}: CUDA is not available (torch {torch.__version__})")
-    return device
-
-
-def make_predictor(weights: Path, cfg: Path, ecfg: EvalConfig, width: int, height: int, tmp: Path):
-    """A batch -> decoded rows function for ``weights`` on the configured device and runtime.
-
-    ``.onnx`` runs with onnxruntime and must have been exported at the padded input size; any
-    other file is loaded into a fused model and run by PyTorch, or exported to a temporary ONNX
-    file at (``width``, ``height``) in ``tmp`` for onnxruntime.
-    """
-    weights = Path(weights)
-    if ecfg.runtime not in RUNTIMES:
-        raise EvalError(f"unknown runtime {ecfg.runtime!r} (choose from {', '.join(RUNTIMES)})")
-    if not weights.exists():
-        raise EvalError(f"{weights}: no such file")
-    padded = (stride_multiple(height), stride_multiple(width))
-    if weights.suffix == ".onnx":
-        predict = onnx_predictor(weights, ecfg.device)
-        if tuple(predict.input_shape[2:]) != padded:
-            h, w = predict.input_shape[2:]
-            raise EvalError(
-                f"{weights}: exported for {w}x{h} input, asked for {width}x{height} (runs as "
-                f"{padded[1]}x{padded[0]}); an ONNX file has one input size"
-            )
-        return predict
-    model = load_model(weights, cfg).fuse()
-    if ecfg.runtime == "onnxruntime":
-        from .export import write_onnx  # export imports this module's thresholds
-
-        path = tmp / f"{weights.stem}_{padded[1]}x{padded[0]}.onnx"
-        write_onnx(model, torch.rand(ecfg.batch, 3, *padded), path)
-        return onnx_predictor(path, ecfg.device)
-    device = _torch_device(ecfg.device)
-    model.to(device)
-    return lambda x: model(x.to(device))
-
-
 def run_eval(
     weights: Path,
     data: Path,
@@ -478,7 +381,16 @@ def run_eval(
         out = next_free(out)  # runs/eval/exp, exp2, ...
 
     def score(width: int, height: int, tmp: Path, previews: int = 0):
-        predict = make_predictor(weights, cfg, ecfg, width, height, tmp)
+        predict = make_predictor(
+            weights,
+            cfg,
+            width=width,
+            height=height,
+            tmp=tmp,
+            runtime=ecfg.runtime,
+            device=ecfg.device,
+            batch=ecfg.batch,
+        )
         loader = torch.utils.data.DataLoader(
             PlainResize(split, width, height), batch_size=ecfg.batch, collate_fn=collate
         )

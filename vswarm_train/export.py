@@ -37,9 +37,10 @@ from .darknet import (
     parse_cfg,
     save_darknet_weights,
 )
-from .evaluate import DEPLOY_CONF, DEPLOY_IOU
 from .formats import FormatError, atomic_write_bytes, atomic_write_text, write_json
+from .runtime import write_onnx
 from .settings import check_settings
+from .thresholds import DEPLOY_CONF, DEPLOY_IOU
 
 FORMATS = ("vswarm", "onnx", "darknet", "torchscript")
 # What TensorRT 7/8 parse; the exported graph may hold nothing else. The shape operators
@@ -210,26 +211,6 @@ class _Half(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.model(x.half()).float()
-
-
-def write_onnx(
-    net: nn.Module, x: torch.Tensor, path: Path, opset: int = 11, dynamic_batch: bool = False
-) -> None:
-    """``net`` traced on ``x`` by the legacy exporter (TensorRT-friendly): input ``images``,
-    output ``detections``, a fixed spatial size (the decode grids are constants)."""
-    dynamic = {"images": {0: "batch"}, "detections": {0: "batch"}} if dynamic_batch else None
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        torch.onnx.export(
-            net,
-            (x,),
-            str(path),
-            opset_version=opset,
-            input_names=["images"],
-            output_names=["detections"],
-            dynamic_axes=dynamic,
-            dynamo=False,
-        )
 
 
 def fold_shape_arithmetic(path: Path):
