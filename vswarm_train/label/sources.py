@@ -92,7 +92,6 @@ class VideoSource(FrameSource):
 
     def __init__(self, path: Path, name: str | None = None):
         super().__init__(path, name)
-        self.cut_at: int | None = None  # first missing frame of a video cut short
         cap = cv2.VideoCapture(str(self.path))
         if not cap.isOpened():
             raise SourceError(f"{self.path}: cannot open as a video (unknown format or corrupt)")
@@ -122,7 +121,6 @@ class VideoSource(FrameSource):
                     if index >= self.count - 1 or len(failed) >= self.MAX_CONSECUTIVE_FAILURES:
                         start = failed[0] if failed else index
                         if start < self.count - 1:
-                            self.cut_at = start
                             self.on_warning(
                                 f"{self.path}: cut short: no frame decodes from frame {start} "
                                 f"on ({self.count - start} of its {self.count} frames missing)"
