@@ -595,8 +595,7 @@ def run_localize(
     }
 
     final = lcfg.project / lcfg.name
-    if final.exists() and not lcfg.exist_ok:
-        final = next_free(final)
+    final = final if lcfg.exist_ok else next_free(final)
     tmp = final.with_name(f".tmp-{final.name}-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)

@@ -131,8 +131,9 @@ def recover_dataset(root: Path) -> list[str]:
                 continue
             shutil.rmtree(entry)
             name = entry.name[len(".tmp-") :].rsplit("-", 1)[0]
-            parts = [p for p in flight_paths(root, name) if p.exists()]
-            whole = len(parts) == len(flight_paths(root, name))
+            paths = flight_paths(root, name)
+            parts = [p for p in paths if p.exists()]
+            whole = len(parts) == len(paths)
             if parts and not (whole and name in listed):
                 for path in parts:
                     if path.is_dir():
