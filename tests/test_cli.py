@@ -152,8 +152,14 @@ def test_bad_label_settings_are_one_line_errors(tmp_path):
     [
         (["train", "--data", "d.yaml", "--epochs", "0"], "epochs must be at least 1 (got 0)"),
         (["train", "--data", "d.yaml", "--img", "10"], "img must be a positive multiple of 32"),
-        (["train", "--data", "d.yaml", "--hyp-set", "lr0=-1"], "lr0 must be above 0 (got -1.0)"),
-        (["train", "--data", "d.yaml", "--hyp-set", "optimizer=adam"], "optimizer must be one of"),
+        (
+            ["train", "--data", "d.yaml", "--recipe", "paper", "--hyp-set", "lr0=-1"],
+            "lr0 must be above 0 (got -1.0)",
+        ),
+        (
+            ["train", "--data", "d.yaml", "--recipe", "short", "--hyp-set", "optimizer=adam"],
+            "optimizer must be one of",
+        ),
         (["eval", "--weights", "w.pt", "--data", "d.yaml", "--batch", "0"], "batch must be at"),
         (["eval", "--weights", "w.pt", "--data", "d.yaml", "--conf", "2"], "conf must lie in"),
         (["detect", "a.mp4", "--weights", "w.pt", "--conf", "-1"], "conf must lie in [0, 1]"),
@@ -261,7 +267,17 @@ def test_train_passes_config_and_hyp_overrides(monkeypatch, tmp_path):
 
     monkeypatch.setattr(cli, "train_run", fake_train)
     args = ["train", "--data", "d.yaml", "--epochs", "5", "--batch", "16", "--img", "320"]
-    args += ["--hyp-set", "lr0=0.005", "--hyp-set", "mosaic=false", "--name", "n", "--cache"]
+    args += [
+        "--recipe",
+        "paper",
+        "--hyp-set",
+        "lr0=0.005",
+        "--hyp-set",
+        "mosaic=false",
+        "--name",
+        "n",
+        "--cache",
+    ]
     result = runner.invoke(cli.app, args)
     assert result.exit_code == 0, result.output
     c, h = seen["config"], seen["hyp"]
@@ -300,8 +316,33 @@ def test_train_resume_needs_only_the_run_folder(monkeypatch, tmp_path):
     assert bare.exit_code == 1 and "data must be given unless resuming" in bare.output
 
 
+def test_train_recipe_auto_counts_the_run(monkeypatch, tmp_path):
+    """--recipe auto (the default): 8 training images x 5 epochs = 1 update of 64 images,
+    short; the choice and its reason are printed. --recipe paper and --hyp FILE are taken as
+    given; an unknown recipe is a one-line error."""
+    from vswarm_train.synth import FlightConfig, write_dataset
+
+    data = write_dataset(tmp_path / "ds", 10, 0, FlightConfig(width=160, height=120))
+    seen = {}
+    monkeypatch.setattr(cli, "train_run", lambda c, h: seen.update(h=h) or {"run_dir": "r"})
+    args = ["train", "--data", str(data), "--epochs", "5"]
+    result = runner.invoke(cli.app, args)
+    assert result.exit_code == 0, result.output
+    assert "recipe auto -> short: 8 images x 5 epochs = 1 updates" in result.output
+    assert seen["h"].optimizer == "adamw" and seen["h"].nominal_batch == 16
+    runner.invoke(cli.app, [*args, "--recipe", "paper"])
+    assert seen["h"] == cli.Hyp()
+    own = tmp_path / "own.yaml"
+    write_yaml(own, {"lr0": 0.02})
+    result = runner.invoke(cli.app, [*args, "--hyp", str(own)], env={"COLUMNS": "300"})
+    assert seen["h"].lr0 == 0.02 and f"hyperparameters from {own}" in result.output
+    bad = runner.invoke(cli.app, [*args, "--recipe", "long"])
+    assert bad.exit_code == 1 and "recipe must be one of ('auto', 'paper', 'short')" in bad.output
+
+
 def test_train_unknown_hyperparameter_is_an_error():
-    result = runner.invoke(cli.app, ["train", "--data", "d.yaml", "--hyp-set", "lr=1"])
+    args = ["train", "--data", "d.yaml", "--recipe", "paper", "--hyp-set", "lr=1"]
+    result = runner.invoke(cli.app, args)
     assert result.exit_code == 1 and "unknown hyperparameters ['lr']" in result.output
 
 
@@ -334,12 +375,15 @@ def test_export_passes_its_options(monkeypatch, tmp_path):
             "--opset",
             "13",
             "--half",
+            "--conf",
+            "0.3",
             "--name",
             "x",
         ],
     )
     assert result.exit_code == 0, result.output
     e = seen["e"]
+    assert e.confidence == 0.3
     assert seen["w"] == Path("best.pt") and e.formats == ("vswarm", "onnx")
     assert (e.width, e.height, e.opset, e.half, e.name) == (320, 256, 13, True, "x")
     bad = runner.invoke(cli.app, ["export", "--weights", "best.pt", "--formats", "tflite"])

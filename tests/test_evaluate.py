@@ -10,9 +10,12 @@ import pytest
 import torch
 
 from vswarm_train.evaluate import (
+    best_f1_point,
     coco_ap,
     coco_evaluation,
+    match_detections,
     nms,
+    operating_point,
     postprocess,
     pr_curve,
     precision_recall,
@@ -67,6 +70,31 @@ def test_perfect_predictions_score_one():
 def test_empty_predictions_score_zero():
     assert coco_ap(TRUTH, _dets([], []), SIZES) == (0.0, 0.0)
     assert precision_recall(TRUTH, _dets([], [])) == (0.0, 0.0)
+
+
+def test_best_f1_threshold_hand_worked():
+    """Three true boxes. Detections: image 0's box at 0.9, a false alarm in image 0 at 0.6,
+    image 1's two boxes at 0.4 and 0.3, another false alarm at 0.2.
+
+    Thresholds 0.60-0.89 keep 1 detection, a hit: P 1, R 1/3, F1 0.5. 0.40-0.59 keep 2, 1
+    hit: P 0.5, R 1/3, F1 0.4. 0.30-0.39: 2 hits of 3, P 2/3, R 2/3, F1 2/3. 0.20-0.29: 3 of
+    4, P 3/4, R 1, F1 6/7 = 0.857, the best. 0.01-0.19: 3 of 5, P 0.6, R 1, F1 0.75. Of the
+    tied thresholds 0.20-0.29 the highest wins: 0.29.
+    """
+    dets = _dets(
+        [[10, 10, 50, 40, 0.9], [200, 150, 220, 170, 0.6]],
+        [[100, 100, 130, 120, 0.4], [5, 5, 25, 25, 0.3], [250, 10, 270, 30, 0.2]],
+    )
+    scores, hits, n_true = match_detections(TRUTH, dets)
+    assert n_true == 3 and hits.tolist() == [True, False, True, True, False]
+    best = best_f1_point(scores, hits, n_true)
+    assert best.confidence == 0.29
+    assert (best.precision, best.recall, best.f1) == pytest.approx((0.75, 1.0, 6 / 7))
+    at_half = operating_point(scores, hits, n_true, 0.5)
+    assert (at_half.precision, at_half.recall, at_half.f1) == pytest.approx((0.5, 1 / 3, 0.4))
+    assert precision_recall(TRUTH, [d[d[:, 4] > 0.35] for d in dets]) == pytest.approx(
+        (2 / 3, 2 / 3)
+    )
 
 
 def test_half_missed_and_duplicates():

@@ -10,6 +10,7 @@ import onnx
 import onnxruntime
 import pytest
 import torch
+import yaml
 
 from vswarm_train.darknet import build_model
 from vswarm_train.export import TENSORRT_OPS, ExportConfig, ExportError, export
@@ -124,7 +125,10 @@ def test_manifest(exported):
         "yolov3_tiny.weights",
         "yolov3_tiny.torchscript",
     } <= files
-    assert manifest["deploy"] == {"confidence": 0.5, "nms_iou": 0.6}
+    # the checkpoint holds no validation: the paper's thresholds
+    assert manifest["deploy"] == {"confidence": 0.5, "nms_iou": 0.6, "source": "paper"}
+    node = yaml.safe_load((exported / "object_detection_node.yaml").read_text())
+    assert node == {"confidence_threshold": 0.5, "iou_threshold": 0.6}
     assert all(len(f["sha256"]) == 64 and f["max_difference"] < 1e-4 for f in manifest["files"])
     assert manifest["input"]["shape"] == [4, 3, 192, 256]
 
@@ -163,3 +167,22 @@ def test_missing_weights_and_mismatched_cfg(tmp_path):
     torch.save({"model": build_model(other).state_dict()}, tmp_path / "two.pt")
     with pytest.raises(ExportError, match=r"module_list\.15\.Conv2d\.weight is \(21, 512, 1, 1\)"):
         export(tmp_path / "two.pt", CFG, ExportConfig(project=tmp_path), log=lambda _: None)
+
+
+def test_recommended_threshold_is_the_checkpoints_best_f1(checkpoint, tmp_path):
+    """Training keeps its validation's F1-best confidence in the checkpoint; export writes it
+    for the flight stack, and an explicit ``confidence`` wins over it."""
+    state = torch.load(checkpoint, weights_only=True)
+    state["best_f1"] = {"confidence": 0.23, "P": 0.9, "R": 0.8, "F1": 0.847}
+    validated = tmp_path / "validated.pt"
+    torch.save(state, validated)
+    small = {"project": tmp_path, "height": 64, "width": 64, "formats": ("vswarm",)}
+    manifest = export(validated, CFG, ExportConfig(name="a", **small), log=lambda m: None)
+    assert manifest["deploy"]["confidence"] == 0.23
+    assert manifest["deploy"]["validation"] == {"P": 0.9, "R": 0.8, "F1": 0.847}
+    node = yaml.safe_load((tmp_path / "a" / "object_detection_node.yaml").read_text())
+    assert node == {"confidence_threshold": 0.23, "iou_threshold": 0.6}
+    given = ExportConfig(name="b", confidence=0.4, **small)
+    assert export(validated, CFG, given, log=lambda m: None)["deploy"]["confidence"] == 0.4
+    with pytest.raises(ValueError, match="confidence"):
+        ExportConfig(confidence=1.5)

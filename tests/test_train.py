@@ -30,7 +30,8 @@ from vswarm_train.train import (
 )
 
 CFG = Path(__file__).resolve().parents[1] / "configs" / "yolov3-tiny.cfg"
-HYP = Path(__file__).resolve().parents[1] / "configs" / "hyp.yaml"
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+HYP = CONFIGS / "paper.yaml"
 
 
 def test_cosine_schedule_of_the_paper():
@@ -89,10 +90,15 @@ def test_close_mosaic_turns_mosaic_off_for_the_last_epochs():
     assert mosaic_at(augment, Hyp(close_mosaic=3), 9, 10).brightness == 0.2
 
 
-def test_hyp_yaml_holds_every_field():
-    doc = yaml.safe_load(HYP.read_text())
-    assert Hyp.load(HYP) == Hyp()  # the file carries the defaults, each documented
-    assert set(doc) == set(Hyp().__dict__)
+def test_recipe_files_hold_every_field():
+    """paper.yaml carries the defaults (the paper's values); short.yaml sets every field too,
+    so neither depends on the other or on the dataclass for a value."""
+    assert Hyp.load(HYP) == Hyp()
+    for name in ("paper", "short"):
+        doc = yaml.safe_load((CONFIGS / f"{name}.yaml").read_text())
+        assert set(doc) == set(Hyp().__dict__), name
+    short = Hyp.load(CONFIGS / "short.yaml")
+    assert (short.optimizer, short.obj_target, short.multiscale) == ("adamw", "one", False)
 
 
 @pytest.fixture(scope="module")

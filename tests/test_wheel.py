@@ -1,4 +1,4 @@
-"""A wheel works outside the repository: it carries configs/ (the model cfg and hyp.yaml) and
+"""A wheel works outside the repository: it carries configs/ (the model cfg and the recipes) and
 trains from them, as ``pip install .`` and ``pipx install .`` give a user."""
 
 from __future__ import annotations
@@ -21,13 +21,13 @@ def run(args: list[str], cwd: Path, env: dict[str, str]) -> subprocess.Completed
 def test_a_wheel_installed_elsewhere_trains(tmp_path):
     """Build the wheel (no network: this venv's setuptools), install it alone into a folder
     outside the repository, and from there: ``vswarm --help``, and one batch of training on
-    a tiny synthetic set, with the wheel's own cfg and hyp.yaml."""
+    a tiny synthetic set, with the wheel's own cfg and recipe."""
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     run([sys.executable, "-m", "pip", "wheel", str(ROOT), "--no-deps", "--no-build-isolation",
          "-q", "-w", str(tmp_path / "dist")], tmp_path, env)  # fmt: skip
     (wheel,) = (tmp_path / "dist").glob("vswarm_train-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
-    assert "vswarm_train/configs/hyp.yaml" in names
+    assert {"vswarm_train/configs/paper.yaml", "vswarm_train/configs/short.yaml"} <= set(names)
     assert "vswarm_train/configs/yolov3-tiny.cfg" in names
     site = tmp_path / "site"
     run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(site),
@@ -41,6 +41,7 @@ def test_a_wheel_installed_elsewhere_trains(tmp_path):
     assert "train" in run([str(site / "bin" / "vswarm"), "--help"], work, env).stdout
     vswarm = [sys.executable, "-m", "vswarm_train"]
     run([*vswarm, "synth", "ds", "--dataset", "--images", "5", "--size", "160x120"], work, env)
-    run([*vswarm, "train", "--data", "ds/data.yaml", "--epochs", "1", "--batch", "4", "--img",
-         "128", "--workers", "0", "--name", "w"], work, env)  # fmt: skip
+    trained = run([*vswarm, "train", "--data", "ds/data.yaml", "--epochs", "1", "--batch", "4",
+                   "--img", "128", "--workers", "0", "--name", "w"], work, env)  # fmt: skip
+    assert "recipe auto -> short" in trained.stdout
     assert (work / "runs" / "train" / "w" / "weights" / "last.pt").exists()

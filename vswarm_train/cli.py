@@ -49,8 +49,8 @@ from .localize import (
     read_detections,
     run_localize,
 )
+from .recipes import run_hyperparameters
 from .runtime import EvalError
-from .shipped import PAPER_HYP
 from .synth import FlightConfig, write_dataset, write_flight
 from .train import Hyp, TrainConfig, resumed_config
 from .train import train as train_run
@@ -184,6 +184,10 @@ def synth(
     drone_size: Annotated[
         float, typer.Option(help="Side of the cube holding the drone, metres.")
     ] = _F.drone_size,
+    min_range: Annotated[
+        float, typer.Option(help="Closest approach to the camera, metres (>= 1).")
+    ] = _F.min_range,
+    max_range: Annotated[float, typer.Option(help="Farthest range, metres.")] = _F.max_range,
     distractors: Annotated[
         bool, typer.Option(help="Add a distant walker and a tree swaying in the wind.")
     ] = False,
@@ -202,6 +206,8 @@ def synth(
         width=w,
         height=h,
         drone_size=drone_size,
+        min_range=min_range,
+        max_range=max_range,
         distractors=distractors,
     )
     with _progress() as progress:
@@ -518,8 +524,6 @@ def dataset_compare(
 # ---------------------------------------------------------------------------------------------
 # train
 
-DEFAULT_HYP = PAPER_HYP
-
 
 @app.command()
 def train(
@@ -528,7 +532,16 @@ def train(
         typer.Option(help="Dataset YAML (path/train/val/names); a --resume keeps its own."),
     ] = None,
     cfg: Annotated[Path, typer.Option(help="Darknet model cfg.")] = TrainConfig.cfg,
-    hyp: Annotated[Path, typer.Option(help="Hyperparameter YAML.")] = DEFAULT_HYP,
+    recipe: Annotated[
+        str,
+        typer.Option(
+            help="auto, paper or short (configs/<recipe>.yaml): auto takes the paper's for "
+            "runs of >= 10,000 updates of 64 images, else short."
+        ),
+    ] = "auto",
+    hyp: Annotated[
+        Path | None, typer.Option(help="Hyperparameter YAML, instead of a --recipe.")
+    ] = None,
     hyp_set: Annotated[
         list[str] | None, typer.Option(help="Override one hyperparameter: KEY=VALUE (repeat).")
     ] = None,
@@ -561,10 +574,9 @@ def train(
     ] = False,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
 ) -> None:
-    """Train YOLOv3-tiny by the paper's recipe; writes runs/train/NAME/."""
+    """Train YOLOv3-tiny (the paper's recipe, or a short-run one); writes runs/train/NAME/."""
     try:
         overrides = dict(item.split("=", 1) for item in hyp_set or [])
-        hyperparameters = Hyp.load(hyp, overrides)
         progress = _progress()
         bar: dict = {}
 
@@ -600,8 +612,13 @@ def train(
             log=console.print,
             on_batch=on_batch,
         )
-        if resume:  # the run's own settings, shown and used as the library will use them
-            config = resumed_config(config)
+        if resume:  # the run's own settings and hyp.yaml, as the library will use them
+            config, hyperparameters = resumed_config(config), Hyp()
+        else:
+            hyperparameters, why = run_hyperparameters(
+                recipe, data=config.data, epochs=epochs, hyp_file=hyp, overrides=overrides
+            )
+            console.print(why)
         with progress:
             result = train_run(config, hyperparameters)
     except (FormatError, ValueError, FloatingPointError) as e:
@@ -957,6 +974,13 @@ def export(
     opset: Annotated[int, typer.Option(help="ONNX opset (TensorRT 7: <= 11).")] = 11,
     half: Annotated[bool, typer.Option(help="ONNX with FP16 weights, FP32 input/output.")] = False,
     dynamic: Annotated[bool, typer.Option(help="ONNX with a dynamic batch.")] = False,
+    conf: Annotated[
+        float | None,
+        typer.Option(
+            help="confidence_threshold to fly with (default: the F1-best one of the training "
+            "run's validation, else 0.5)."
+        ),
+    ] = None,
     name: Annotated[str, typer.Option(help="Folder under runs/export/.")] = "exp",
     exist_ok: Annotated[bool, typer.Option(help="Replace runs/export/NAME.")] = False,
 ) -> None:
@@ -975,6 +999,7 @@ def export(
         opset=opset,
         half=half,
         dynamic=dynamic,
+        confidence=conf,
         name=name,
         exist_ok=exist_ok,
     )

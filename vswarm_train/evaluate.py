@@ -36,6 +36,7 @@ from .settings import check_settings
 from .thresholds import DEPLOY_CONF, DEPLOY_IOU, EVAL_CONF, EVAL_IOU, PREVIEW_CONF
 
 COCO_MAX_DETS = 100  # pycocotools scores AP on the 100 best detections per image: keep no more
+F1_GRID = tuple(round(0.01 * k, 2) for k in range(1, 100))  # confidences the best F1 is sought at
 
 
 def nms(
@@ -103,6 +104,20 @@ def postprocess(
     return out
 
 
+@dataclass(frozen=True)
+class OperatingPoint:
+    """Precision, recall and F1 of the detections scoring above ``confidence``."""
+
+    confidence: float
+    precision: float
+    recall: float
+    f1: float
+
+    def as_dict(self) -> dict:
+        return {"confidence": self.confidence, "P": self.precision, "R": self.recall,
+                "F1": self.f1}  # fmt: skip
+
+
 @dataclass
 class Metrics:
     ap50: float
@@ -111,6 +126,7 @@ class Metrics:
     recall: float
     images: int
     boxes: int
+    best_f1: OperatingPoint = OperatingPoint(DEPLOY_CONF, 0.0, 0.0, 0.0)  # the F1-best confidence
 
     def as_dict(self) -> dict:
         return {
@@ -120,6 +136,7 @@ class Metrics:
             "R": self.recall,
             "images": self.images,
             "boxes": self.boxes,
+            "best_f1": self.best_f1.as_dict(),
         }
 
 
@@ -187,24 +204,58 @@ def pr_curve(ev: COCOeval | None) -> np.ndarray:
     return np.stack([ev.params.recThrs, np.clip(precision, 0, None)], 1)
 
 
-def precision_recall(
+def match_detections(
     truth: Sequence[Sequence[BoxXYXY]], detections: Sequence[np.ndarray], iou: float = 0.5
-) -> tuple[float, float]:
-    """Greedy one-to-one matching at ``iou``; detections already thresholded."""
-    tp = n_det = n_gt = 0
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """(scores, hits, true boxes): every detection's score and whether it matches a true box.
+
+    Greedy one-to-one matching at ``iou``, best score first within each image. The detections
+    above any confidence then match exactly as they would on their own, so one matching gives
+    precision and recall at every threshold.
+    """
+    scores, hits, n_true = [], [], 0
     for boxes, dets in zip(truth, detections, strict=True):
-        n_gt += len(boxes)
-        n_det += len(dets)
-        used = set()
+        n_true += len(boxes)
+        used: set[int] = set()
         for d in sorted(dets, key=lambda d: -d[4]):
             det = BoxXYXY(*d[:4])
             best = max(
                 ((det.iou(b), j) for j, b in enumerate(boxes) if j not in used), default=(0, -1)
             )
-            if best[0] >= iou:
+            hit = best[0] >= iou
+            if hit:
                 used.add(best[1])
-                tp += 1
-    return (tp / n_det if n_det else 0.0), (tp / n_gt if n_gt else 0.0)
+            scores.append(float(d[4]))
+            hits.append(hit)
+    return np.array(scores, np.float64), np.array(hits, bool), n_true
+
+
+def operating_point(
+    scores: np.ndarray, hits: np.ndarray, n_true: int, confidence: float
+) -> OperatingPoint:
+    """P, R and F1 of the matched detections (``match_detections``) above ``confidence``."""
+    above = scores > confidence
+    tp, kept = int(hits[above].sum()), int(above.sum())
+    p = tp / kept if kept else 0.0
+    r = tp / n_true if n_true else 0.0
+    return OperatingPoint(confidence, p, r, 2 * p * r / (p + r) if p + r else 0.0)
+
+
+def best_f1_point(
+    scores: np.ndarray, hits: np.ndarray, n_true: int, grid: Sequence[float] = F1_GRID
+) -> OperatingPoint:
+    """The confidence of ``grid`` with the highest F1; a tie goes to the higher confidence
+    (as many drones found, fewer false alarms)."""
+    points = [operating_point(scores, hits, n_true, c) for c in grid]
+    return max(points, key=lambda q: (round(q.f1, 9), q.confidence))
+
+
+def precision_recall(
+    truth: Sequence[Sequence[BoxXYXY]], detections: Sequence[np.ndarray], iou: float = 0.5
+) -> tuple[float, float]:
+    """Greedy one-to-one matching at ``iou``; detections already thresholded."""
+    q = operating_point(*match_detections(truth, detections, iou), confidence=-np.inf)
+    return q.precision, q.recall
 
 
 @torch.no_grad()
@@ -259,6 +310,7 @@ class SplitScores:
     metrics: Metrics
     results: list[dict]  # COCO results, "file_name" instead of an id, bbox pixel xywh original
     curve: np.ndarray  # (101, 2) [recall, precision] at IoU 0.5
+    f1_curve: np.ndarray  # (len(F1_GRID), 2) [confidence, F1]
     previews: list[tuple[np.ndarray, np.ndarray, list[np.ndarray]]]  # see evaluate_split
 
 
@@ -278,7 +330,7 @@ def evaluate_split(
     normalised to the input, detections per image (k, 5) in input px above PREVIEW_CONF).
     ``on_batch(done, total)`` reports progress.
     """
-    truth, dets, deploy, sizes, results, kept = [], [], [], [], [], []
+    truth, dets, sizes, results, kept = [], [], [], [], []
     for step, (images, targets, paths, shapes) in enumerate(loader, start=1):
         rows = predict(to_input(images, "cpu")).float().cpu()
         ph, pw = images.shape[-2:]
@@ -295,7 +347,6 @@ def evaluate_split(
             d[:, [0, 2]] *= sx
             d[:, [1, 3]] *= sy
             dets.append(d)
-            deploy.append(d[d[:, 4] > DEPLOY_CONF])
             results += [
                 {
                     "file_name": paths[k],
@@ -314,9 +365,13 @@ def evaluate_split(
             on_batch(step, len(loader))
     ev = coco_evaluation(truth, dets, sizes)
     ap50, ap = ap_of(ev)
-    p, r = precision_recall(truth, deploy)
-    metrics = Metrics(ap50, ap, p, r, len(truth), sum(len(t) for t in truth))
-    return SplitScores(metrics, results, pr_curve(ev), kept)
+    matched = match_detections(truth, dets)
+    deploy = operating_point(*matched, DEPLOY_CONF)
+    metrics = Metrics(
+        ap50, ap, deploy.precision, deploy.recall, len(truth), matched[2], best_f1_point(*matched)
+    )
+    f1_curve = np.array([(c, operating_point(*matched, c).f1) for c in F1_GRID])
+    return SplitScores(metrics, results, pr_curve(ev), f1_curve, kept)
 
 
 @dataclass
@@ -358,10 +413,10 @@ def run_eval(
 ) -> dict:
     """Score ``weights`` (our .pt, the flight-stack .pt, Darknet .weights or .onnx) on a split.
 
-    Writes ``metrics.json``, ``predictions.json`` (COCO results), ``pr_curve.png`` and
-    ``val_batch<k>_pred.jpg``; with ``sizes`` also ``sizes.csv`` and ``sizes.png``. Returns the
-    metrics (with ``sizes`` rows and ``run_dir``). ``on_batch(task, done, total)`` reports
-    progress per scored size.
+    Writes ``metrics.json`` (with the F1-best confidence), ``predictions.json`` (COCO
+    results), ``pr_curve.png``, ``f1_curve.png`` and ``val_batch<k>_pred.jpg``; with ``sizes``
+    also ``sizes.csv`` and ``sizes.png``. Returns the metrics (with ``sizes`` rows and
+    ``run_dir``). ``on_batch(task, done, total)`` reports progress per scored size.
     """
     weights = Path(weights)
     runtime = "onnxruntime" if weights.suffix == ".onnx" else ecfg.runtime
@@ -403,6 +458,7 @@ def run_eval(
         main_predict, scores = score(ecfg.width, ecfg.height, Path(tmp), ecfg.previews)
         m = scores.metrics
         f1 = 2 * m.precision * m.recall / max(m.precision + m.recall, 1e-9)
+        best = m.best_f1
         report = {
             **m.as_dict(),
             "F1": f1,
@@ -427,6 +483,10 @@ def run_eval(
         f"{ecfg.split}: {m.images} images, {m.boxes} boxes: AP50 {m.ap50:.4f}  AP50-95 "
         f"{m.ap:.4f}  P {m.precision:.3f}  R {m.recall:.3f}  F1 {f1:.3f} (P/R at confidence "
         f"{DEPLOY_CONF}, NMS {DEPLOY_IOU}; {runtime} on {ecfg.device})"
+    )
+    log(
+        f"best F1 {best.f1:.3f} at confidence {best.confidence:.2f}: P {best.precision:.3f}  "
+        f"R {best.recall:.3f} (vswarm export writes it into object_detection_node.yaml)"
     )
     if rows:
         report["sizes"] = rows
@@ -460,6 +520,16 @@ def _write_figures(out: Path, scores: SplitScores, m: Metrics) -> None:
         [tuple(p) for p in scores.curve.tolist()],
         limits=(0, 1, 0, 1.02),
         marker=(m.recall, m.precision),
+    )
+    best = m.best_f1
+    xy_chart(
+        out / "f1_curve.png",
+        f"F1 at IoU 0.5 against confidence; o = best, {best.f1:.2f} at {best.confidence:.2f}",
+        ("confidence", "F1"),
+        [tuple(p) for p in scores.f1_curve.tolist()],
+        limits=(0, 1, 0, 1.02),
+        marker=(best.confidence, best.f1),
+        marker_label="best F1",
     )
     for k, (images, targets, dets) in enumerate(scores.previews):
         batch_sheet(out / f"val_batch{k}_pred.jpg", images, targets, dets, strong=DEPLOY_CONF)

@@ -34,6 +34,7 @@ from .darknet import (
     cfg_text,
     load_darknet_weights,
     load_model,
+    load_tensor_file,
     parse_cfg,
     save_darknet_weights,
 )
@@ -92,6 +93,8 @@ class ExportConfig:
     opset: int = 11  # TensorRT 7 parses <= 11
     half: bool = False  # ONNX with FP16 weights, FP32 inputs and outputs
     dynamic: bool = False  # dynamic batch in the ONNX file
+    # confidence_threshold to fly with; None: the F1-best one of the training run's validation
+    confidence: float | None = None
     project: Path = Path("runs/export")
     name: str = "exp"
     exist_ok: bool = False
@@ -102,6 +105,9 @@ class ExportConfig:
             self,
             at_least_one=("batch", "opset"),
             stride=("width", "height"),
+            problems=["confidence must lie in [0, 1]"]
+            if self.confidence is not None and not 0 <= self.confidence <= 1
+            else (),
         )
 
 
@@ -113,10 +119,41 @@ def _max_diff(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.abs(a.astype(np.float64) - b.astype(np.float64)).max())
 
 
+def recommended_thresholds(weights: Path, confidence: float | None) -> dict:
+    """The thresholds to fly with: ``confidence`` where given, else the F1-best one that
+    training found on its validation split (kept in our checkpoints), else the paper's."""
+    if confidence is not None:
+        return {"confidence": confidence, "nms_iou": DEPLOY_IOU, "source": "given"}
+    found = None
+    if Path(weights).suffix == ".pt" and not file_is_legacy_pickle(Path(weights)):
+        state = load_tensor_file(Path(weights))
+        found = state.get("best_f1") if isinstance(state, dict) else None
+    if found is None:
+        return {"confidence": DEPLOY_CONF, "nms_iou": DEPLOY_IOU, "source": "paper"}
+    return {
+        "confidence": float(found["confidence"]),
+        "nms_iou": DEPLOY_IOU,
+        "source": "best F1 on the training run's validation split",
+        "validation": {k: float(found[k]) for k in ("P", "R", "F1")},
+    }
+
+
+def detection_node_yaml(thresholds: dict) -> str:
+    """object_detection_node.yaml: the flight stack's two detector parameters (reference §7),
+    for ``rosparam load`` or dynamic_reconfigure."""
+    return (
+        f"# vswarm export: {thresholds['source']}\n"
+        f"confidence_threshold: {thresholds['confidence']:g}\n"
+        f"iou_threshold: {thresholds['nms_iou']:g}\n"
+    )
+
+
 def export(
     weights: Path, cfg: Path, ecfg: ExportConfig, log: Callable[[str], None] = print
 ) -> dict:
-    """Write and verify the requested artefacts; returns the manifest (also manifest.json)."""
+    """Write and verify the requested artefacts, and ``object_detection_node.yaml`` with the
+    thresholds to fly with (``recommended_thresholds``); returns the manifest (also
+    manifest.json)."""
     unknown = [f for f in ecfg.formats if f not in FORMATS]
     if unknown:
         raise ExportError(f"unknown format {unknown[0]!r} (choose from {', '.join(FORMATS)})")
@@ -124,6 +161,7 @@ def export(
         raise ExportError(f"opset {ecfg.opset} cannot be honoured by the legacy exporter (7-17)")
     try:
         model = load_model(weights, cfg)
+        thresholds = recommended_thresholds(weights, ecfg.confidence)
     except FormatError as e:
         raise ExportError(str(e)) from e
     blocks = parse_cfg(cfg)
@@ -153,7 +191,7 @@ def export(
             "shape": list(reference.shape),
             "layout": "[cx, cy, w, h in input px, obj, cls]; score = obj * cls",
         },
-        "deploy": {"confidence": DEPLOY_CONF, "nms_iou": DEPLOY_IOU},
+        "deploy": thresholds,
         "files": [],
     }
     try:
@@ -166,6 +204,11 @@ def export(
             manifest["files"] += entries
         for e in manifest["files"]:
             e["sha256"] = _sha256(tmp / e["file"])
+        atomic_write_text(tmp / "object_detection_node.yaml", detection_node_yaml(thresholds))
+        log(
+            f"object_detection_node.yaml: confidence_threshold {thresholds['confidence']:g}, "
+            f"iou_threshold {thresholds['nms_iou']:g} ({thresholds['source']})"
+        )
         write_json(tmp / "manifest.json", manifest)
         if final.exists():
             shutil.rmtree(final)

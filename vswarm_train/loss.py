@@ -97,7 +97,7 @@ class LossParts:
 
     total: torch.Tensor  # what to back-propagate
     giou: float  # sum over layers of mean (1 - GIoU) over positives
-    obj: float  # sum over layers of mean objectness BCE over all cells
+    obj: float  # sum over layers of mean objectness BCE over all cells, times its balance
 
 
 def compute_loss(
@@ -106,16 +106,19 @@ def compute_loss(
     giou_gain: float = GIOU_GAIN,
     obj_gain: float = OBJ_GAIN,
     giou_ratio: float = 1.0,
+    obj_balance: Sequence[float] | None = None,
 ) -> LossParts:
     """``giou_gain * L_giou + obj_gain * L_obj`` (no class term: one class).
 
     The objectness target is 0 everywhere and, at positives, ``(1 - giou_ratio) +
     giou_ratio * GIoU.detach().clamp(0)``: 1 early in warm-up, the box quality after it.
+    ``obj_balance`` weighs each layer's objectness term (default: 1 each, the paper).
     """
     device = heads[0].device
     lbox = torch.zeros((), device=device)
     lobj = torch.zeros((), device=device)
-    for p, t in zip(heads, layer_targets, strict=True):
+    balance = obj_balance if obj_balance is not None else [1.0] * len(heads)
+    for p, t, weight in zip(heads, layer_targets, balance, strict=True):
         tobj = torch.zeros_like(p[..., 4])
         if len(t.image):
             ps = p[t.image, t.anchor, t.gy, t.gx]
@@ -126,6 +129,6 @@ def compute_loss(
             lbox = lbox + (1.0 - giou).mean()
             quality = giou.detach().clamp(0).to(tobj.dtype)
             tobj[t.image, t.anchor, t.gy, t.gx] = (1.0 - giou_ratio) + giou_ratio * quality
-        lobj = lobj + F.binary_cross_entropy_with_logits(p[..., 4], tobj)
+        lobj = lobj + weight * F.binary_cross_entropy_with_logits(p[..., 4], tobj)
     total = giou_gain * lbox + obj_gain * lobj
     return LossParts(total, float(lbox.detach()), float(lobj.detach()))

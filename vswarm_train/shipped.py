@@ -14,4 +14,3 @@ def config_file(name: str) -> Path:
 
 
 MODEL_CFG = config_file("yolov3-tiny.cfg")  # YOLOv3-tiny, one class: what the flight stack loads
-PAPER_HYP = config_file("hyp.yaml")  # the paper's training recipe

@@ -76,7 +76,8 @@ OBJ_TARGETS = ("giou", "one")  # objectness target at positives: the box's GIoU 
 
 @dataclass
 class Hyp:
-    """Hyperparameters; ``configs/hyp.yaml`` documents each with the paper's value."""
+    """Hyperparameters; ``configs/paper.yaml`` documents each with the paper's value,
+    ``configs/short.yaml`` with the short-run recipe's (``recipes``)."""
 
     lr0: float = 0.01
     lrf: float = 0.05
@@ -102,6 +103,7 @@ class Hyp:
     multiscale: bool = True
     optimizer: str = "sgd"
     obj_target: str = "giou"
+    obj_fine: float = 1.0
 
     def __post_init__(self) -> None:
         check_settings(
@@ -110,7 +112,7 @@ class Hyp:
             at_least_one=("nominal_batch",),
             positive=("lr0", "ema_ramp"),
             non_negative=("weight_decay", "warmup_epochs", "warmup_iterations", "warmup_bias_lr",
-                          "giou", "obj", "brightness", "close_mosaic"),
+                          "giou", "obj", "brightness", "close_mosaic", "obj_fine"),
             unit=("lrf", "anchor_iou", "ema_ramp_max_fraction", "ema_window_max_fraction"),
             probability=("momentum", "warmup_momentum", "warmup_max_fraction", "ema_decay",
                          "flip_lr"),
@@ -349,7 +351,9 @@ def train_one_epoch(
         )
         # The GIoU objectness target ramps in from 1 over the warm-up; "one" keeps it at 1.
         ratio = min(1.0, ni / warmup_iters) if hyp.obj_target == "giou" else 0.0
-        parts = compute_loss(heads, lt, hyp.giou, hyp.obj, giou_ratio=ratio)
+        finest = min(y.stride for y in layers)
+        balance = [hyp.obj_fine if y.stride == finest else 1.0 for y in layers]
+        parts = compute_loss(heads, lt, hyp.giou, hyp.obj, giou_ratio=ratio, obj_balance=balance)
         if not torch.isfinite(parts.total):
             raise FloatingPointError(f"epoch {epoch}, iteration {ni}: loss is {float(parts.total)}")
         # DDP averages gradients over processes: scale by the global share of the nominal batch.
@@ -682,6 +686,8 @@ def train(cfg: TrainConfig, hyp: Hyp) -> dict:
             state = checkpoint_state(
                 epoch, model, ema, optimizer, scheduler, iteration, max(best, fitness), hyp, cfg
             )
+            if m:  # vswarm export recommends this threshold for the weights it validated
+                state["best_f1"] = m.best_f1.as_dict()
             # best.pt first: a run killed between the two resumes from the last.pt before, whose
             # best fitness does not yet count this epoch, so best.pt is never owed.
             if fitness > best:

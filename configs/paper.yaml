@@ -1,5 +1,6 @@
-# Training hyperparameters of the paper's recipe (reference §3-§5). Every key is a field of
-# vswarm_train.train.Hyp; any can be overridden on the command line: --hyp-set lr0=0.005
+# The paper's training recipe (reference §3-§5): `vswarm train --recipe paper`, and what `--recipe auto`
+# picks for runs as long as the paper's. Every key is a field of vswarm_train.train.Hyp; any can be
+# overridden on the command line: --hyp-set lr0=0.005
 lr0: 0.01                # initial learning rate (SGD)
 lrf: 0.05                # final learning rate as a share of lr0: 0.0005 / 0.01, cosine per epoch
 momentum: 0.937          # SGD Nesterov momentum
@@ -24,3 +25,4 @@ flip_lr: 0.5             # horizontal flip probability
 multiscale: true         # each optimiser step draws a size: multiples of 32 in [S / 1.5, 1.5 S]
 optimizer: sgd           # sgd (paper: Nesterov) or adamw (beta1 = momentum; try lr0 0.002, momentum 0.9)
 obj_target: giou          # objectness target at positives: giou (paper: the box's GIoU) or one
+obj_fine: 1.0            # objectness loss of the finest (stride 16) layer x this (paper: 1, equal)

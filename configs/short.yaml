@@ -1,0 +1,32 @@
+# The short-run recipe: `vswarm train --recipe short`, and what `--recipe auto` picks for runs of
+# fewer than 10,000 updates of 64 images (a CPU run, a few epochs on a GPU, a small data set).
+# The paper's recipe (paper.yaml) is tuned for 11,900 updates; in a few hundred its SGD barely
+# moves and its detector stays below the flight stack's confidence of 0.5. Each value below says
+# what it changes from paper.yaml and why. Every key is a field of vswarm_train.train.Hyp;
+# --hyp-set KEY=VALUE overrides any.
+lr0: 0.002               # AdamW's step is about lr0 per weight, whatever the gradient's scale
+lrf: 0.05                # as the paper: cosine to 5 % of lr0
+momentum: 0.9            # AdamW beta1 (Ultralytics' AdamW choice)
+weight_decay: 0.0005     # as the paper (AdamW: decoupled, on convolution weights only)
+warmup_epochs: 1.0       # a short run cannot spend 3 epochs warming up ...
+warmup_iterations: 100   # ... nor 500 batches
+warmup_max_fraction: 0.1 # and at most a tenth of the run, as the paper's setting
+warmup_bias_lr: 0.1      # as the paper
+warmup_momentum: 0.9     # as the paper (AdamW keeps its betas; SGD only)
+giou: 3.54               # as the paper: 64.3 * k_bal, k_bal = 0.055
+obj: 64.3                # as the paper
+anchor_iou: 0.2          # as the paper
+nominal_batch: 16        # an update every 16 images, not 64: four times the updates per epoch
+ema_decay: 0.9999        # as the paper, with its short-run bounds:
+ema_ramp: 2000
+ema_ramp_max_fraction: 0.17
+ema_window_max_fraction: 0.05
+mosaic: true             # as the paper: four frames per sample, more drones and backgrounds
+close_mosaic: 3          # the last 3 epochs see whole frames, as validation and the drone do
+brightness: 0.36         # as the paper
+flip_lr: 0.5             # as the paper
+multiscale: false        # one size: a short run has no updates to spare on sizes it never flies at
+optimizer: adamw         # Ultralytics' optimizer=auto also takes AdamW below 10,000 updates
+obj_target: one          # objectness learns 1 at every positive, not its box's GIoU: scores clear
+                         # the flight stack's 0.5 while boxes are still rough
+obj_fine: 1.0            # as the paper
