@@ -32,25 +32,28 @@ format: install
 	$(BIN)/ruff format .
 	$(BIN)/ruff check --fix .
 
+# The demo: five synthetic tripod flights with distractors (a walker, a swaying tree), four to
+# train on and one held out; label, check the labels against truth, train from scratch with the
+# short-run recipe, evaluate, detect and export the held-out flight, then print the summary.
+# About 10 min on 2 CPU cores.
+DEMO_FLIGHTS := flight_000 flight_001 flight_002 flight_003 flight_004
+DEMO_HELD_OUT := flight_004
 demo: install
-	rm -rf $(DEMO)
-	$(BIN)/vswarm synth $(DEMO)/flights --flights 2 --frames 150 --seed 1 --distractors
-	$(BIN)/vswarm label $(DEMO)/flights/flight_000/flight.* $(DEMO)/flights/flight_001/flight.* \
-		--name flight_000 --name flight_001 --val-flights flight_001 --out $(DEMO)/dataset
+	rm -rf $(DEMO) runs/train/demo runs/eval/demo runs/detect/demo runs/export/demo
+	$(BIN)/vswarm synth $(DEMO)/flights --flights 5 --frames 150 --seed 1 --size 320x240 \
+		--max-range 7 --distractors
+	$(BIN)/vswarm label $(foreach f,$(DEMO_FLIGHTS),$(DEMO)/flights/$(f)/flight.*) \
+		$(foreach f,$(DEMO_FLIGHTS),--name $(f)) --val-flights $(DEMO_HELD_OUT) --out $(DEMO)/dataset
 	$(BIN)/vswarm dataset compare $(DEMO)/dataset/labels/flight_000 \
 		$(DEMO)/flights/flight_000/truth.json
-	$(BIN)/vswarm train --data $(DEMO)/dataset/data.yaml --epochs 2 --batch 16 --img 320 \
-		--workers 2 --name demo --exist-ok
-	$(BIN)/vswarm eval --weights runs/train/demo/weights/last.pt --data $(DEMO)/dataset/data.yaml \
-		--img 320x240 --sizes 320x240,512x384 --name demo --exist-ok
-	$(BIN)/vswarm detect $(DEMO)/flights/flight_001/flight.* --weights runs/train/demo/weights/last.pt \
-		--img 320x240 --name demo --exist-ok --show-fps
-	$(BIN)/vswarm export --weights runs/train/demo/weights/last.pt --name demo --exist-ok
-	@echo "preview (contact sheets): $(DEMO)/dataset/report/flight_000.png $(DEMO)/dataset/report/flight_001.png"
-	@echo "training run (a 2-epoch smoke run, not a useful detector): runs/train/demo/"
-	@echo "evaluation (metrics, PR curve, previews, sizes): runs/eval/demo/"
-	@echo "detections on the val flight (video, YOLO txt, JSON lines): runs/detect/demo/"
-	@echo "flight-stack files, ONNX, Darknet, TorchScript: runs/export/demo/"
+	$(BIN)/vswarm train --data $(DEMO)/dataset/data.yaml --recipe short --epochs 6 --batch 16 \
+		--img 320 --workers 2 --cache --name demo
+	$(BIN)/vswarm eval --weights runs/train/demo/weights/best.pt --data $(DEMO)/dataset/data.yaml \
+		--img 320x240 --sizes 320x240,512x384 --name demo
+	$(BIN)/vswarm detect $(DEMO)/flights/$(DEMO_HELD_OUT)/flight.* --source-name $(DEMO_HELD_OUT) \
+		--weights runs/train/demo/weights/best.pt --img 320x240 --name demo --show-fps
+	$(BIN)/vswarm export --weights runs/train/demo/weights/best.pt --name demo
+	@$(BIN)/python -m vswarm_train.demo $(DEMO) --held-out $(DEMO_HELD_OUT)
 
 bench: install
 	-$(BIN)/python bench/label_quality.py

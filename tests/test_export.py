@@ -13,7 +13,7 @@ import torch
 import yaml
 
 from vswarm_train.darknet import build_model
-from vswarm_train.export import TENSORRT_OPS, ExportConfig, ExportError, export
+from vswarm_train.export import TENSORRT_OPS, ExportConfig, ExportError, export, output_difference
 
 CFG = Path(__file__).resolve().parents[1] / "configs" / "yolov3-tiny.cfg"
 
@@ -186,3 +186,25 @@ def test_recommended_threshold_is_the_checkpoints_best_f1(checkpoint, tmp_path):
     assert export(validated, CFG, given, log=lambda m: None)["deploy"]["confidence"] == 0.4
     with pytest.raises(ValueError, match="confidence"):
         ExportConfig(confidence=1.5)
+
+
+def test_large_decoded_boxes_verify_relative_to_their_size(tmp_path):
+    """Decoded widths are exp(t_wh) x anchor px: a trained detector fed noise decodes some rows
+    to 1e4-1e5 px, where float32 rounding alone differs by more than 1e-4 px between runtimes.
+    Verification compares each value relative to its size (absolute below 1), so such a
+    model exports. Hand-worked: PyTorch [0.5001, 1000.0] against [0.5, 1000.2] differ by
+    1e-4 / 1 and 0.2 / 1000 = 2e-4, over the limit."""
+    assert output_difference(np.array([0.5, 1000.2]), np.array([0.5001, 1000.0])) == pytest.approx(
+        2e-4
+    )
+    torch.manual_seed(0)
+    model = build_model(CFG)
+    with torch.no_grad():
+        for m in model.modules():
+            if isinstance(m, torch.nn.Conv2d) and m.out_channels == 18:  # the two heads
+                m.bias.view(3, 6)[:, 2:4] = 6.0  # exp(6) = 403 anchors wide
+    path = tmp_path / "wide.pt"
+    torch.save({"ema": model.state_dict()}, path)
+    config = ExportConfig(project=tmp_path, name="w", height=64, width=64, formats=("onnx",))
+    manifest = export(path, CFG, config, log=lambda m: None)
+    assert manifest["files"][0]["max_difference"] < 1e-4

@@ -52,6 +52,7 @@ def test_yolo_round_trip_and_background(tmp_path):
     ("line", "problem"),
     [
         ("0 0.5 0.5 0.1", "expected"),
+        ("0 0.5 0.5 0.1 0.1 0.9", "expected the 5 columns"),  # a score: detections only
         ("0 0.5 x 0.1 0.1", "not numbers"),
         ("0 1.5 0.5 0.1 0.1", "outside"),
     ],

@@ -76,8 +76,8 @@ TENSORRT_OPS = set(
         "Identity",
     ]
 )
-FP32_TOLERANCE = 1e-4  # largest absolute difference of decoded outputs
-FP16_TOLERANCE = 1e-2  # relative, for --half
+FP32_TOLERANCE = 1e-4  # largest difference of decoded outputs (``output_difference``)
+FP16_TOLERANCE = 1e-2  # the same, for --half
 
 
 class ExportError(RuntimeError):
@@ -115,8 +115,11 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def _max_diff(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.abs(a.astype(np.float64) - b.astype(np.float64)).max())
+def output_difference(a: np.ndarray, b: np.ndarray) -> float:
+    """max |a - b| / max(1, |b|): absolute for scores, relative for pixel values, whose float32
+    rounding grows with them (widths reach 1e5 px on noise input)."""
+    a, b = a.astype(np.float64), b.astype(np.float64)
+    return float((np.abs(a - b) / np.maximum(1.0, np.abs(b))).max())
 
 
 def recommended_thresholds(weights: Path, confidence: float | None) -> dict:
@@ -237,7 +240,7 @@ def _vswarm(model, fused, blocks, x, reference, reference_fused, tmp: Path, ecfg
     check.load_state_dict(loaded, strict=True)
     check.eval().fuse()
     with torch.no_grad():
-        diff = _max_diff(check(x).numpy(), reference_fused)
+        diff = output_difference(check(x).numpy(), reference_fused)
     _check("vswarm", diff, FP32_TOLERANCE)
     return [
         {"format": "vswarm", "file": "yolov3_tiny.pt", "max_difference": diff},
@@ -299,12 +302,12 @@ def _onnx(model, fused, blocks, x, reference, reference_fused, tmp: Path, ecfg) 
         raise ExportError(f"onnx: operators TensorRT 7/8 do not parse: {foreign}")
     session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     out = session.run(["detections"], {"images": x.numpy()})[0]
-    diff = _max_diff(out, reference_fused)
-    if ecfg.half:
-        relative = diff / max(float(np.abs(reference_fused).max()), 1e-9)
-        _check("onnx (fp16)", relative, FP16_TOLERANCE)
-    else:
-        _check("onnx", diff, FP32_TOLERANCE)
+    diff = output_difference(out, reference_fused)
+    _check(
+        "onnx (fp16)" if ecfg.half else "onnx",
+        diff,
+        FP16_TOLERANCE if ecfg.half else FP32_TOLERANCE,
+    )
     return [
         {
             "format": "onnx",
@@ -328,7 +331,7 @@ def _darknet(model, fused, blocks, x, reference, reference_fused, tmp: Path, ecf
     if report.skipped or report.absent:
         raise ExportError(f"darknet: the written file did not load whole ({report.summary()})")
     with torch.no_grad():
-        diff = _max_diff(check.eval()(x).numpy(), reference)
+        diff = output_difference(check.eval()(x).numpy(), reference)
     _check("darknet", diff, FP32_TOLERANCE)
     entries = [{"format": "darknet", "file": "yolov3_tiny.weights", "max_difference": diff}]
     if "vswarm" not in ecfg.formats:
@@ -345,7 +348,7 @@ def _torchscript(
     path = tmp / "yolov3_tiny.torchscript"
     traced.save(str(path))
     with torch.no_grad():
-        diff = _max_diff(torch.jit.load(str(path))(x).numpy(), reference_fused)
+        diff = output_difference(torch.jit.load(str(path))(x).numpy(), reference_fused)
     _check("torchscript", diff, FP32_TOLERANCE)
     return [
         {

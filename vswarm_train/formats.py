@@ -314,9 +314,11 @@ def write_yolo(path: Path, boxes: Iterable[BoxXYXY], image_w: int, image_h: int,
     atomic_write_text(path, "".join(line + "\n" for line in lines))
 
 
-def read_yolo(path: Path) -> list[YoloLabel]:
+def read_yolo(path: Path, with_score: bool = False) -> list[YoloLabel]:
     """Read a YOLO txt; a missing or empty file is a background image (no labels). CRLF line
-    ends and a UTF-8 byte-order mark are read as they are meant.
+    ends and a UTF-8 byte-order mark are read as they are meant. ``with_score`` also takes
+    detections' lines, whose sixth column is the score (``vswarm detect``, Ultralytics'
+    ``save_conf``); the score is not kept.
 
     Raises FormatError naming the file and line for a malformed line or a box outside [0, 1].
     """
@@ -334,10 +336,10 @@ def read_yolo(path: Path) -> list[YoloLabel]:
         if not line:
             continue
         parts = line.split()
-        if len(parts) != 5:
+        if len(parts) != 5 and not (with_score and len(parts) == 6):
+            expected = "5 columns 'class cx cy w h'" + (" (and a score)" if with_score else "")
             raise FormatError(
-                f"{path}:{lineno}: expected the 5 columns 'class cx cy w h', got {len(parts)}: "
-                f"{line!r}"
+                f"{path}:{lineno}: expected the {expected}, got {len(parts)}: {line!r}"
             )
         try:
             class_id = int(float(parts[0]))

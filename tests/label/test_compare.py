@@ -23,6 +23,16 @@ def test_hand_worked_counts(tmp_path):
     assert c.worst[0] == ("frame_000001", pytest.approx(1 / 3))
 
 
+def test_detections_with_scores_against_labels(tmp_path):
+    """vswarm detect's label files carry a sixth column, the score: compare reads them (a
+    training label file with six columns stays an error, tests/test_formats.py)."""
+    write_yolo(tmp_path / "ref" / "frame_000003.txt", [BoxXYXY(10, 10, 30, 30)], 100, 100)
+    (tmp_path / "det").mkdir()
+    (tmp_path / "det" / "frame_000003.txt").write_text("0 0.2 0.2 0.2 0.2 0.87\n")
+    c = compare_labels(load_labels(tmp_path / "det"), load_labels(tmp_path / "ref"))
+    assert (c.matched, c.pred_boxes) == (1, 1) and c.mean_iou == pytest.approx(1.0)
+
+
 def test_labelme_against_yolo(tmp_path):
     write_yolo(tmp_path / "y" / "frame_000005.txt", [BoxXYXY(64, 48, 128, 96)], 640, 480)
     doc = labelme_document("x.png", 640, 480, [BoxXYXY(64, 48, 128, 96)])

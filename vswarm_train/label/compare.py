@@ -20,7 +20,8 @@ Labels = dict[str, list[BoxXYXY]]  # frame stem -> normalised xyxy boxes
 
 
 def load_labels(path: Path, in_view_only: bool = False) -> Labels:
-    """Labels from a YOLO folder, a LabelMe folder (``*.json``) or a synthetic ``truth.json``.
+    """Labels from a YOLO folder (``vswarm detect``'s, with scores, too), a LabelMe folder
+    (``*.json``) or a synthetic ``truth.json``.
 
     Folders are searched recursively; ``frame_000012.txt`` and ``frame_000012.json`` share the
     key ``frame_000012``. With ``in_view_only``, truth frames where the drone is cut by the
@@ -36,7 +37,7 @@ def load_labels(path: Path, in_view_only: bool = False) -> Labels:
     txts = sorted(p for p in path.rglob("*.txt") if p.name != "classes.txt")
     jsons = sorted(path.rglob("*.json"))
     if txts:
-        return {p.stem: [_yolo_norm(lab) for lab in read_yolo(p)] for p in txts}
+        return {p.stem: [_yolo_norm(lab) for lab in read_yolo(p, with_score=True)] for p in txts}
     if jsons:
         out: Labels = {}
         for p in jsons:

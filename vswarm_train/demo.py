@@ -1,0 +1,115 @@
+"""``make demo``'s closing summary: the autolabels against the synthetic truth, the detector
+on the held-out flight, and the pictures to open.
+
+    python -m vswarm_train.demo data/demo --held-out flight_004 [--runs runs] [--name demo]
+
+``data/demo`` holds ``flights/<flight>/truth.json`` (``vswarm synth``) and
+``dataset/labels/<flight>/`` (``vswarm label``); ``runs/<task>/<name>/`` the outputs of
+``vswarm train``, ``eval``, ``detect`` and ``export``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from .formats import FormatError, read_json, read_yaml
+from .label.compare import Comparison, compare_labels, load_labels
+
+
+@dataclass
+class DemoSummary:
+    labels: Comparison  # every flight's autolabels against its truth, pooled
+    flights: int
+    metrics: dict  # runs/eval/<name>/metrics.json: AP50, P and R at the deployment thresholds
+    detected: Comparison  # vswarm detect's boxes (confidence 0.5) against the held-out truth
+    flown: dict  # runs/export/<name>/object_detection_node.yaml
+    pictures: dict[str, Path]
+
+
+def pooled(parts: list[Comparison]) -> Comparison:
+    """One comparison of several flights: counts summed, IoUs joined."""
+    out = Comparison()
+    for c in parts:
+        out.ref_frames += c.ref_frames
+        out.ref_boxes += c.ref_boxes
+        out.pred_boxes += c.pred_boxes
+        out.matched += c.matched
+        out.unlabelled_frames += c.unlabelled_frames
+        out.ious += c.ious
+    return out
+
+
+def summarize(demo: Path, held_out: str, runs: Path = Path("runs"), name: str = "demo"):
+    """Read what the demo wrote; raises FormatError naming a missing or unreadable file."""
+    flights = sorted(p.parent for p in (demo / "flights").glob("*/truth.json"))
+    if not flights:
+        raise FormatError(f"{demo / 'flights'}: no flight with a truth.json")
+    labels = pooled(
+        [
+            compare_labels(
+                load_labels(demo / "dataset" / "labels" / f.name), load_labels(f / "truth.json")
+            )
+            for f in flights
+        ]
+    )
+    truth = load_labels(demo / "flights" / held_out / "truth.json")
+    detected = compare_labels(load_labels(runs / "detect" / name / "labels" / held_out), truth)
+    videos = sorted((runs / "detect" / name).glob(f"{held_out}.*"))
+    pictures = {
+        "contact sheet of the labels": demo / "dataset" / "report" / f"{flights[0].name}.png",
+        "a training batch": runs / "train" / name / "train_batch0.jpg",
+        "training curves": runs / "train" / name / "results.png",
+        "PR curve": runs / "eval" / name / "pr_curve.png",
+        "annotated video": videos[0] if videos else runs / "detect" / name,
+    }
+    return DemoSummary(
+        labels,
+        len(flights),
+        read_json(runs / "eval" / name / "metrics.json"),
+        detected,
+        read_yaml(runs / "export" / name / "object_detection_node.yaml"),
+        pictures,
+    )
+
+
+def summary_lines(s: DemoSummary, held_out: str) -> list[str]:
+    m, best = s.metrics, s.metrics["best_f1"]
+    return [
+        f"labels against truth ({s.flights} flights, {s.labels.ref_boxes} drones): "
+        f"precision {s.labels.precision:.3f}, recall {s.labels.recall:.3f}, "
+        f"mean IoU {s.labels.mean_iou:.3f}",
+        f"detector on the held-out {held_out} ({m['images']} autolabelled frames, "
+        f"input {m['input']}):",
+        f"AP@0.5: {m['AP50']:.3f}",
+        f"recall@conf0.5: {m['R']:.3f}",
+        f"precision@conf0.5: {m['P']:.3f}",
+        f"best F1 {best['F1']:.3f} at confidence {best['confidence']:.2f}; the drone flies with "
+        f"confidence_threshold {s.flown['confidence_threshold']:g}",
+        f"detections against truth on every frame of {held_out} (confidence 0.5): "
+        f"precision {s.detected.precision:.3f}, recall {s.detected.recall:.3f}",
+        "pictures:",
+        *(f"  {what}: {path}" for what, path in s.pictures.items()),
+    ]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m vswarm_train.demo", description=__doc__)
+    parser.add_argument("demo", type=Path, help="the demo's data folder (data/demo)")
+    parser.add_argument("--held-out", required=True, help="the flight held out of training")
+    parser.add_argument("--runs", type=Path, default=Path("runs"))
+    parser.add_argument("--name", default="demo", help="the run name of every step")
+    args = parser.parse_args(argv)
+    try:
+        s = summarize(args.demo, args.held_out, args.runs, args.name)
+    except FormatError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    print("\n".join(summary_lines(s, args.held_out)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
