@@ -56,8 +56,7 @@ demo: install
 	@$(BIN)/python -m vswarm_train.demo $(DEMO) --held-out $(DEMO_HELD_OUT)
 
 bench: install
-	-$(BIN)/python bench/label_quality.py
-	-$(BIN)/python bench/label_speed.py
+	$(BIN)/python bench/run_all.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache *.egg-info

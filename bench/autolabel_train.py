@@ -1,7 +1,8 @@
 """Footage to detector with no hand labels, judged by hand labels: the Halmstad train clips
 labelled by `vswarm label` (size map fitted on those clips' hand boxes), a detector fine-tuned from
 the COCO weights on those labels, and its AP@0.5 on the held-out clips' hand boxes. ``--hand``
-trains the same way on the train clips' hand boxes too, for the baseline.
+trains the same way on the train clips' hand boxes too, for the baseline. Both take the
+recipe ``--recipe auto`` picks for the run.
 
     .venv/bin/python bench/autolabel_train.py [--epochs 10] [--batch 16] [--img 320] [--every 5]
         [--hand]
@@ -19,14 +20,16 @@ import tempfile
 import time
 from pathlib import Path
 
-from train_quality import REAL, VAL_CLIPS, real_dataset  # bench/, beside this file
+from results import record  # bench/, beside this file
+from train_quality import REAL, VAL_CLIPS, real_dataset
 
 from vswarm_train.formats import write_data_yaml
 from vswarm_train.label.autolabel import calibrate, label_dataset, run_labeller
 from vswarm_train.label.boxes import LabelConfig
 from vswarm_train.label.compare import load_labels
 from vswarm_train.label.sources import open_source
-from vswarm_train.train import Hyp, TrainConfig, train
+from vswarm_train.recipes import run_hyperparameters
+from vswarm_train.train import TrainConfig, train
 
 COCO = REAL.parents[1] / "weights" / "yolov3-tiny.weights"
 
@@ -69,7 +72,8 @@ def fine_tune(data: Path, args, project: Path, name: str) -> tuple[float, float]
         name=name,
         val_every=args.epochs,
     )
-    return train(cfg, Hyp())["val/AP50"], (time.time() - t0) / 60
+    hyp, _ = run_hyperparameters("auto", data=data, epochs=args.epochs)
+    return train(cfg, hyp)["val/AP50"], (time.time() - t0) / 60
 
 
 def main() -> None:
@@ -86,7 +90,8 @@ def main() -> None:
         hand = real_dataset(tmp / "hand", args.every)
         auto, written = autolabelled(tmp / "auto", tmp / "hand", args.every)
         setting = f"{args.epochs} epochs at {args.img} px, batch {args.batch}, from COCO"
-        ap, minutes = fine_tune(auto, args, tmp / "runs", "auto")
+        auto_ap, minutes = fine_tune(auto, args, tmp / "runs", "auto")
+        ap = auto_ap
         print(
             f"trained on {written} autolabelled frames ({setting}): AP@0.5 on the held-out "
             f"clips' hand boxes {ap:.3f}, {minutes:.1f} min",
@@ -94,6 +99,8 @@ def main() -> None:
         )
         if args.hand:
             ap, minutes = fine_tune(hand, args, tmp / "runs", "hand")
+            record("autolabel_train", f"COCO fine-tuned on autolabels ({setting}): AP@0.5 on "
+                   "held-out hand boxes", auto_ap, "AP", "the same on hand boxes", ap)  # fmt: skip
             print(f"trained on the hand boxes of the same clips ({setting}): AP@0.5 {ap:.3f}, "
                   f"{minutes:.1f} min")  # fmt: skip
 

@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import torch
+from results import record
 
 from vswarm_train.darknet import load_model
 from vswarm_train.data import collate, load_split, to_input
@@ -74,6 +75,8 @@ def main() -> None:
     scores = evaluate_split(lambda _: next(replayed), loader)
     evaluation = time.perf_counter() - t0
     boxes = len(scores.results)
+    record("eval_speed", f"evaluation without inference, {args.images} images at 512x384",
+           evaluation, "s", "inference", inference, "< 0.10")  # fmt: skip
     print(
         f"{args.images} images at 512x384 (batch {args.batch}, {len(items)} distinct), weights "
         f"{args.weights.name}: inference {inference:.1f} s, evaluation without inference "

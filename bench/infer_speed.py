@@ -21,6 +21,7 @@ from pathlib import Path
 
 import onnxruntime
 import torch
+from results import record
 from train_speed import gemm_flops  # bench/, beside this file
 
 from vswarm_train.darknet import build_model
@@ -105,6 +106,10 @@ def main() -> int:
             f"{rate / gemm:.2f} of GEMM"
         )
     ratio = results["PyTorch eager"] / results["onnxruntime"]
+    for name in ("PyTorch fused BN", "onnxruntime"):
+        record("infer_speed", f"{name}, batch 4 at 512x384", 4000 / results[name], "img/s",
+               "PyTorch eager", 4000 / results["PyTorch eager"],
+               ">= 3" if name == "onnxruntime" else "")  # fmt: skip
     print(f"onnxruntime / eager: {ratio:.2f}x (target >= 3x)")
     return 0 if ratio >= 3 else 1
 

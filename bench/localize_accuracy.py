@@ -17,6 +17,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from results import record
 
 from vswarm_train.camera import Camera
 from vswarm_train.detect import DetectConfig, detect_source_boxes
@@ -53,8 +54,14 @@ def report(title: str, per_model: dict[str, list[Errors]], truth: list) -> None:
     print("| model | matched | |rel err| median | p90 | rel bias median | bearing median deg |")
     print("|---|---|---|---|---|---|")
     merged = {m: concat(e) for m, e in per_model.items()}
+    base = merged[RANGE_MODELS[0]]
+    base_median = float(np.median(np.abs(base.range_error_m / base.true_range_m)))
     for m, e in merged.items():
         rel = e.range_error_m / e.true_range_m
+        if m != RANGE_MODELS[0]:
+            figure = f"{title}: median |range error| / range, {m}"
+            median = float(np.median(np.abs(rel)))
+            record("localize_accuracy", figure, median, "share", RANGE_MODELS[0], base_median)
         print(f"| {m} | {len(rel)} | {np.median(np.abs(rel)):.3f} | "
               f"{np.percentile(np.abs(rel), 90):.3f} | {np.median(rel):+.3f} | "
               f"{np.median(e.bearing_error_deg):.2f} |")  # fmt: skip

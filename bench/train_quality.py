@@ -4,7 +4,8 @@ time of each.
 
     .venv/bin/python bench/train_quality.py [--data synthetic|real] [--epochs 10] [--batch 16]
         [--img 320] [--images 600] [--every 5] [--weights COCO.weights]
-        [--ultralytics /path/to/throwaway-venv/bin/python] [--no-ours] [--hyp-set KEY=VALUE ...]
+        [--ultralytics /path/to/throwaway-venv/bin/python] [--no-ours] [--recipe auto]
+        [--hyp-set KEY=VALUE ...]
 
 - ``synthetic``: ``--images`` images from ``write_dataset`` (80 % train, 20 % val).
 - ``real``: every ``--every``-th frame of the Halmstad clips with their hand-drawn boxes,
@@ -29,13 +30,15 @@ import time
 from pathlib import Path
 
 import numpy as np
+from results import record
 
 from vswarm_train.data import load_split, read_gray
 from vswarm_train.evaluate import coco_ap
 from vswarm_train.formats import BoxXYXY, encode_image, write_data_yaml
 from vswarm_train.label.sources import VideoSource
+from vswarm_train.recipes import RECIPES, run_hyperparameters
 from vswarm_train.synth import FlightConfig, write_dataset
-from vswarm_train.train import Hyp, TrainConfig, train
+from vswarm_train.train import TrainConfig, train
 
 ROOT = Path(__file__).resolve().parents[1]
 REAL = ROOT.parent / "shared" / "real" / "halmstad-dev"
@@ -115,6 +118,11 @@ def main() -> None:
     parser.add_argument("--weights", type=Path, default=None, help="e.g. the COCO .weights")
     parser.add_argument("--ultralytics", default=None, help="a Python with ultralytics")
     parser.add_argument("--no-ours", action="store_true", help="run only Ultralytics")
+    parser.add_argument("--recipe", choices=RECIPES, default="auto")
+    parser.add_argument(
+        "--baseline-recipe", choices=RECIPES, default=None,
+        help="also train with this recipe on the same images, as the baseline",
+    )  # fmt: skip
     parser.add_argument(
         "--hyp-set", nargs="*", default=[], metavar="KEY=VALUE", help="e.g. mosaic=false"
     )
@@ -130,7 +138,10 @@ def main() -> None:
             f"{args.data}: {n_train} train / {n_val} val images, {args.epochs} epochs at "
             f"{args.img} px, batch {args.batch}"
         )
-        if not args.no_ours:
+        ours = {}
+        recipes = [] if args.no_ours else [args.recipe]
+        recipes += [args.baseline_recipe] if args.baseline_recipe else []
+        for k, recipe in enumerate(recipes):
             t0 = time.time()
             cfg = TrainConfig(
                 data=data,
@@ -140,16 +151,28 @@ def main() -> None:
                 workers=args.workers,
                 weights=args.weights,
                 project=tmp / "runs",
+                name=f"run{k}",
                 val_every=args.epochs,
             )
             overrides = dict(item.split("=", 1) for item in args.hyp_set)
-            result = train(cfg, Hyp.load(None, overrides))
+            hyp, why = run_hyperparameters(
+                recipe, data=data, epochs=args.epochs, overrides=overrides
+            )
+            result = train(cfg, hyp)
+            ours[recipe] = result
             print(
-                f"ours{' ' + ' '.join(args.hyp_set) if args.hyp_set else ''}, {setting}, from "
-                f"{args.weights or 'scratch'}: AP@0.5 "
-                f"{result['val/AP50']:.3f}, {(time.time() - t0) / 60:.1f} min",
+                f"ours ({why}){' ' + ' '.join(args.hyp_set) if args.hyp_set else ''}, {setting}, "
+                f"from {args.weights or 'scratch'}: AP@0.5 {result['val/AP50']:.3f}, P / R at "
+                f"confidence 0.5 {result['val/P']:.3f} / {result['val/R']:.3f}, "
+                f"{(time.time() - t0) / 60:.1f} min",
                 flush=True,
             )
+        if args.baseline_recipe and not args.no_ours:
+            base = ours[args.baseline_recipe]
+            for key, what in (("val/AP50", "AP@0.5"), ("val/R", "recall at confidence 0.5")):
+                record("train_quality", f"{setting}, recipe {args.recipe}: {what}",
+                       ours[args.recipe][key], "share", f"recipe {args.baseline_recipe}",
+                       base[key])  # fmt: skip
         if args.ultralytics:
             ap50, own, minutes = ultralytics_ap(args.ultralytics, data, args, tmp)
             print(

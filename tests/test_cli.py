@@ -400,6 +400,7 @@ def test_eval_passes_its_options(monkeypatch, tmp_path):
     result_row |= {"boxes": 4, "split": "test", "input": "416x320", "runtime": "onnxruntime"}
     result_row |= {"device": "cpu", "conf": 0.01, "nms_iou": 0.6, "run_dir": str(tmp_path)}
     result_row["deploy"] = {"confidence": 0.5, "nms_iou": 0.6}
+    result_row["best_f1"] = {"confidence": 0.37, "P": 0.88, "R": 0.86, "F1": 0.87}
     sweep = {"size": "320x240", "AP50": 0.4, "median_ms": 80.0, "p90_ms": 90.0}
     result_row["sizes"] = [sweep | {"images_per_s": 50.0}]
 
@@ -411,9 +412,10 @@ def test_eval_passes_its_options(monkeypatch, tmp_path):
     args = ["eval", "--weights", "w.onnx", "--data", "d.yaml", "--img", "416x320"]
     args += ["--sizes", "320x240,640x480", "--split", "test", "--conf", "0.01"]
     args += ["--device", "cuda:1", "--runtime", "onnxruntime"]
-    result = runner.invoke(cli.app, args)
+    result = runner.invoke(cli.app, args, env={"COLUMNS": "200"})
     assert result.exit_code == 0, result.output
     e = seen["ecfg"]
+    assert "best F1 0.870 at confidence 0.37" in result.output
     assert seen["weights"] == Path("w.onnx") and (e.width, e.height, e.split) == (416, 320, "test")
     assert e.sizes == ((320, 240), (640, 480)) and e.conf == 0.01
     assert (e.device, e.runtime) == ("cuda:1", "onnxruntime")

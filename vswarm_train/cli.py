@@ -695,7 +695,7 @@ def eval_command(
         console.print(sizes_table(result))
     console.print(
         f"eval: {result['run_dir']} (metrics.json, predictions.json, pr_curve.png, "
-        f"val_batch*_pred.jpg{', sizes.csv, sizes.png' if result.get('sizes') else ''})"
+        f"f1_curve.png, val_batch*_pred.jpg{', sizes.csv, sizes.png' if result.get('sizes') else ''})"
     )
 
 
@@ -711,9 +711,12 @@ def eval_table(result: dict) -> Table:
         *(f"{result[k]:.4f}" for k in ("AP50", "AP50-95")),
         *(f"{result[k]:.3f}" for k in ("P", "R", "F1")),
     )
+    best = result["best_f1"]
     table.caption = (
         f"AP at confidence {result['conf']}, NMS {result['nms_iou']}; P/R/F1 at confidence "
-        f"{result['deploy']['confidence']}, NMS {result['deploy']['nms_iou']}"
+        f"{result['deploy']['confidence']}, NMS {result['deploy']['nms_iou']}; best F1 "
+        f"{best['F1']:.3f} at confidence {best['confidence']:.2f} (P {best['P']:.3f}, "
+        f"R {best['R']:.3f})"
     )
     return table
 
