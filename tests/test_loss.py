@@ -85,3 +85,17 @@ def test_loss_gains_and_objectness_target():
     assert float(parts.total.detach()) == pytest.approx(3.54 * 0.75 + 64.3 * 0.693147, rel=1e-5)
     parts.total.backward()
     assert p.grad[0, 0, 1, 2, 4] == pytest.approx(64.3 * (0.5 - 0.25) / 12, rel=1e-4)
+
+
+def test_objectness_balance_between_layers():
+    """Two layers, no positives, all logits zero: each layer's objectness BCE is ln 2. Equal
+    balance (the paper) gives L_obj = 2 ln 2; balance (1, 4), the fine layer weighed four
+    times, gives 5 ln 2; the box term is 0 without positives."""
+    empty = LayerTargets(*(torch.zeros(0, dtype=torch.long) for _ in range(4)),
+                         torch.zeros(0, 4), torch.zeros(0, 2))  # fmt: skip
+    heads = [torch.zeros(1, 3, 2, 2, 6), torch.zeros(1, 3, 4, 4, 6)]
+    ln2 = 0.693147
+    assert compute_loss(heads, [empty, empty]).obj == pytest.approx(2 * ln2, rel=1e-5)
+    weighed = compute_loss(heads, [empty, empty], obj_balance=[1.0, 4.0])
+    assert weighed.obj == pytest.approx(5 * ln2, rel=1e-5) and weighed.giou == 0.0
+    assert float(weighed.total) == pytest.approx(64.3 * 5 * ln2, rel=1e-5)
