@@ -10,6 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from vswarm_train import cli
+from vswarm_train.errors import VswarmError
 from vswarm_train.formats import BoxXYXY, write_yaml
 from vswarm_train.label.autolabel import FlightResult
 from vswarm_train.label.boxes import Decision, LabelConfig, SizeMap
@@ -211,7 +212,7 @@ def test_calibrate_fits_with_the_settings_the_flight_was_labelled_with(monkeypat
 
     def fake_run_labeller(source, cfg, progress=None):
         seen["cfg"] = cfg
-        raise ValueError("stop here")
+        raise VswarmError("stop here")
 
     monkeypatch.setattr(cli, "open_source", lambda p, topic=None, fps=None: p)
     monkeypatch.setattr(cli, "load_labels", lambda p: {})
@@ -239,7 +240,7 @@ def test_calibrate_reads_an_image_folder_at_the_frame_rate_it_was_labelled_at(
         return path
 
     def fake_run_labeller(source, cfg, progress=None):
-        raise ValueError("stop here")
+        raise VswarmError("stop here")
 
     monkeypatch.setattr(cli, "open_source", fake_open_source)
     monkeypatch.setattr(cli, "load_labels", lambda p: {})
@@ -429,8 +430,8 @@ def test_detect_passes_its_options(monkeypatch, tmp_path):
 
     seen = {}
 
-    def fake(sources, weights, cfg, dcfg, on_frames, on_warning, names):
-        seen.update(sources=sources, weights=weights, dcfg=dcfg, names=names)
+    def fake(sources, weights, cfg, dcfg, on_frames, on_warning, source_names):
+        seen.update(sources=sources, weights=weights, dcfg=dcfg, names=source_names)
         return tmp_path, [SourceSummary("clip", frames=8, detections=3, seconds=2.0)]
 
     monkeypatch.setattr(cli, "run_detect", fake)

@@ -119,7 +119,9 @@ def test_detect_on_every_source_kind_writes_what_it_reports(tmp_path, weights):
     assert cv2.imread(str(out / "one" / "frame_000000.jpg")).shape == (60, 80, 3)
     assert not list((tmp_path / "runs").glob(".tmp-*"))
     renamed = DetectConfig(conf=0.5, width=128, height=96, project=tmp_path / "runs", name="n")
-    out, summaries = run_detect([single, single], weights, CFG, renamed, names=["left", "right"])
+    out, summaries = run_detect(
+        [single, single], weights, CFG, renamed, source_names=["left", "right"]
+    )
     assert [s.name for s in summaries] == ["left", "right"]
     assert sorted(p.name for p in (out / "labels").iterdir()) == ["left", "right"]
 
@@ -135,10 +137,10 @@ def test_detect_bad_input_fails_before_writing(tmp_path, weights):
     for sub in ("a", "b"):
         cv2.imwrite(str(tmp_path / sub / "same.png"), np.zeros((32, 32), np.uint8))
     twins = [tmp_path / "a" / "same.png", tmp_path / "b" / "same.png"]
-    with pytest.raises(FormatError, match="both named 'same': give each a --source-name"):
+    with pytest.raises(FormatError, match="both named 'same': give each its own"):
         run_detect(twins, weights, CFG, dcfg)
-    with pytest.raises(FormatError, match="1 source names for 2 sources"):
-        run_detect(twins, weights, CFG, dcfg, names=["a"])
+    with pytest.raises(FormatError, match="1 `source_names` for 2 sources"):
+        run_detect(twins, weights, CFG, dcfg, source_names=["a"])
     (tmp_path / "runs" / "d").mkdir(parents=True)
     with pytest.raises(FormatError, match="exists already"):
         run_detect([tmp_path / "a"], weights, CFG, dcfg)

@@ -95,6 +95,9 @@ def test_best_f1_threshold_hand_worked():
     assert precision_recall(TRUTH, [d[d[:, 4] > 0.35] for d in dets]) == pytest.approx(
         (2 / 3, 2 / 3)
     )
+    # a detector that finds no drone at any confidence is given the paper's 0.5, not 0.99
+    misses = _dets([[200, 150, 220, 170, 0.6]], [])
+    assert best_f1_point(*match_detections(TRUTH, misses)).confidence == 0.5
 
 
 def test_half_missed_and_duplicates():

@@ -295,6 +295,8 @@ def test_ddp_two_cpu_processes(tiny_data, tmp_path):
         "128",
         "--workers",
         "0",
+        "--recipe",
+        "paper",  # the single-process run below trains with Hyp(), the paper's
         "--exist-ok",
     ]
     done = subprocess.run(

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import re
 from pathlib import Path
 from typing import Annotated, Any, TypeVar
 
@@ -26,12 +27,11 @@ from rich.table import Table
 from typer.core import TyperGroup
 
 from .detect import DetectConfig, detect_source_boxes, run_detect
+from .errors import VswarmError
 from .evaluate import EvalConfig, run_eval
-from .export import FORMATS, ExportConfig, ExportError, check_formats
+from .export import FORMATS, ExportConfig, check_formats
 from .export import export as run_export
-from .formats import FormatError
 from .label.autolabel import (
-    DatasetError,
     calibrate,
     label_dataset,
     run_labeller,
@@ -39,18 +39,16 @@ from .label.autolabel import (
 )
 from .label.boxes import REASONS, LabelConfig, SizeMap, labelled_fps
 from .label.compare import compare_labels, load_labels
-from .label.sources import SourceError, open_source
+from .label.sources import open_source
 from .localize import (
     FLIGHTSTACK_BEARING_SIGMA_DEG,
     FLIGHTSTACK_RANGE_SIGMA_M,
     LocalizeConfig,
-    LocalizeError,
     LocalizeResult,
     read_detections,
     run_localize,
 )
 from .recipes import run_hyperparameters
-from .runtime import EvalError
 from .synth import FlightConfig, write_dataset, write_flight
 from .train import Hyp, TrainConfig, resumed_config
 from .train import train as train_run
@@ -73,13 +71,31 @@ class DefaultCommandGroup(TyperGroup):
         return super().parse_args(ctx, args)
 
 
+# Library parameters whose flag is not `--` + the name with dashes.
+FLAG_OF_PARAMETER = {"names": "--name", "source_names": "--source-name"}
+
+
+def as_flags(message: str) -> str:
+    """A library message with each parameter it names in backticks (`overwrite=True`,
+    `name`) shown as the command-line flag (--overwrite, --name)."""
+
+    def flag(m: re.Match) -> str:
+        name = m.group(1)
+        return FLAG_OF_PARAMETER.get(name, "--" + name.replace("_", "-"))
+
+    return re.sub(r"`([a-z_]+)(?:=True)?`", flag, message)
+
+
 class ErrorsAsOneLine(TyperGroup):
-    """The top-level group: an error of the operating system in any command (a full disk, a
-    read-only folder, a file that went away) is one line naming the file, exit status 1."""
+    """The top-level group and the one error handler of every command: the library's own
+    errors (``VswarmError``) and those of the operating system (a full disk, a read-only
+    folder, a file that went away) are one line naming the file or flag, exit status 1."""
 
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
+        except VswarmError as e:
+            raise fail(as_flags(str(e))) from None
         except OSError as e:
             where = f"{e.filename}: " if e.filename else ""
             raise fail(f"{where}{e.strerror or e}") from None
@@ -114,6 +130,17 @@ def fail(message: str) -> typer.Exit:
     """Print a one-line error and return the exit to raise."""
     err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
     return typer.Exit(code=1)
+
+
+def key_values(items: list[str] | None, flag: str) -> dict[str, str]:
+    """``KEY=VALUE`` items of a repeated option as a dict; anything else is a one-line error."""
+    out = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise fail(f"{flag} {item!r}: expected KEY=VALUE")
+        out[key] = value
+    return out
 
 
 ConfigT = TypeVar("ConfigT")
@@ -367,26 +394,23 @@ def label_run(
     """Label tripod footage by background subtraction into a YOLO dataset."""
     # Every LabelConfig field is an option of the same name (tests/test_cli.py checks it).
     options = locals()
-    try:
-        cfg = LabelConfig(**{f.name: options[f.name] for f in dataclasses.fields(LabelConfig)})
-        smap = SizeMap.load(size_map) if size_map else None
-        with _progress() as progress:
-            results = label_dataset(
-                sources,
-                out,
-                cfg,
-                size_map=smap,
-                names=name or (),
-                topic=topic,
-                fps=fps,
-                val_flights=[v for v in val_flights.split(",") if v],
-                val_fraction=val_fraction,
-                overwrite=overwrite,
-                on_progress=_Bars(progress),
-                on_warning=lambda m: err_console.print(f"[yellow]warning:[/] {m}", highlight=False),
-            )
-    except (SourceError, FormatError, DatasetError, ValueError) as e:
-        raise fail(str(e)) from None
+    cfg = LabelConfig(**{f.name: options[f.name] for f in dataclasses.fields(LabelConfig)})
+    smap = SizeMap.load(size_map) if size_map else None
+    with _progress() as progress:
+        results = label_dataset(
+            sources,
+            out,
+            cfg,
+            size_map=smap,
+            names=name or (),
+            topic=topic,
+            fps=fps,
+            val_flights=[v for v in val_flights.split(",") if v],
+            val_fraction=val_fraction,
+            overwrite=overwrite,
+            on_progress=_Bars(progress),
+            on_warning=lambda m: err_console.print(f"[yellow]warning:[/] {m}", highlight=False),
+        )
     _print_summary(results)
     console.print(f"dataset: {out / 'data.yaml'}   contact sheets: {out / 'report'}/<flight>.png")
     if sum(r.labelled for r in results) == 0:
@@ -465,22 +489,18 @@ def label_calibrate(
         )
         if v is not None
     }
-    try:
-        base = LabelConfig.load(settings_file) if settings_file else LabelConfig()
-        cfg = dataclasses.replace(base, **overrides)
-        if fps is None and settings_file:
-            fps = labelled_fps(settings_file)
-        opened = [open_source(p, topic=topic, fps=fps) for p in sources]
-        refs = [load_labels(reference[i if len(reference) > 1 else 0]) for i in range(len(opened))]
-        with _progress() as progress:
-            bars = _Bars(progress)
-            results = [
-                run_labeller(s, cfg, progress=lambda d, s=s: bars(s.name, d, len(s)))
-                for s in opened
-            ]
-        fit = calibrate(results, refs)
-    except (SourceError, FormatError, ValueError) as e:
-        raise fail(str(e)) from None
+    base = LabelConfig.load(settings_file) if settings_file else LabelConfig()
+    cfg = dataclasses.replace(base, **overrides)
+    if fps is None and settings_file:
+        fps = labelled_fps(settings_file)
+    opened = [open_source(p, topic=topic, fps=fps) for p in sources]
+    refs = [load_labels(reference[i if len(reference) > 1 else 0]) for i in range(len(opened))]
+    with _progress() as progress:
+        bars = _Bars(progress)
+        results = [
+            run_labeller(s, cfg, progress=lambda d, s=s: bars(s.name, d, len(s))) for s in opened
+        ]
+    fit = calibrate(results, refs)
     fit.size_map.save(out, fit.pairs, fit.iou_before, fit.iou_after)
     m = fit.size_map
     console.print(
@@ -506,10 +526,7 @@ def dataset_compare(
     ] = False,
 ) -> None:
     """Recall, precision and mean IoU of one label set against another."""
-    try:
-        c = compare_labels(load_labels(pred), load_labels(ref, in_view_only), iou, worst)
-    except FormatError as e:
-        raise fail(str(e)) from None
+    c = compare_labels(load_labels(pred), load_labels(ref, in_view_only), iou, worst)
     table = Table(title=f"{pred.name} vs {ref.name}")
     table.add_column("metric")
     table.add_column("value", justify="right")
@@ -576,7 +593,7 @@ def train(
 ) -> None:
     """Train YOLOv3-tiny (the paper's recipe, or a short-run one); writes runs/train/NAME/."""
     try:
-        overrides = dict(item.split("=", 1) for item in hyp_set or [])
+        overrides = key_values(hyp_set, "--hyp-set")
         progress = _progress()
         bar: dict = {}
 
@@ -621,7 +638,7 @@ def train(
             console.print(why)
         with progress:
             result = train_run(config, hyperparameters)
-    except (FormatError, ValueError, FloatingPointError) as e:
+    except FloatingPointError as e:
         raise fail(str(e)) from None
     if result["run_dir"]:  # None on the other processes of a distributed run
         console.print(f"run: {result['run_dir']}")
@@ -683,19 +700,16 @@ def eval_command(
         name=name,
         exist_ok=exist_ok,
     )
-    try:
-        with _progress() as progress:
-            result = run_eval(
-                weights, data, cfg, ecfg, log=lambda _: None, on_batch=_Bars(progress, "batches")
-            )
-    except (FormatError, EvalError) as e:
-        raise fail(str(e)) from None
+    with _progress() as progress:
+        result = run_eval(
+            weights, data, cfg, ecfg, log=lambda _: None, on_batch=_Bars(progress, "batches")
+        )
     console.print(eval_table(result))
     if result.get("sizes"):
         console.print(sizes_table(result))
     console.print(
-        f"eval: {result['run_dir']} (metrics.json, predictions.json, pr_curve.png, "
-        f"f1_curve.png, val_batch*_pred.jpg{', sizes.csv, sizes.png' if result.get('sizes') else ''})"
+        f"eval: {result['run_dir']} (metrics.json, predictions.json, pr_curve.png, f1_curve.png, "
+        f"val_batch*_pred.jpg{', sizes.csv, sizes.png' if result.get('sizes') else ''})"
     )
 
 
@@ -805,19 +819,16 @@ def detect(
         drone_size=drone_size,
         range_model=range_model,
     )
-    try:
-        with _progress() as progress:
-            folder, summaries = run_detect(
-                sources,
-                weights,
-                cfg,
-                dcfg,
-                on_frames=_Bars(progress),
-                on_warning=lambda m: err_console.print(f"[yellow]warning:[/] {m}", highlight=False),
-                names=source_name,
-            )
-    except (SourceError, FormatError, EvalError) as e:
-        raise fail(str(e)) from None
+    with _progress() as progress:
+        folder, summaries = run_detect(
+            sources,
+            weights,
+            cfg,
+            dcfg,
+            on_frames=_Bars(progress),
+            on_warning=lambda m: err_console.print(f"[yellow]warning:[/] {m}", highlight=False),
+            source_names=source_name,
+        )
     table = Table(title=f"detections at confidence {conf}, NMS {iou}")
     for column in ("source", "frames", "with drones", "boxes", "corrupt", "frames/s"):
         table.add_column(column, justify="right")
@@ -887,17 +898,14 @@ def localize(
     )
     w, h = parse_size(img)
     dcfg = settings(DetectConfig, conf=conf, iou=iou, width=w, height=h, device=device)
-    try:
-        if weights is not None:
-            with _progress() as progress:
-                found = detect_source_boxes(source, weights, cfg, dcfg, on_frames=_Bars(progress))
-            used = {"source": str(source), "weights": str(weights)}
-        else:
-            found = read_detections(detections, source=source.stem)
-            used = {"source": str(source), "detections": str(detections)}
-        result = run_localize(truth, camera, found, lcfg, inputs=used)
-    except (SourceError, FormatError, EvalError, LocalizeError) as e:
-        raise fail(str(e)) from None
+    if weights is not None:
+        with _progress() as progress:
+            found = detect_source_boxes(source, weights, cfg, dcfg, on_frames=_Bars(progress))
+        used = {"source": str(source), "weights": str(weights)}
+    else:
+        found = read_detections(detections, source=source.stem)
+        used = {"source": str(source), "detections": str(detections)}
+    result = run_localize(truth, camera, found, lcfg, inputs=used)
     console.print(localize_table(result))
     console.print(models_table(result))
     n = result.noise
@@ -989,10 +997,7 @@ def export(
 ) -> None:
     """Export flight-stack .pt + .cfg, ONNX, Darknet and TorchScript, each verified."""
     w, h = parse_size(img)
-    try:
-        chosen = check_formats(formats)
-    except ExportError as e:
-        raise fail(str(e)) from None
+    chosen = check_formats(formats)
     ecfg = settings(
         ExportConfig,
         formats=chosen,
@@ -1006,10 +1011,7 @@ def export(
         name=name,
         exist_ok=exist_ok,
     )
-    try:
-        run_export(weights, cfg, ecfg, log=console.print)
-    except (ExportError, FormatError) as e:
-        raise fail(str(e)) from None
+    run_export(weights, cfg, ecfg, log=console.print)
     console.print(f"export: {ecfg.project / ecfg.name} (manifest.json lists every file)")
 
 

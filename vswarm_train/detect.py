@@ -258,27 +258,34 @@ def run_detect(
     dcfg: DetectConfig,
     on_frames: Callable[[str, int, int], None] | None = None,
     on_warning: Callable[[str], None] = lambda msg: None,
-    names: Sequence[str] | None = None,
+    source_names: Sequence[str] | None = None,
 ) -> tuple[Path, list[SourceSummary]]:
     """Detect in every source; returns the run folder and a summary per source. Outputs are
-    named after each source's file stem, or after ``names`` (one per source).
+    named after each source's file stem, or after ``source_names`` (one per source).
 
     Every source is opened (and so checked) before any frame is processed; a source that
     cannot be read raises SourceError naming it, an existing run folder FormatError.
     """
     final = dcfg.project / dcfg.name
     if final.exists() and not dcfg.exist_ok:
-        raise FormatError(f"{final}: exists already (pass --exist-ok or another --name)")
-    if names and len(names) != len(sources):
-        raise FormatError(f"{len(names)} source names for {len(sources)} sources")
+        raise FormatError(f"{final}: exists already (pass `exist_ok=True` or another `name`)")
+    if source_names and len(source_names) != len(sources):
+        raise FormatError(f"{len(source_names)} `source_names` for {len(sources)} sources")
     opened = [
-        open_source(Path(s), topic=dcfg.topic, name=names[k] if names else None, same_size=False)
+        open_source(
+            Path(s),
+            topic=dcfg.topic,
+            name=source_names[k] if source_names else None,
+            same_size=False,
+        )
         for k, s in enumerate(sources)
     ]
     taken = [s.name for s in opened]
     repeated = sorted({n for n in taken if taken.count(n) > 1})
     if repeated:
-        raise FormatError(f"two sources are both named {repeated[0]!r}: give each a --source-name")
+        raise FormatError(
+            f"two sources are both named {repeated[0]!r}: give each its own (`source_names`)"
+        )
     for source in opened:
         source.on_warning = on_warning
     camera = Camera.load(dcfg.camera) if dcfg.camera is not None else None

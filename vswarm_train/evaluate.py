@@ -245,9 +245,11 @@ def best_f1_point(
     scores: np.ndarray, hits: np.ndarray, n_true: int, grid: Sequence[float] = F1_GRID
 ) -> OperatingPoint:
     """The confidence of ``grid`` with the highest F1; a tie goes to the higher confidence
-    (as many drones found, fewer false alarms)."""
+    (as many drones found, fewer false alarms). Where no confidence finds a drone (F1 0
+    everywhere) there is nothing to choose by: the paper's ``DEPLOY_CONF``."""
     points = [operating_point(scores, hits, n_true, c) for c in grid]
-    return max(points, key=lambda q: (round(q.f1, 9), q.confidence))
+    best = max(points, key=lambda q: (round(q.f1, 9), q.confidence))
+    return best if best.f1 > 0 else operating_point(scores, hits, n_true, DEPLOY_CONF)
 
 
 def precision_recall(

@@ -38,6 +38,7 @@ from .darknet import (
     parse_cfg,
     save_darknet_weights,
 )
+from .errors import VswarmError
 from .formats import FormatError, atomic_write_bytes, atomic_write_text, write_json
 from .runtime import write_onnx
 from .settings import check_settings
@@ -80,7 +81,7 @@ FP32_TOLERANCE = 1e-4  # largest difference of decoded outputs (``output_differe
 FP16_TOLERANCE = 1e-2  # the same, for --half
 
 
-class ExportError(RuntimeError):
+class ExportError(VswarmError, RuntimeError):
     """An export that cannot be made or did not verify; the message says which and why."""
 
 
@@ -170,7 +171,7 @@ def export(
     blocks = parse_cfg(cfg)
     final = ecfg.project / ecfg.name
     if final.exists() and not ecfg.exist_ok:
-        raise ExportError(f"{final}: exists already (pass --exist-ok or another --name)")
+        raise ExportError(f"{final}: exists already (pass `exist_ok=True` or another `name`)")
     tmp = ecfg.project / f".tmp-{ecfg.name}"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)

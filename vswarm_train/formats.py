@@ -33,6 +33,7 @@ import numpy as np
 import yaml
 from isal import isal_zlib
 
+from .errors import VswarmError
 from .faults import kill_point
 
 DEFAULT_NAMES = {0: "drone"}
@@ -41,7 +42,7 @@ os.umask(_UMASK)
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 
 
-class FormatError(ValueError):
+class FormatError(VswarmError, ValueError):
     """A file that does not hold what its format promises; the message names the file."""
 
 

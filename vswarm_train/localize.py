@@ -47,6 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from .camera import Camera
+from .errors import SettingsError, VswarmError
 from .formats import BoxXYXY, FormatError, atomic_write_text, next_free, read_json, write_yaml
 from .plots import box_plot
 from .settings import check_settings
@@ -59,7 +60,7 @@ MATCH_IOU = 0.5  # a detection matches the true box at this IoU, or with its cen
 MIN_BIN_COUNT = 3  # bins with fewer matched detections take no part in the noise fit
 
 
-class LocalizeError(ValueError):
+class LocalizeError(VswarmError, ValueError):
     """Inputs that cannot be localised against each other; the message names the file."""
 
 
@@ -134,7 +135,7 @@ def localize_boxes(
 ) -> Localization:
     """Range, bearing and position of each (N, 4) pixel xyxy box by the named range model."""
     if model not in RANGE_MODELS:
-        raise ValueError(f"range model must be one of {RANGE_MODELS}, got {model!r}")
+        raise SettingsError(f"range model must be one of {RANGE_MODELS}, got {model!r}")
     boxes = np.asarray(boxes_xyxy, dtype=np.float64).reshape(-1, 4)
     bearing, alpha = _half_width_angle(camera, boxes)
     with np.errstate(divide="ignore", invalid="ignore"):

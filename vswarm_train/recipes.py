@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .data import load_split
+from .errors import SettingsError
 from .shipped import config_file
 from .train import Hyp
 
@@ -35,7 +36,7 @@ class RecipeChoice:
 def recipe_file(name: str) -> Path:
     """``configs/<name>.yaml`` for a named recipe (paper or short)."""
     if name not in RECIPES[1:]:
-        raise ValueError(f"recipe must be one of {RECIPES}, got {name!r}")
+        raise SettingsError(f"recipe must be one of {RECIPES}, got {name!r}")
     return config_file(f"{name}.yaml")
 
 
@@ -43,7 +44,7 @@ def choose_recipe(recipe: str, *, train_images: int, epochs: int) -> RecipeChoic
     """The recipe to train with: ``recipe`` itself, or for ``auto`` the paper's when the run
     makes at least ``AUTO_PAPER_UPDATES`` updates of 64 images, else the short one."""
     if recipe not in RECIPES:
-        raise ValueError(f"recipe must be one of {RECIPES}, got {recipe!r}")
+        raise SettingsError(f"recipe must be one of {RECIPES}, got {recipe!r}")
     if recipe != "auto":
         return RecipeChoice(recipe, recipe_file(recipe), f"recipe {recipe}, as asked")
     updates = math.ceil(train_images * epochs / UPDATE_IMAGES)

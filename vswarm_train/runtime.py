@@ -14,9 +14,10 @@ from torch import nn
 
 from .darknet import load_model
 from .data import stride_multiple
+from .errors import VswarmError
 
 
-class EvalError(RuntimeError):
+class EvalError(VswarmError, RuntimeError):
     """Weights, runtime or device that cannot be evaluated; the message names the problem."""
 
 
@@ -88,9 +89,9 @@ def torch_device(name: str) -> torch.device:
     try:
         device = torch.device(name)
     except RuntimeError as e:
-        raise EvalError(f"--device {name!r}: {e}") from None
+        raise EvalError(f"`device` {name!r}: {e}") from None
     if device.type == "cuda" and not torch.cuda.is_available():
-        raise EvalError(f"--device {name}: CUDA is not available (torch {torch.__version__})")
+        raise EvalError(f"`device` {name}: CUDA is not available (torch {torch.__version__})")
     return device
 
 

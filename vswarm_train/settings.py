@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
+from .errors import SettingsError
+
 
 def check_settings(
     what: str,
@@ -45,4 +47,4 @@ def check_settings(
     found += list(problems)
     if found:
         details = "; ".join(f"{p} (got {getattr(settings, p.split()[0])!r})" for p in found)
-        raise ValueError(f"{what}: {details}")
+        raise SettingsError(f"{what}: {details}")

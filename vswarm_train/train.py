@@ -42,6 +42,7 @@ from .data import (
     seed_worker,
     to_input,
 )
+from .errors import SettingsError
 from .evaluate import Metrics, evaluate
 from .faults import kill_point
 from .formats import (
@@ -138,7 +139,13 @@ class Hyp:
             kind = type(getattr(default, key))
             if kind is bool and not isinstance(value, bool):
                 raise FormatError(f"{path}: {key} must be true or false, got {value!r}")
-            values[key] = kind(value)
+            try:
+                values[key] = kind(value)
+            except (TypeError, ValueError):
+                where = path or "hyperparameters"
+                raise FormatError(
+                    f"{where}: {key} must be a {kind.__name__}, got {value!r}"
+                ) from None
         return cls(**values)
 
 
@@ -584,7 +591,7 @@ def train(cfg: TrainConfig, hyp: Hyp) -> dict:
     rank, world, device = distributed_setup(cfg.device)
     main, log = rank == 0, cfg.log if rank == 0 else (lambda _: None)
     if cfg.batch % world:
-        raise ValueError(f"--batch {cfg.batch} does not divide over {world} processes")
+        raise SettingsError(f"`batch` {cfg.batch} does not divide over {world} processes")
     torch.manual_seed(cfg.seed)
     resumed, hyp = resume_state(cfg, main, log) if cfg.resume else (None, hyp)
     model = build_model(cfg.cfg).to(device)
@@ -701,7 +708,7 @@ def train(cfg: TrainConfig, hyp: Hyp) -> dict:
         if world > 1:
             dist.destroy_process_group()
     if interrupted:
-        log(f"interrupted: last.pt holds the state; continue with --resume {run_dir}")
+        log(f"interrupted: last.pt holds the state; continue with `resume` {run_dir}")
     return {**row, "run_dir": str(run_dir) if run_dir else None}
 
 

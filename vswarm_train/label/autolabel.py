@@ -37,6 +37,7 @@ from typing import TypeVar
 import cv2
 import numpy as np
 
+from ..errors import SettingsError, VswarmError
 from ..faults import kill_point
 from ..formats import (
     BoxXYXY,
@@ -58,7 +59,11 @@ LAYOUT_FOLDERS = ("images", "labels", "labelme")
 T = TypeVar("T")
 
 
-class DatasetError(RuntimeError):
+class CalibrationError(VswarmError, ValueError):
+    """Too few labelled frames on the reference boxes to fit a size map."""
+
+
+class DatasetError(VswarmError, RuntimeError):
     """A dataset that cannot be written as asked (an existing flight without overwrite, ...)."""
 
 
@@ -215,7 +220,7 @@ def label_flight(
     name = source.name
     if flight_exists(root, name) and not overwrite:
         raise DatasetError(
-            f"{root}: flight {name!r} exists already (pass --overwrite to replace it)"
+            f"{root}: flight {name!r} exists already (pass `overwrite=True` to replace it)"
         )
     tmp = root / f".tmp-{name}-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
@@ -512,7 +517,7 @@ def calibrate(
                     ref.append(pixel)
                     break
     if len(raw) < 2:
-        raise ValueError(
+        raise CalibrationError(
             f"only {len(raw)} labelled frames overlap the reference boxes: nothing to fit"
         )
     size_map = fit_size_map(raw, ref)
@@ -544,7 +549,7 @@ def label_dataset(
     input fails the run without touching the dataset.
     """
     if names and len(names) != len(sources):
-        raise ValueError(f"{len(names)} --name for {len(sources)} sources: give one per source")
+        raise SettingsError(f"{len(names)} `names` for {len(sources)} sources: give one per source")
     for message in recover_dataset(out) if out.is_dir() else ():
         if on_warning:
             on_warning(message)
@@ -559,11 +564,11 @@ def label_dataset(
         seen[s.name] = s.path
         if flight_exists(out, s.name) and not overwrite:
             raise DatasetError(
-                f"{out}: flight {s.name!r} exists already (pass --overwrite to replace it)"
+                f"{out}: flight {s.name!r} exists already (pass `overwrite=True` to replace it)"
             )
     unknown = set(val_flights) - set(seen)
     if unknown and not (out / "data.yaml").exists():
-        raise ValueError(f"--val-flights names no source: {', '.join(sorted(unknown))}")
+        raise SettingsError(f"`val_flights` names no source: {', '.join(sorted(unknown))}")
     results = []
     for s in opened:
         if on_warning:

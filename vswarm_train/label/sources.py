@@ -18,6 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..errors import VswarmError
 from ..formats import IMAGE_SUFFIXES
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".mpg", ".mpeg", ".webm", ".wmv")
@@ -25,7 +26,7 @@ BAG_SUFFIXES = (".bag", ".db3", ".mcap")
 IMAGE_MSGTYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 
 
-class SourceError(RuntimeError):
+class SourceError(VswarmError, RuntimeError):
     """A source that cannot be read; the message names the file and the problem."""
 
 
@@ -237,7 +238,7 @@ class BagSource(FrameSource):
         if topic is None:
             if len(image_topics) != 1:
                 found = ", ".join(sorted(image_topics)) or "none"
-                raise SourceError(f"{self.path}: pass --topic; image topics in the bag: {found}")
+                raise SourceError(f"{self.path}: pass a `topic`; image topics in the bag: {found}")
             topic = next(iter(image_topics))
         if topic not in image_topics:
             found = ", ".join(sorted(image_topics)) or "none"
