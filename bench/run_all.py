@@ -1,4 +1,4 @@
-"""``make bench``: every benchmark at a size a 2-core CPU finishes in about half an hour, and
+"""``make bench``: every benchmark at a size a 2-core CPU finishes in about 20 minutes, and
 ``bench/RESULTS.md`` rewritten with each figure beside its baseline measured in the same run,
 the ratio, the machine and the date.
 
@@ -28,17 +28,17 @@ import torch
 BENCH = Path(__file__).resolve().parent
 SHARED = BENCH.parents[1] / "shared"
 COCO = SHARED / "weights" / "yolov3-tiny.weights"
-TRAIN_QUALITY = "train_quality.py --images 300 --epochs 4 --recipe short --baseline-recipe paper"
+TRAIN_QUALITY = "train_quality.py --images 300 --epochs 6 --recipe short --baseline-recipe paper"
 # (name, command after the interpreter, needs ../shared): the sizes of a quick run.
 BENCHMARKS = [
     ("label_speed", ["label_speed.py", "--frames", "300", "--repeats", "2"], False),
-    ("label_quality", ["label_quality.py", "--flights", "3", "--frames", "200"], True),
+    ("label_quality", ["label_quality.py", "--flights", "2", "--frames", "200"], True),
     ("train_speed", ["train_speed.py"], False),
     ("train_quality", TRAIN_QUALITY.split(), False),
-    ("autolabel_train", ["autolabel_train.py", "--epochs", "3", "--every", "10", "--hand"], True),
+    ("autolabel_train", ["autolabel_train.py", "--epochs", "3", "--every", "15", "--hand"], True),
     ("eval_speed", ["eval_speed.py", "--images", "400"], True),
     ("infer_speed", ["infer_speed.py", "--repeats", "10"], False),
-    ("localize_accuracy", ["localize_accuracy.py", "--flights", "3", "--frames", "150"], False),
+    ("localize_accuracy", ["localize_accuracy.py", "--flights", "2", "--frames", "150"], False),
 ]
 
 
