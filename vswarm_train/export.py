@@ -134,6 +134,9 @@ def recommended_thresholds(weights: Path, confidence: float | None) -> dict:
         found = state.get("best_f1") if isinstance(state, dict) else None
     if found is None:
         return {"confidence": DEPLOY_CONF, "nms_iou": DEPLOY_IOU, "source": "paper"}
+    keys = ("confidence", "P", "R", "F1")
+    if not isinstance(found, dict) or not all(isinstance(found.get(k), float) for k in keys):
+        raise FormatError(f"{weights}: best_f1 is not a mapping of {', '.join(keys)} to numbers")
     return {
         "confidence": float(found["confidence"]),
         "nms_iou": DEPLOY_IOU,
