@@ -3,7 +3,9 @@
 # The paper's recipe (paper.yaml) is tuned for 11,900 updates; in a few hundred its SGD barely
 # moves and its detector stays below the flight stack's confidence of 0.5. Each value below says
 # what it changes from paper.yaml and why. Every key is a field of vswarm_train.train.Hyp;
-# --hyp-set KEY=VALUE overrides any.
+# --hyp-set KEY=VALUE overrides any. "Measured": the demo's four synthetic training flights (540
+# frames), 6 epochs at 320, batch 16, from scratch, 2 CPU cores; with this file as it is, AP@0.5
+# 0.953 and recall 0.909 at confidence 0.5 on the held-out flight.
 lr0: 0.002               # AdamW's step is about lr0 per weight, whatever the gradient's scale
 lrf: 0.05                # as the paper: cosine to 5 % of lr0
 momentum: 0.9            # AdamW beta1 (Ultralytics' AdamW choice)
@@ -17,6 +19,7 @@ giou: 3.54               # as the paper: 64.3 * k_bal, k_bal = 0.055
 obj: 64.3                # as the paper
 anchor_iou: 0.2          # as the paper
 nominal_batch: 16        # an update every 16 images, not 64: four times the updates per epoch
+                         # (measured, 64: AP@0.5 0.856, recall 0.421)
 ema_decay: 0.9999        # as the paper, with its short-run bounds:
 ema_ramp: 2000
 ema_ramp_max_fraction: 0.17
@@ -29,4 +32,5 @@ multiscale: false        # one size: a short run has no updates to spare on size
 optimizer: adamw         # Ultralytics' optimizer=auto also takes AdamW below 10,000 updates
 obj_target: one          # objectness learns 1 at every positive, not its box's GIoU: scores clear
                          # the flight stack's 0.5 while boxes are still rough
-obj_fine: 1.0            # as the paper
+                         # (measured, giou: AP@0.5 0.921, recall 0.463)
+obj_fine: 1.0            # as the paper (measured, 4 as Ultralytics: AP@0.5 0.939, recall 0.901)
