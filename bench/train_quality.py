@@ -10,6 +10,7 @@ time of each.
 - ``synthetic``: ``--images`` images from ``write_dataset`` (80 % train, 20 % val).
 - ``real``: every ``--every``-th frame of the Halmstad clips with their hand-drawn boxes,
   split by clip (VAL_CLIPS held out, one per distance bin and drone size).
+- a dataset YAML: its train and val splits as they are (e.g. ``data/demo/dataset/data.yaml``).
 - ``--weights``: our run starts from that file (e.g. ../shared/weights/yolov3-tiny.weights,
   the paper's way) instead of from scratch; Ultralytics always runs from scratch.
 - ``--ultralytics``: a Python with ``ultralytics`` installed (never a dependency of ours), e.g.
@@ -108,7 +109,9 @@ def ultralytics_ap(python: str, data: Path, args, tmp: Path) -> tuple[float, flo
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data", choices=("synthetic", "real"), default="synthetic")
+    parser.add_argument(
+        "--data", default="synthetic", help="synthetic, real, or a dataset YAML (e.g. the demo's)"
+    )
     parser.add_argument("--images", type=int, default=600, help="synthetic images")
     parser.add_argument("--every", type=int, default=5, help="real: every n-th frame")
     parser.add_argument("--epochs", type=int, default=10)
@@ -129,7 +132,9 @@ def main() -> None:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        if args.data == "real":
+        if args.data not in ("synthetic", "real"):
+            data = Path(args.data).resolve()
+        elif args.data == "real":
             data = real_dataset(tmp / "ds", args.every)
         else:
             data = write_dataset(tmp / "ds", args.images, 0, FlightConfig())
