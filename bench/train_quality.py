@@ -34,7 +34,7 @@ import numpy as np
 from results import record
 
 from vswarm_train.data import load_split, read_gray
-from vswarm_train.evaluate import coco_ap
+from vswarm_train.evaluate import coco_ap, match_detections, operating_point
 from vswarm_train.formats import BoxXYXY, encode_image, write_data_yaml
 from vswarm_train.label.sources import VideoSource
 from vswarm_train.recipes import RECIPES, run_hyperparameters
@@ -87,8 +87,9 @@ def real_dataset(root: Path, every: int) -> Path:
     return root / "data.yaml"
 
 
-def ultralytics_ap(python: str, data: Path, args, tmp: Path) -> tuple[float, float, float]:
-    """(AP@0.5 by our evaluator, Ultralytics' own mAP50, minutes) of Ultralytics' run."""
+def ultralytics_ap(python: str, data: Path, args, tmp: Path) -> tuple[float, float, float, tuple]:
+    """(AP@0.5 by our evaluator, Ultralytics' own mAP50, minutes, (P, R) at confidence 0.5) of
+    Ultralytics' run."""
     split = load_split(data, "val")
     val_list = tmp / "val.txt"
     val_list.write_text("\n".join(str(p) for p in split.images))
@@ -104,7 +105,9 @@ def ultralytics_ap(python: str, data: Path, args, tmp: Path) -> tuple[float, flo
         truth.append([BoxXYXY.from_center_size(*(r[1:] * [w, h, w, h])) for r in labels])
         dets.append(np.array(result["detections"][str(image)], np.float64).reshape(-1, 5))
         sizes.append((h, w))
-    return coco_ap(truth, dets, sizes)[0], result["map50"], result["minutes"]
+    deploy = operating_point(*match_detections(truth, dets), 0.5)
+    pr = (deploy.precision, deploy.recall)
+    return coco_ap(truth, dets, sizes)[0], result["map50"], result["minutes"], pr
 
 
 def main() -> None:
@@ -179,10 +182,11 @@ def main() -> None:
                        ours[args.recipe][key], "share", f"recipe {args.baseline_recipe}",
                        base[key])  # fmt: skip
         if args.ultralytics:
-            ap50, own, minutes = ultralytics_ap(args.ultralytics, data, args, tmp)
+            ap50, own, minutes, (p, r) = ultralytics_ap(args.ultralytics, data, args, tmp)
             print(
                 f"Ultralytics yolov3-tiny.yaml, {setting}, from scratch: AP@0.5 {ap50:.3f} "
-                f"(its own mAP50 {own:.3f}), {minutes:.1f} min (training and its final val)",
+                f"(its own mAP50 {own:.3f}), P / R at confidence 0.5 {p:.3f} / {r:.3f}, "
+                f"{minutes:.1f} min (training and its final val)",
                 flush=True,
             )
 
