@@ -1,4 +1,4 @@
-"""``make bench``: every benchmark at a size a 2-core CPU finishes in about 20 minutes, and
+"""``make bench``: every benchmark at a size a 2-core CPU finishes (13 minutes measured), and
 ``bench/RESULTS.md`` rewritten with each figure beside its baseline measured in the same run,
 the ratio, the machine and the date.
 
@@ -76,8 +76,9 @@ def markdown(runs: list[dict], rows: list[dict], skipped: list[tuple[str, str]])
     for r in rows:
         base = r["baseline_value"]
         ratio = f"{r['value'] / base:.3f}" if base else "-"
+        figure = r["figure"].replace("|", "\\|")  # a table cell holds no bare pipe
         lines.append(
-            f"| {r['bench']} | {r['figure']} | {r['value']:.4g} {r['unit']} | "
+            f"| {r['bench']} | {figure} | {r['value']:.4g} {r['unit']} | "
             f"{r['baseline'] or 'none (judged by its target)'} | "
             f"{'-' if base is None else f'{base:.4g} ' + r['unit']} | {ratio} | "
             f"{r['target'] or '-'} |"
