@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from vswarm_train.evaluate import (
+    F1_GRID,
     best_f1_point,
     coco_ap,
     coco_evaluation,
@@ -87,17 +88,18 @@ def test_best_f1_threshold_hand_worked():
     )
     scores, hits, n_true = match_detections(TRUTH, dets)
     assert n_true == 3 and hits.tolist() == [True, False, True, True, False]
-    best = best_f1_point(scores, hits, n_true)
+    at_half = operating_point(scores, hits, n_true, 0.5)
+    best = best_f1_point([operating_point(scores, hits, n_true, c) for c in F1_GRID], at_half)
     assert best.confidence == 0.29
     assert (best.precision, best.recall, best.f1) == pytest.approx((0.75, 1.0, 6 / 7))
-    at_half = operating_point(scores, hits, n_true, 0.5)
     assert (at_half.precision, at_half.recall, at_half.f1) == pytest.approx((0.5, 1 / 3, 0.4))
     assert precision_recall(TRUTH, [d[d[:, 4] > 0.35] for d in dets]) == pytest.approx(
         (2 / 3, 2 / 3)
     )
     # a detector that finds no drone at any confidence is given the paper's 0.5, not 0.99
-    misses = _dets([[200, 150, 220, 170, 0.6]], [])
-    assert best_f1_point(*match_detections(TRUTH, misses)).confidence == 0.5
+    missed = match_detections(TRUTH, _dets([[200, 150, 220, 170, 0.6]], []))
+    points = [operating_point(*missed, c) for c in F1_GRID]
+    assert best_f1_point(points, operating_point(*missed, 0.5)).confidence == 0.5
 
 
 def test_half_missed_and_duplicates():

@@ -18,6 +18,7 @@ import pytest
 from typer.testing import CliRunner
 
 from vswarm_train import cli
+from vswarm_train.demo import summarize, summary_lines
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
@@ -106,6 +107,11 @@ def test_readme_walk_runs(tmp_path, monkeypatch):
     assert ran >= 12
     assert (tmp_path / "runs" / "export" / "first" / "object_detection_node.yaml").exists()
     assert (tmp_path / "data" / "size-map.yaml").exists()
+    # The walk has the demo's layout: make demo's summary reads it (vswarm_train/demo.py).
+    summary = summarize(Path("data"), "flight_004", Path("runs"), "first")
+    assert summary.flights == 5 and summary.labels.matched > 0
+    lines = summary_lines(summary, "flight_004")
+    assert lines[2].startswith("AP@0.5: ") and lines[3].startswith("recall@conf0.5: ")
 
 
 @pytest.mark.parametrize(

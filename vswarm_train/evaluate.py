@@ -241,15 +241,12 @@ def operating_point(
     return OperatingPoint(confidence, p, r, 2 * p * r / (p + r) if p + r else 0.0)
 
 
-def best_f1_point(
-    scores: np.ndarray, hits: np.ndarray, n_true: int, grid: Sequence[float] = F1_GRID
-) -> OperatingPoint:
-    """The confidence of ``grid`` with the highest F1; a tie goes to the higher confidence
+def best_f1_point(points: Sequence[OperatingPoint], default: OperatingPoint) -> OperatingPoint:
+    """The point of highest F1 (e.g. over ``F1_GRID``); a tie goes to the higher confidence
     (as many drones found, fewer false alarms). Where no confidence finds a drone (F1 0
-    everywhere) there is nothing to choose by: the paper's ``DEPLOY_CONF``."""
-    points = [operating_point(scores, hits, n_true, c) for c in grid]
+    everywhere) there is nothing to choose by: ``default`` (the paper's ``DEPLOY_CONF``)."""
     best = max(points, key=lambda q: (round(q.f1, 9), q.confidence))
-    return best if best.f1 > 0 else operating_point(scores, hits, n_true, DEPLOY_CONF)
+    return best if best.f1 > 0 else default
 
 
 def precision_recall(
@@ -369,10 +366,12 @@ def evaluate_split(
     ap50, ap = ap_of(ev)
     matched = match_detections(truth, dets)
     deploy = operating_point(*matched, DEPLOY_CONF)
+    points = [operating_point(*matched, c) for c in F1_GRID]
     metrics = Metrics(
-        ap50, ap, deploy.precision, deploy.recall, len(truth), matched[2], best_f1_point(*matched)
-    )
-    f1_curve = np.array([(c, operating_point(*matched, c).f1) for c in F1_GRID])
+        ap50, ap, deploy.precision, deploy.recall, len(truth), matched[2],
+        best_f1_point(points, deploy),
+    )  # fmt: skip
+    f1_curve = np.array([(q.confidence, q.f1) for q in points])
     return SplitScores(metrics, results, pr_curve(ev), f1_curve, kept)
 
 
