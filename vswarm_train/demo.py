@@ -21,7 +21,7 @@ from .label.compare import Comparison, compare_labels, load_labels
 
 @dataclass
 class DemoSummary:
-    labels: Comparison  # every flight's autolabels against its truth, pooled
+    labels: Comparison  # every flight's autolabels against its truth, in one comparison
     flights: int
     metrics: dict  # runs/eval/<name>/metrics.json: AP50, P and R at the deployment thresholds
     detected: Comparison  # vswarm detect's boxes (confidence 0.5) against the held-out truth
@@ -29,32 +29,19 @@ class DemoSummary:
     pictures: dict[str, Path]
 
 
-def pooled(parts: list[Comparison]) -> Comparison:
-    """One comparison of several flights: counts summed, IoUs joined."""
-    out = Comparison()
-    for c in parts:
-        out.ref_frames += c.ref_frames
-        out.ref_boxes += c.ref_boxes
-        out.pred_boxes += c.pred_boxes
-        out.matched += c.matched
-        out.unlabelled_frames += c.unlabelled_frames
-        out.ious += c.ious
-    return out
-
-
 def summarize(demo: Path, held_out: str, runs: Path = Path("runs"), name: str = "demo"):
     """Read what the demo wrote; raises FormatError naming a missing or unreadable file."""
     flights = sorted(p.parent for p in (demo / "flights").glob("*/truth.json"))
     if not flights:
         raise FormatError(f"{demo / 'flights'}: no flight with a truth.json")
-    labels = pooled(
-        [
-            compare_labels(
-                load_labels(demo / "dataset" / "labels" / f.name), load_labels(f / "truth.json")
-            )
-            for f in flights
-        ]
-    )
+    # one comparison over every flight's frames, keyed <flight>/<frame>
+    autolabels, truths = {}, {}
+    for f in flights:
+        for key, boxes in load_labels(demo / "dataset" / "labels" / f.name).items():
+            autolabels[f"{f.name}/{key}"] = boxes
+        for key, boxes in load_labels(f / "truth.json").items():
+            truths[f"{f.name}/{key}"] = boxes
+    labels = compare_labels(autolabels, truths)
     truth = load_labels(demo / "flights" / held_out / "truth.json")
     detected = compare_labels(load_labels(runs / "detect" / name / "labels" / held_out), truth)
     videos = sorted((runs / "detect" / name).glob(f"{held_out}.*"))
