@@ -25,8 +25,8 @@ from train_quality import REAL, VAL_CLIPS, real_dataset
 
 from vswarm_train.formats import write_data_yaml
 from vswarm_train.label.autolabel import calibrate, label_dataset, run_labeller
-from vswarm_train.label.boxes import LabelConfig
 from vswarm_train.label.compare import load_labels
+from vswarm_train.label.config import LabelConfig
 from vswarm_train.label.sources import open_source
 from vswarm_train.recipes import run_hyperparameters
 from vswarm_train.train import TrainConfig, train

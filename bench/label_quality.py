@@ -24,8 +24,9 @@ from results import record
 
 from vswarm_train.formats import BoxXYXY, read_json
 from vswarm_train.label.autolabel import calibrate, run_labeller
-from vswarm_train.label.boxes import LabelConfig, SizeMap
 from vswarm_train.label.compare import load_labels
+from vswarm_train.label.config import LabelConfig
+from vswarm_train.label.size_map import SizeMap
 from vswarm_train.label.sources import open_source
 from vswarm_train.synth import FlightConfig, write_flight
 

@@ -28,7 +28,7 @@ import cv2
 from results import record
 
 from vswarm_train.label.autolabel import label_flight
-from vswarm_train.label.boxes import LabelConfig
+from vswarm_train.label.config import LabelConfig
 from vswarm_train.label.sources import open_source
 from vswarm_train.synth import FlightConfig, write_flight
 

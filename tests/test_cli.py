@@ -13,7 +13,8 @@ from vswarm_train import cli
 from vswarm_train.errors import VswarmError
 from vswarm_train.formats import BoxXYXY, write_yaml
 from vswarm_train.label.autolabel import FlightResult
-from vswarm_train.label.boxes import Decision, LabelConfig, SizeMap
+from vswarm_train.label.config import Decision, LabelConfig
+from vswarm_train.label.size_map import SizeMap
 
 runner = CliRunner()
 

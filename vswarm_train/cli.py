@@ -37,8 +37,9 @@ from .label.autolabel import (
     run_labeller,
     summary_rows,
 )
-from .label.boxes import REASONS, LabelConfig, SizeMap, labelled_fps
 from .label.compare import compare_labels, load_labels
+from .label.config import REASONS, LabelConfig, labelled_fps
+from .label.size_map import SizeMap
 from .label.sources import open_source
 from .localize import (
     FLIGHTSTACK_BEARING_SIGMA_DEG,

@@ -6,9 +6,19 @@ alike get one ValueError that names every bad setting and its value, before any 
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+import dataclasses
+import types
+import typing
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any, TypeVar
+
+import yaml
 
 from .errors import SettingsError
+from .formats import FormatError, read_yaml
+
+ConfigT = TypeVar("ConfigT")
 
 
 def check_settings(
@@ -48,3 +58,91 @@ def check_settings(
     if found:
         details = "; ".join(f"{p} (got {getattr(settings, p.split()[0])!r})" for p in found)
         raise SettingsError(f"{what}: {details}")
+
+
+def setting(default: Any, help: str) -> Any:
+    """A dataclass field with its default and its help, written once: ``vswarm ... --help`` and
+    the YAML loaders read the help from here (``setting_help``)."""
+    return dataclasses.field(default=default, metadata={"help": help})
+
+
+def setting_help(config_type: type) -> dict[str, str]:
+    """Each field's help (``setting``) by name; "" for a field declared without one."""
+    return {f.name: f.metadata.get("help", "") for f in dataclasses.fields(config_type)}
+
+
+def load_settings(
+    config_type: type[ConfigT],
+    path: Path | None = None,
+    overrides: Mapping[str, str] | None = None,
+    *,
+    section: str | None = None,
+    what: str = "settings",
+) -> ConfigT:
+    """A settings dataclass from a YAML file (its ``section`` mapping, if named), then
+    ``overrides`` (``KEY=VALUE`` text from the command line, each value parsed as a YAML scalar),
+    each value checked against its field's type and then by the class's own ``check_settings``.
+
+    Every settings class is loaded this way, so ``vswarm label --settings F --set k=v`` and
+    ``vswarm train --hyp F --hyp-set k=v`` mean the same thing. Raises FormatError naming the file
+    (or "overrides") and the key.
+    """
+    doc: Any = dict(read_yaml(path) or {}) if path else {}
+    if section is not None and path:
+        doc = doc.get(section) if isinstance(doc, dict) else None
+        if not isinstance(doc, dict):
+            raise FormatError(f"{path}: no {section} mapping")
+    where = {key: str(path) for key in doc}
+    for key, text in (overrides or {}).items():
+        try:
+            doc[key] = yaml.safe_load(text)
+        except yaml.YAMLError:
+            raise FormatError(f"overrides: {key}={text!r} is not a YAML value") from None
+        where[key] = "overrides"
+    types = typing.get_type_hints(config_type)
+    names = [f.name for f in dataclasses.fields(config_type) if f.init]
+    unknown = sorted(set(doc) - set(names))
+    if unknown:
+        origin = ", ".join(sorted({where[k] for k in unknown}))
+        raise FormatError(f"{origin}: unknown {what} {unknown}")
+    values = {}
+    for key, value in doc.items():
+        try:
+            values[key] = _as_type(value, types[key])
+        except TypeError as e:
+            raise FormatError(f"{where[key]}: {key} {e}, got {value!r}") from None
+    try:
+        return config_type(**values)
+    except SettingsError as e:
+        if path is None:
+            raise
+        raise FormatError(f"{path}: {e}") from None
+
+
+def _as_type(value: Any, kind: Any) -> Any:
+    """``value`` as the field type ``kind`` (int, float, bool, str, Path, or X | None)."""
+    options = typing.get_args(kind) if isinstance(kind, types.UnionType) else (kind,)
+    if value is None:
+        if type(None) in options:
+            return None
+        raise TypeError("must be given")
+    kind = next(k for k in options if k is not type(None))
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise TypeError("must be true or false")
+        return value
+    if kind in (int, float):
+        if kind is float and isinstance(value, str):  # YAML reads 1e-3 (no dot) as text
+            try:
+                value = float(value)
+            except ValueError:
+                raise TypeError("must be a float") from None
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        if not ok or (kind is int and value != int(value)):
+            raise TypeError(f"must be a {kind.__name__}")
+        return kind(value)
+    if kind in (str, Path):
+        if not isinstance(value, str | int | float) or isinstance(value, bool):
+            raise TypeError(f"must be a {'path' if kind is Path else 'string'}")
+        return kind(str(value))
+    return value

@@ -22,7 +22,7 @@ from vswarm_train import cli
 from vswarm_train.data import load_split
 from vswarm_train.formats import FormatError, read_yolo
 from vswarm_train.label.autolabel import label_dataset
-from vswarm_train.label.boxes import LabelConfig
+from vswarm_train.label.config import LabelConfig
 from vswarm_train.synth import FlightConfig, write_dataset, write_flight
 
 pytestmark = pytest.mark.faults

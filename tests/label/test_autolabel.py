@@ -21,8 +21,9 @@ from vswarm_train.label.autolabel import (
     run_labeller,
     update_data_yaml,
 )
-from vswarm_train.label.boxes import FrameLabeller, LabelConfig, labelled_fps
 from vswarm_train.label.compare import compare_labels, load_labels
+from vswarm_train.label.config import LabelConfig, labelled_fps
+from vswarm_train.label.labeller import STAGE_OF_SKIP, FrameLabeller
 from vswarm_train.label.sources import open_source
 from vswarm_train.synth import FlightConfig, write_flight
 
@@ -54,6 +55,11 @@ def test_outputs_read_back_by_their_consumers(labelled):
     rows = list(csv.DictReader((out / "report" / "f0.csv").open()))
     assert len(rows) == 90 and {r["status"] for r in rows} == {"labelled", "skipped"}
     assert all(r["reason"] for r in rows if r["status"] == "skipped")
+    # the stage that skipped each frame (the first is all foreground to a new KNN model)
+    assert (rows[0]["reason"], rows[0]["stage"]) == ("foreground_flood", "flood_test")
+    assert {r["stage"] for r in rows if r["status"] == "skipped"} >= {"flood_test", "warmup"}
+    assert all(r["stage"] == STAGE_OF_SKIP[r["reason"]] for r in rows if r["status"] == "skipped")
+    assert not any(r["stage"] for r in rows if r["status"] == "labelled")
     assert cv2.imread(str(out / "report" / "f0.png")) is not None
     assert LabelConfig.load(out / "report" / "f0.yaml") == LabelConfig()  # what labelled it
     assert labelled_fps(out / "report" / "f0.yaml") == open_source(video_of(flight)).fps

@@ -52,7 +52,9 @@ from ..formats import (
     write_file,
     write_json,
 )
-from .boxes import REASONS, Decision, FrameLabeller, LabelConfig, SizeMap, fit_size_map
+from .config import REASONS, Decision, LabelConfig
+from .labeller import STAGE_OF_SKIP, FrameLabeller
+from .size_map import SizeMap, fit_size_map
 from .sources import Frame, FrameSource, SourceError, open_source
 
 LAYOUT_FOLDERS = ("images", "labels", "labelme")
@@ -284,7 +286,8 @@ def _move_into_place(tmp: Path, root: Path, name: str) -> None:
 
 
 def report_csv(result: FlightResult) -> str:
-    """Every decided frame: index, time, status, reason, label box and raw box (pixel xyxy)."""
+    """Every decided frame: index, time, status, the skip reason and the stage that gave it
+    (``labeller.STAGE_OF_SKIP``), label box and raw box (pixel xyxy)."""
     out = io.StringIO()
     w = csv.writer(out)
     w.writerow(
@@ -293,6 +296,7 @@ def report_csv(result: FlightResult) -> str:
             "time_s",
             "status",
             "reason",
+            "stage",
             "x1",
             "y1",
             "x2",
@@ -306,7 +310,8 @@ def report_csv(result: FlightResult) -> str:
     for index, t, d in result.decisions:
         box = [f"{v:.1f}" for v in d.box.as_list()] if d.box else [""] * 4
         raw = [f"{v:.1f}" for v in d.raw_box.as_list()] if d.raw_box else [""] * 4
-        w.writerow([index, f"{t:.4f}", d.status, d.reason, *box, *raw])
+        stage = STAGE_OF_SKIP.get(d.reason, "")
+        w.writerow([index, f"{t:.4f}", d.status, d.reason, stage, *box, *raw])
     return out.getvalue()
 
 

@@ -6,8 +6,12 @@ import numpy as np
 import pytest
 
 from vswarm_train.formats import BoxXYXY, FormatError
-from vswarm_train.label import boxes as B
-from vswarm_train.label.boxes import FrameLabeller, LabelConfig, SizeMap, choose_blob, find_blobs
+from vswarm_train.label.blobs import choose_blob, continuity, find_blobs, touches, widen_to_contrast
+from vswarm_train.label.clutter import clear_cells, clutter_cells, reclaim
+from vswarm_train.label.config import LabelConfig, Skip, labelled_fps
+from vswarm_train.label.labeller import FrameLabeller
+from vswarm_train.label.size_map import SizeMap, fit_size_map
+from vswarm_train.label.track import walker_parts
 
 
 def _mask(h=200, w=300, rects=()):
@@ -39,12 +43,12 @@ def test_extent_mask_adds_shadow_pixels_inside_the_blob():
 @pytest.mark.parametrize(
     ("rects", "reason"),
     [
-        ([], B.NO_BLOB),
-        ([(100, 50, 101, 52)], B.NO_BLOB),  # 2 px < min_foreground_px: noise
-        ([(100, 50, 102, 52)], B.TOO_SMALL),  # a 2x2 speck is shorter than min_box_px
-        ([(0, 50, 20, 60)], B.BORDER),
-        ([(100, 50, 104, 70)], B.UPRIGHT),  # 4 px wide, 20 tall: a walker, not a drone
-        ([(100, 50, 120, 60), (200, 120, 219, 130)], B.AMBIGUOUS),
+        ([], Skip.NO_BLOB),
+        ([(100, 50, 101, 52)], Skip.NO_BLOB),  # 2 px < min_foreground_px: noise
+        ([(100, 50, 102, 52)], Skip.TOO_SMALL),  # a 2x2 speck is shorter than min_box_px
+        ([(0, 50, 20, 60)], Skip.BORDER),
+        ([(100, 50, 104, 70)], Skip.UPRIGHT),  # 4 px wide, 20 tall: a walker, not a drone
+        ([(100, 50, 120, 60), (200, 120, 219, 130)], Skip.AMBIGUOUS),
         ([(100, 50, 120, 60), (200, 120, 204, 124)], ""),  # the second blob is much smaller
         # a speck next to the drone: comparable dilated area, a tenth of the pixels: not a rival
         ([(100, 50, 120, 60), (200, 120, 202, 130)], ""),
@@ -54,7 +58,7 @@ def test_extent_mask_adds_shadow_pixels_inside_the_blob():
                 (x, 50 + 6 * (k % 2), x + 2, 52 + 6 * (k % 2))
                 for k, x in enumerate(range(100, 160, 6))
             ],
-            B.SCATTERED,
+            Skip.SCATTERED,
         ),
     ],
 )
@@ -68,9 +72,9 @@ def test_choose_blob_reasons(rects, reason):
 def test_area_limits():
     cfg = LabelConfig(dilate_iterations=0, min_area=0.01, max_area=0.5)
     small = find_blobs(_mask(rects=[(100, 50, 110, 60)]), 0)  # 100 px < 1 % of 60,000
-    assert choose_blob(small, 300, 200, cfg, None)[1] == B.TOO_SMALL
+    assert choose_blob(small, 300, 200, cfg, None)[1] == Skip.TOO_SMALL
     large = find_blobs(_mask(rects=[(5, 5, 295, 195)]), 0)
-    assert choose_blob(large, 300, 200, cfg, None)[1] == B.TOO_LARGE
+    assert choose_blob(large, 300, 200, cfg, None)[1] == Skip.TOO_LARGE
 
 
 def test_jump_and_size_change_against_previous_box():
@@ -83,12 +87,12 @@ def test_jump_and_size_change_against_previous_box():
     near = BoxXYXY(130, 50, 150, 60)  # 30 px away
     far = BoxXYXY(150, 50, 170, 60)  # 50 px away
     wide = BoxXYXY(90, 50, 130, 60)
-    assert B.continuity(near, last, cfg) == ""
-    assert B.continuity(far, last, cfg) == B.JUMP
-    assert B.continuity(wide, last, cfg) == B.SIZE_CHANGE
+    assert continuity(near, last, cfg) == ""
+    assert continuity(far, last, cfg) == Skip.JUMP
+    assert continuity(wide, last, cfg) == Skip.SIZE_CHANGE
     flat = BoxXYXY(100, 53, 120, 57)
-    assert B.continuity(flat, last, cfg) == ""
-    assert B.continuity(flat, last, LabelConfig(size_slack_px=0)) == B.SIZE_CHANGE
+    assert continuity(flat, last, cfg) == ""
+    assert continuity(flat, last, LabelConfig(size_slack_px=0)) == Skip.SIZE_CHANGE
 
 
 def _frames(n, flicker: bool, rng):
@@ -159,7 +163,7 @@ def test_flood_and_warmup():
     reasons = [d.reason for d in decisions]
     # KNN calls everything foreground until it holds enough samples; then the warm-up runs on;
     # the sudden brightening floods the frame.
-    assert reasons[0] == B.FLOOD and reasons[4] == B.WARMUP and reasons[5] == B.FLOOD
+    assert reasons[0] == Skip.FLOOD and reasons[4] == Skip.WARMUP and reasons[5] == Skip.FLOOD
     assert len(reasons) == 7
 
 
@@ -173,7 +177,7 @@ def test_size_map_fit_recovers_a_linear_map():
     """Reference sizes made exactly as w = 0.8 raw - 4, h = 0.9 raw + 2: the fit returns them."""
     raw = [BoxXYXY(0, 0, w, h) for w, h in [(20, 10), (40, 30), (60, 35), (100, 80)]]
     ref = [BoxXYXY.from_center_size(*b.center, 0.8 * b.width - 4, 0.9 * b.height + 2) for b in raw]
-    m = B.fit_size_map(raw, ref)
+    m = fit_size_map(raw, ref)
     assert (m.w_scale, m.w_offset, m.h_scale, m.h_offset) == pytest.approx((0.8, -4, 0.9, 2))
     out = m.apply(BoxXYXY(10, 10, 60, 40))
     assert (
@@ -199,7 +203,7 @@ def test_size_map_fit_keeps_slope_one_when_the_raw_sizes_cannot_tell_a_slope():
     hand_h = [45, 36, 47, 35, 45, 53, 37, 37, 34, 33]
     raw = [BoxXYXY(0, 0, w, h) for w, h in zip(widths, heights, strict=True)]
     ref = [BoxXYXY(0, 0, w, h) for w, h in zip(hand_w, hand_h, strict=True)]
-    m = B.fit_size_map(raw, ref)
+    m = fit_size_map(raw, ref)
     assert (m.w_scale, m.w_offset, m.h_scale, m.h_offset) == pytest.approx((1, 37.2, 1, 35.0))
 
 
@@ -215,10 +219,10 @@ def test_widen_to_contrast_follows_connected_faint_pixels():
     contrast = np.zeros((40, 60), bool)
     contrast[12:18, 20:25] = True  # touching the box: a rotor KNN missed
     contrast[12:18, 40:45] = True  # not connected: scene texture
-    grown = B.widen_to_contrast(BoxXYXY(10, 10, 20, 20), (0, 0), contrast, reach=8)
+    grown = widen_to_contrast(BoxXYXY(10, 10, 20, 20), (0, 0), contrast, reach=8)
     assert grown == BoxXYXY(10, 10, 25, 20)
     # the crop's origin is respected: the same scene cropped at (5, 3)
-    shifted = B.widen_to_contrast(BoxXYXY(10, 10, 20, 20), (5, 3), contrast[3:, 5:], reach=8)
+    shifted = widen_to_contrast(BoxXYXY(10, 10, 20, 20), (5, 3), contrast[3:, 5:], reach=8)
     assert shifted == grown
 
 
@@ -227,7 +231,7 @@ def test_tie_between_rivals_goes_to_the_one_that_follows_the_track():
     previous box, the frame is ambiguous."""
     cfg = LabelConfig(dilate_iterations=3)
     blobs = find_blobs(_mask(rects=[(100, 50, 112, 58), (200, 120, 211, 128)]), 3)
-    assert choose_blob(blobs, 300, 200, cfg, None)[1] == B.AMBIGUOUS
+    assert choose_blob(blobs, 300, 200, cfg, None)[1] == Skip.AMBIGUOUS
     near_second = BoxXYXY(198, 119, 209, 127)
     blob, reason = choose_blob(blobs, 300, 200, cfg, near_second)
     assert reason == "" and blob.box == BoxXYXY(200, 120, 211, 128)
@@ -243,7 +247,7 @@ def test_walker_beside_the_drone_neither_wins_nor_makes_it_ambiguous():
     assert blobs[0].box == BoxXYXY(*walker)  # the walker is the largest blob
     blob, reason = choose_blob(blobs, 300, 200, cfg, None)
     assert reason == "" and blob.box == BoxXYXY(*drone)
-    assert choose_blob(find_blobs(_mask(rects=[walker]), 4), 300, 200, cfg, None)[1] == B.UPRIGHT
+    assert choose_blob(find_blobs(_mask(rects=[walker]), 4), 300, 200, cfg, None)[1] == Skip.UPRIGHT
 
 
 def test_clutter_cells_spill_into_neighbours_only_next_to_clutter():
@@ -257,7 +261,7 @@ def test_clutter_cells_spill_into_neighbours_only_next_to_clutter():
     onsets[1, 1], onsets[1, 2], onsets[1, 4] = 8, 4, 4
     share[3, 0] = share[2, 0] = 0.3
     share[0, 0] = 0.6
-    cells = B.clutter_cells(onsets, share, LabelConfig())
+    cells = clutter_cells(onsets, share, LabelConfig())
     expected = np.zeros((4, 5), np.uint8)
     expected[1, 1] = expected[1, 2] = expected[0, 0] = 1
     np.testing.assert_array_equal(cells, expected)
@@ -270,12 +274,12 @@ def test_clear_cells_and_touches_work_in_frame_pixels():
     crop = np.full((40, 40), 255, np.uint8)
     cells = np.zeros((4, 5), np.uint8)
     cells[1, 2] = 1
-    out = B.clear_cells(crop, (20, 10), cells)
+    out = clear_cells(crop, (20, 10), cells)
     assert crop.min() == 255  # a copy
     assert (out == 0).sum() == 16 * 16 and not out[6:22, 12:28].any()
     cleared = (crop > 0) & (out == 0)
-    assert B.touches(BoxXYXY(20, 20, 30, 25), (20, 10), cleared)  # x2 = 30, cell from 32
-    assert not B.touches(BoxXYXY(20, 20, 27, 25), (20, 10), cleared)  # 5 px away
+    assert touches(BoxXYXY(20, 20, 30, 25), (20, 10), cleared)  # x2 = 30, cell from 32
+    assert not touches(BoxXYXY(20, 20, 27, 25), (20, 10), cleared)  # 5 px away
 
 
 def _sky_frames(n: int, drone_gray: int):
@@ -299,7 +303,9 @@ def test_small_dark_drone_against_the_sky_is_not_shadow():
     opencv = LabelConfig(**base, shadow_threshold=0.5)
     plain = label_all(FrameLabeller(opencv, fps=10), _sky_frames(50, 140))
     assert not any(d.labelled for _, d, _ in plain)
-    assert {d.reason for _, d, _ in plain if d.reason not in (B.WARMUP, B.FLOOD)} == {B.NO_BLOB}
+    assert {d.reason for _, d, _ in plain if d.reason not in (Skip.WARMUP, Skip.FLOOD)} == {
+        Skip.NO_BLOB
+    }
 
 
 def test_drone_crossing_clutter_is_skipped_not_cut():
@@ -336,11 +342,11 @@ def test_reclaim_grows_over_rarely_busy_cleared_pixels_only():
     cleared[25, 35], share[25, 35] = True, 0.6
     box = BoxXYXY(20, 30, 30, 35)
     grown = BoxXYXY(20, 30, 30, 38)
-    assert B.reclaim(box, (10, 20), cleared, share, 0.05, 0.1, reach=10) == grown
+    assert reclaim(box, (10, 20), cleared, share, 0.05, 0.1, reach=10) == grown
     cleared[16, 19], share[16, 19] = True, 0.08
-    assert B.reclaim(box, (10, 20), cleared, share, 0.05, 0.1, reach=10) == grown
+    assert reclaim(box, (10, 20), cleared, share, 0.05, 0.1, reach=10) == grown
     share[16, 19] = 0.6
-    assert B.reclaim(box, (10, 20), cleared, share, 0.05, 0.1, reach=10) is None
+    assert reclaim(box, (10, 20), cleared, share, 0.05, 0.1, reach=10) is None
 
 
 def test_drone_skimming_a_clutter_cell_is_labelled():
@@ -358,7 +364,7 @@ def test_drone_skimming_a_clutter_cell_is_labelled():
 
     base = dict(dilate_iterations=4, min_area=0.0, clutter_seconds=3.0)
     cut = over_patch_cells(LabelConfig(**base, clutter_pixel_share=0.0))
-    assert {d.reason for d, _ in cut} == {B.CLUTTER}
+    assert {d.reason for d, _ in cut} == {Skip.CLUTTER}
     reclaimed = over_patch_cells(LabelConfig(**base))
     assert len(reclaimed) == len(cut) >= 15
     assert all(d.labelled and d.box.iou(t) >= 0.9 for d, t in reclaimed)
@@ -424,9 +430,9 @@ def test_slow_background_learns_pixels_far_from_it_slowly():
     frame[30:40, 40:50] = 40
     for i in range(1, 21):
         lab.push_mask(i, frame, mask)
-    assert lab.background[35, 45] == pytest.approx(158.56, abs=0.01)
-    assert lab.background[50, 10] == pytest.approx(183.21, abs=0.01)
-    assert lab.background_known[5, 5] == 0 and lab.background_known[50, 10] == 255
+    assert lab.background.mean[35, 45] == pytest.approx(158.56, abs=0.01)
+    assert lab.background.mean[50, 10] == pytest.approx(183.21, abs=0.01)
+    assert lab.background.known[5, 5] == 0 and lab.background.known[50, 10] == 255
 
 
 def test_drone_absorbed_for_less_than_the_history_is_not_learnt():
@@ -443,7 +449,7 @@ def test_drone_absorbed_for_less_than_the_history_is_not_learnt():
     frames = [(drone, on_patch)] * 3 + [(drone, nothing)] * 8 + [(sky, on_patch)] * 2
     for i, (gray, mask) in enumerate(frames, start=1):
         lab.push_mask(i, gray, mask)
-    assert lab.background[35, 45] == 180.0
+    assert lab.background.mean[35, 45] == 180.0
 
 
 def test_first_frame_drone_is_not_learnt_as_background():
@@ -458,11 +464,11 @@ def test_first_frame_drone_is_not_learnt_as_background():
     on_patch[30:40, 40:50] = 255
     lab.push_mask(0, drone, np.full((60, 80), 255, np.uint8))
     lab.push_mask(1, drone, on_patch)
-    assert lab.background_known[35, 45] == 0
-    assert lab.background[10, 10] == 180.0  # known from frame 1 on
+    assert lab.background.known[35, 45] == 0
+    assert lab.background.mean[10, 10] == 180.0  # known from frame 1 on
     for i in range(2, 6):
         lab.push_mask(i, sky, np.zeros((60, 80), np.uint8))
-    assert lab.background[35, 45] == 180.0
+    assert lab.background.mean[35, 45] == 180.0
 
 
 def _crafted_flight(
@@ -600,7 +606,7 @@ def test_last_frame_of_a_track_is_labelled_and_a_two_frame_glitch_is_not():
 
     results = _crafted_flight(FrameLabeller(cfg, fps=30), 50, box_at)
     assert [i for i, d, _ in results if d.labelled] == list(range(10, 31))
-    assert [d.reason for i, d, _ in results if i in (40, 41)] == [B.UNCONFIRMED] * 2
+    assert [d.reason for i, d, _ in results if i in (40, 41)] == [Skip.UNCONFIRMED] * 2
 
 
 def test_speck_too_small_in_the_frames_around_it_is_not_labelled():
@@ -615,8 +621,8 @@ def test_speck_too_small_in_the_frames_around_it_is_not_labelled():
 
     results = _crafted_flight(FrameLabeller(cfg, fps=30), 40, box_at)
     assert not any(d.labelled for _, d, _ in results)
-    assert {d.reason for i, d, _ in results if i >= 10 and i % 2} == {B.TOO_SMALL}
-    assert {d.reason for i, d, _ in results if i >= 10 and not i % 2} == {B.UNCONFIRMED}
+    assert {d.reason for i, d, _ in results if i >= 10 and i % 2} == {Skip.TOO_SMALL}
+    assert {d.reason for i, d, _ in results if i >= 10 and not i % 2} == {Skip.UNCONFIRMED}
 
 
 def test_walker_parts_are_upright_and_near_a_walker_of_the_last_frame():
@@ -629,10 +635,10 @@ def test_walker_parts_are_upright_and_near_a_walker_of_the_last_frame():
     crop[5:17, 5:8] = 255
     crop[5:8, 20:32] = 127  # shadow pixels belong to parts too
     crop[6, 21] = crop[6, 24] = crop[6, 27] = 255
-    walking, boxes = B.walker_parts(crop, (100, 50), [BoxXYXY(104, 57, 107, 69)], cfg)
+    walking, boxes = walker_parts(crop, (100, 50), [BoxXYXY(104, 57, 107, 69)], cfg)
     assert boxes == [BoxXYXY(105, 55, 108, 67)]
     assert walking.sum() == 36 and walking[5:17, 5:8].all()
-    walking, boxes = B.walker_parts(crop, (100, 50), [BoxXYXY(120, 57, 123, 69)], cfg)
+    walking, boxes = walker_parts(crop, (100, 50), [BoxXYXY(120, 57, 123, 69)], cfg)
     assert boxes == [] and not walking.any()
 
 
@@ -652,12 +658,12 @@ def test_label_settings_yaml_records_the_frame_rate_labelled_at(tmp_path):
     """The labeller's windows are in seconds, so the frame rate a flight was labelled at is part
     of what labelled it: an image folder has none of its own (`--fps`)."""
     LabelConfig().save(tmp_path / "s.yaml", fps=10.0)
-    assert B.labelled_fps(tmp_path / "s.yaml") == 10.0
+    assert labelled_fps(tmp_path / "s.yaml") == 10.0
     LabelConfig().save(tmp_path / "none.yaml")
-    assert B.labelled_fps(tmp_path / "none.yaml") is None
+    assert labelled_fps(tmp_path / "none.yaml") is None
     (tmp_path / "bad.yaml").write_text("label_settings: {}\nfps: fast\n")
     with pytest.raises(FormatError, match=r"bad\.yaml: fps must be a positive number"):
-        B.labelled_fps(tmp_path / "bad.yaml")
+        labelled_fps(tmp_path / "bad.yaml")
 
 
 def test_clutter_pixel_block_below_grow_limit_is_refused():
@@ -668,3 +674,18 @@ def test_clutter_pixel_block_below_grow_limit_is_refused():
     ):
         LabelConfig(clutter_pixel_share=0.3)
     assert LabelConfig(clutter_pixel_share=0.3, clutter_pixel_block=0.3).clutter_pixel_block == 0.3
+
+
+def test_every_skip_reason_has_one_stage_in_the_table():
+    """The report's stage column comes from STAGE_OF_SKIP; each stage it names is a row of the
+    table in the labeller's docstring, and that row lists the reason."""
+    from vswarm_train.label import labeller
+
+    assert set(labeller.STAGE_OF_SKIP) == set(Skip)
+    table = labeller.__doc__
+    rows = {line.split("  ")[0].strip(): line for line in table.splitlines() if "  " in line}
+    names = {"flood_test": "flood test", "warmup": "warm-up"}
+    for reason, stage in labeller.STAGE_OF_SKIP.items():
+        row = rows[names.get(stage, stage)]
+        following = table[table.index(row) :].split("\n", 3)[:3]  # a row may wrap
+        assert reason.value in " ".join(following), (reason, stage)
