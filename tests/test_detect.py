@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -127,8 +128,8 @@ def test_detect_on_every_source_kind_writes_what_it_reports(tmp_path, weights):
 
 
 def test_detect_bad_input_fails_before_writing(tmp_path, weights):
-    """A missing source names itself; an existing run folder is kept without --exist-ok; two
-    sources of one name are refused; nothing is left half-written."""
+    """A missing source names itself; two sources of one name are refused; nothing is left
+    half-written; an existing run folder is kept without --exist-ok (the run writes d2)."""
     dcfg = DetectConfig(project=tmp_path / "runs", name="d")
     with pytest.raises(SourceError, match=r"nope\.mp4: no such file"):
         run_detect([tmp_path / "nope.mp4"], weights, CFG, dcfg)
@@ -141,10 +142,16 @@ def test_detect_bad_input_fails_before_writing(tmp_path, weights):
         run_detect(twins, weights, CFG, dcfg)
     with pytest.raises(FormatError, match="1 `source_names` for 2 sources"):
         run_detect(twins, weights, CFG, dcfg, source_names=["a"])
+    assert not (tmp_path / "runs").exists()
     (tmp_path / "runs" / "d").mkdir(parents=True)
-    with pytest.raises(FormatError, match="exists already"):
-        run_detect([tmp_path / "a"], weights, CFG, dcfg)
-    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == ["d"]
+    (tmp_path / "runs" / "d" / "kept.txt").write_text("earlier run")
+    out, _ = run_detect([tmp_path / "a"], weights, CFG, dcfg)
+    assert out == tmp_path / "runs" / "d2"
+    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == ["d", "d2"]
+    assert [p.name for p in (tmp_path / "runs" / "d").iterdir()] == ["kept.txt"]
+    replaced, _ = run_detect([tmp_path / "a"], weights, CFG, replace(dcfg, exist_ok=True))
+    assert replaced == tmp_path / "runs" / "d" and not (replaced / "kept.txt").exists()
+    assert (replaced / "detections.jsonl").exists()
 
 
 def test_bag_video_rate_comes_from_time_stamps():

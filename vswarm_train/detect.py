@@ -12,14 +12,13 @@ resize, [0, 1]) and the deployment thresholds. The run folder ``runs/detect/<nam
   boxes in original pixels; with a camera, per box also ``range_m``, ``azimuth_deg``,
   ``elevation_deg`` and ``position_m`` (camera frame, metres) by ``localize.localize_boxes``.
 
-The folder is assembled as ``.tmp-<name>`` (so files inside are written plainly) and moved into
-place when every source is done.
+The folder is assembled in a ``runs.staged_folder`` (so files inside are written plainly) and
+moved into place when every source is done.
 """
 
 from __future__ import annotations
 
 import json
-import shutil
 import tempfile
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -43,6 +42,7 @@ from .formats import (
 from .label.sources import FolderSource, Frame, FrameSource, open_source
 from .localize import RANGE_MODELS, localization_fields, localize_boxes
 from .plots import draw_scored_boxes
+from .runs import run_folder, staged_folder
 from .runtime import make_predictor
 from .settings import check_settings
 from .thresholds import DEPLOY_CONF, DEPLOY_IOU
@@ -266,9 +266,6 @@ def run_detect(
     Every source is opened (and so checked) before any frame is processed; a source that
     cannot be read raises SourceError naming it, an existing run folder FormatError.
     """
-    final = dcfg.project / dcfg.name
-    if final.exists() and not dcfg.exist_ok:
-        raise FormatError(f"{final}: exists already (pass `exist_ok=True` or another `name`)")
     if source_names and len(source_names) != len(sources):
         raise FormatError(f"{len(source_names)} `source_names` for {len(sources)} sources")
     opened = [
@@ -289,10 +286,8 @@ def run_detect(
     for source in opened:
         source.on_warning = on_warning
     camera = Camera.load(dcfg.camera) if dcfg.camera is not None else None
-    tmp = dcfg.project / f".tmp-{dcfg.name}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    try:
+    final = run_folder(dcfg.project, dcfg.name, dcfg.exist_ok)
+    with staged_folder(final) as tmp:
         predict = detector(weights, cfg, dcfg, tmp)
         with open(tmp / "detections.jsonl", "w") as jsonl:
             summaries = [
@@ -300,9 +295,4 @@ def run_detect(
             ]
         for leftover in tmp.glob("*.onnx"):  # the runtime's temporary export
             leftover.unlink()
-        if final.exists():
-            shutil.rmtree(final)
-        tmp.rename(final)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     return final, summaries

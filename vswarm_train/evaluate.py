@@ -29,8 +29,9 @@ from .data import (
     stride_multiple,
     to_input,
 )
-from .formats import BoxXYXY, atomic_write_text, coco_document, next_free, write_json
+from .formats import BoxXYXY, atomic_write_text, coco_document, write_json
 from .plots import batch_sheet, xy_chart
+from .runs import run_folder, staged_folder
 from .runtime import EvalError, latency_ms, make_predictor
 from .settings import check_settings
 from .thresholds import DEPLOY_CONF, DEPLOY_IOU, EVAL_CONF, EVAL_IOU, PREVIEW_CONF
@@ -432,9 +433,7 @@ def run_eval(
     split = load_split(Path(data), ecfg.split, num_classes=1)
     if not split.images:
         raise EvalError(f"{data}: the {ecfg.split} split has no images")
-    out = ecfg.project / ecfg.name
-    if not ecfg.exist_ok:
-        out = next_free(out)  # runs/eval/exp, exp2, ...
+    out = run_folder(ecfg.project, ecfg.name, ecfg.exist_ok)
 
     def score(width: int, height: int, tmp: Path, previews: int = 0):
         predict = make_predictor(
@@ -477,9 +476,13 @@ def run_eval(
             is_main = (w, h) == (ecfg.width, ecfg.height)
             predict, sized = (main_predict, scores) if is_main else score(w, h, Path(tmp))
             rows.append(_sweep_row(w, h, predict, sized.metrics.ap50, ecfg))
-    out.mkdir(parents=True, exist_ok=ecfg.exist_ok)
-    write_json(out / "predictions.json", scores.results)
-    _write_figures(out, scores, m)
+    with staged_folder(out) as tmp:
+        write_json(tmp / "predictions.json", scores.results)
+        _write_figures(tmp, scores, m)
+        if rows:
+            report["sizes"] = rows
+            _write_sizes(tmp, rows, ecfg)
+        write_json(tmp / "metrics.json", report)
     log(
         f"{ecfg.split}: {m.images} images, {m.boxes} boxes: AP50 {m.ap50:.4f}  AP50-95 "
         f"{m.ap:.4f}  P {m.precision:.3f}  R {m.recall:.3f}  F1 {f1:.3f} (P/R at confidence "
@@ -489,10 +492,6 @@ def run_eval(
         f"best F1 {best.f1:.3f} at confidence {best.confidence:.2f}: P {best.precision:.3f}  "
         f"R {best.recall:.3f} (vswarm export writes it into object_detection_node.yaml)"
     )
-    if rows:
-        report["sizes"] = rows
-        _write_sizes(out, rows, ecfg)
-    write_json(out / "metrics.json", report)
     return {**report, "run_dir": str(out)}
 
 

@@ -19,7 +19,6 @@ from __future__ import annotations
 import copy
 import hashlib
 import io
-import shutil
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -40,6 +39,7 @@ from .darknet import (
 )
 from .errors import VswarmError
 from .formats import FormatError, atomic_write_bytes, atomic_write_text, write_json
+from .runs import run_folder, staged_folder
 from .runtime import write_onnx
 from .settings import check_settings
 from .thresholds import DEPLOY_CONF, DEPLOY_IOU
@@ -172,12 +172,6 @@ def export(
     except FormatError as e:
         raise ExportError(str(e)) from e
     blocks = parse_cfg(cfg)
-    final = ecfg.project / ecfg.name
-    if final.exists() and not ecfg.exist_ok:
-        raise ExportError(f"{final}: exists already (pass `exist_ok=True` or another `name`)")
-    tmp = ecfg.project / f".tmp-{ecfg.name}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
     x = torch.rand(
         ecfg.batch, 3, ecfg.height, ecfg.width, generator=torch.Generator().manual_seed(0)
     )
@@ -201,7 +195,8 @@ def export(
         "deploy": thresholds,
         "files": [],
     }
-    try:
+    final = run_folder(ecfg.project, ecfg.name, ecfg.exist_ok)
+    with staged_folder(final) as tmp:
         for fmt in ecfg.formats:
             entries = EXPORTERS[fmt](model, fused, blocks, x, reference, reference_fused, tmp, ecfg)
             for e in entries:
@@ -217,11 +212,6 @@ def export(
             f"iou_threshold {thresholds['nms_iou']:g} ({thresholds['source']})"
         )
         write_json(tmp / "manifest.json", manifest)
-        if final.exists():
-            shutil.rmtree(final)
-        tmp.rename(final)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     return manifest
 
 

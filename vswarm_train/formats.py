@@ -209,16 +209,6 @@ def write_json(path: Path, obj: Any) -> None:
     atomic_write_text(path, json.dumps(obj, indent=2) + "\n")
 
 
-def next_free(path: Path) -> Path:
-    """``path``, or ``path2``, ``path3``... if it exists (Ultralytics-style run folders)."""
-    if not path.exists():
-        return path
-    k = 2
-    while path.with_name(f"{path.name}{k}").exists():
-        k += 1
-    return path.with_name(f"{path.name}{k}")
-
-
 def read_json(path: Path) -> Any:
     try:
         return json.loads(Path(path).read_text(encoding="utf-8"))

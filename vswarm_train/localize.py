@@ -38,8 +38,6 @@ import io
 import itertools
 import json
 import math
-import os
-import shutil
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,8 +46,9 @@ import numpy as np
 
 from .camera import Camera
 from .errors import SettingsError, VswarmError
-from .formats import BoxXYXY, FormatError, atomic_write_text, next_free, read_json, write_yaml
+from .formats import BoxXYXY, FormatError, atomic_write_text, read_json, write_yaml
 from .plots import box_plot
+from .runs import run_folder, staged_folder
 from .settings import check_settings
 
 RANGE_MODELS = ("flightstack", "paper", "cube")
@@ -595,21 +594,12 @@ def run_localize(
         "bins": bins,
     }
 
-    final = lcfg.project / lcfg.name
-    final = final if lcfg.exist_ok else next_free(final)
-    tmp = final.with_name(f".tmp-{final.name}-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    try:
+    final = run_folder(lcfg.project, lcfg.name, lcfg.exist_ok)
+    with staged_folder(final) as tmp:
         atomic_write_text(tmp / "errors.csv", _errors_csv(chosen, matches))
         atomic_write_text(tmp / "summary.json", json.dumps(summary, indent=2) + "\n")
         write_yaml(tmp / "noise.yaml", _noise_document(noise, lcfg.range_model, size))
         _write_plots(tmp, chosen, lcfg.bin_m, noise, lcfg.range_model)
-        if final.exists():
-            shutil.rmtree(final)
-        tmp.rename(final)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     return LocalizeResult(
         final,
         lcfg.range_model,

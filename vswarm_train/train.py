@@ -48,13 +48,13 @@ from .faults import kill_point
 from .formats import (
     FormatError,
     atomic_write_bytes,
-    next_free,
     read_yaml,
     remove_stale_temporaries,
     write_yaml,
 )
 from .loss import build_targets, compute_loss
 from .plots import batch_sheet, histogram_panels, line_panels
+from .runs import run_folder
 from .settings import check_settings
 from .shipped import MODEL_CFG
 
@@ -502,7 +502,7 @@ def new_run_folder(cfg: TrainConfig, hyp: Hyp, log: Callable[[str], None]) -> Pa
     """``runs/train/<name>`` (``<name>2``... unless ``exist_ok``) with ``args.yaml`` and
     ``hyp.yaml``: made once the model, its weights and the data have loaded, so a bad input
     leaves no run behind."""
-    run_dir = cfg.project / cfg.name if cfg.exist_ok else next_free(cfg.project / cfg.name)
+    run_dir = run_folder(cfg.project, cfg.name, cfg.exist_ok)
     remove_run_litter(run_dir, log)
     (run_dir / "weights").mkdir(parents=True, exist_ok=True)
     # Field by field: asdict() would deep-copy the log callable (a console with a lock).

@@ -52,6 +52,7 @@ from ..formats import (
     write_file,
     write_json,
 )
+from ..runs import staged_folder
 from .config import REASONS, Decision, LabelConfig
 from .labeller import STAGE_OF_SKIP, FrameLabeller
 from .size_map import SizeMap, fit_size_map
@@ -224,15 +225,14 @@ def label_flight(
         raise DatasetError(
             f"{root}: flight {name!r} exists already (pass `overwrite=True` to replace it)"
         )
-    tmp = root / f".tmp-{name}-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    for folder in LAYOUT_FOLDERS:
-        (tmp / folder).mkdir(parents=True)
     result = FlightResult(name)
     coco_images: list[tuple[str, int, int, Sequence[BoxXYXY]]] = []
     sheet = ContactSheet()
     pending: list[Future] = []
-    try:
+    # A flight's files go to five folders of the dataset: staged together, then moved.
+    with staged_folder(root / name, place=lambda tmp: _move_into_place(tmp, root, name)) as tmp:
+        for folder in LAYOUT_FOLDERS:
+            (tmp / folder).mkdir(parents=True)
         with ThreadPoolExecutor(max_workers=writer_threads) as pool:
             for frame, decision in decide_frames(source, cfg, size_map, result, progress):
                 sheet.offer(frame, decision)
@@ -258,9 +258,6 @@ def label_flight(
         atomic_write_text(tmp / "report.csv", report_csv(result))
         _write_png(tmp / "sheet.png", sheet.render())
         cfg.save(tmp / "settings.yaml", size_map, fps=source.fps)
-        _move_into_place(tmp, root, name)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     return result
 
 
