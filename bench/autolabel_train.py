@@ -24,10 +24,8 @@ from results import record  # bench/, beside this file
 from train_quality import REAL, VAL_CLIPS, real_dataset
 
 from vswarm_train.formats import write_data_yaml
-from vswarm_train.label.autolabel import calibrate, label_dataset, run_labeller
-from vswarm_train.label.compare import load_labels
+from vswarm_train.label.autolabel import calibrate_sources, label_dataset
 from vswarm_train.label.config import LabelConfig
-from vswarm_train.label.sources import open_source
 from vswarm_train.recipes import run_hyperparameters
 from vswarm_train.train import TrainConfig, train
 
@@ -39,8 +37,7 @@ def autolabelled(root: Path, hand: Path, every: int) -> tuple[Path, int]:
     and the hand-labelled val clips copied beside them; (data.yaml, labels written)."""
     videos = [v for v in sorted((REAL / "videos").glob("*.mp4")) if v.stem not in VAL_CLIPS]
     cfg = LabelConfig(every=every)
-    results = [run_labeller(open_source(v), cfg) for v in videos]
-    fit = calibrate(results, [load_labels(REAL / "yolo" / v.stem) for v in videos])
+    fit = calibrate_sources(videos, [REAL / "yolo" / v.stem for v in videos], cfg)
     print(
         f"size map from {fit.pairs} frames of {len(videos)} train clips: mean IoU with the hand "
         f"boxes {fit.iou_before:.3f} raw, {fit.iou_after:.3f} mapped"
@@ -73,7 +70,7 @@ def fine_tune(data: Path, args, project: Path, name: str) -> tuple[float, float]
         val_every=args.epochs,
     )
     hyp, _ = run_hyperparameters("auto", data=data, epochs=args.epochs)
-    return train(cfg, hyp)["val/AP50"], (time.time() - t0) / 60
+    return train(cfg, hyp, log=print).last_epoch["val/AP50"], (time.time() - t0) / 60
 
 
 def main() -> None:

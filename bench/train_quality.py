@@ -166,7 +166,7 @@ def main() -> None:
             hyp, why = run_hyperparameters(
                 recipe, data=data, epochs=args.epochs, overrides=overrides
             )
-            result = train(cfg, hyp)
+            result = train(cfg, hyp, log=print).last_epoch
             ours[recipe] = result
             print(
                 f"ours ({why}){' ' + ' '.join(args.hyp_set) if args.hyp_set else ''}, {setting}, "

@@ -10,11 +10,15 @@ import pytest
 from typer.testing import CliRunner
 
 from vswarm_train import cli
+from vswarm_train.detect import DetectResult
 from vswarm_train.errors import VswarmError
+from vswarm_train.evaluate import EvalReport
+from vswarm_train.export import ExportResult
 from vswarm_train.formats import BoxXYXY, write_yaml
 from vswarm_train.label.autolabel import FlightResult
 from vswarm_train.label.config import Decision, LabelConfig
 from vswarm_train.label.size_map import SizeMap
+from vswarm_train.train import TrainResult
 
 runner = CliRunner()
 
@@ -25,8 +29,16 @@ def test_help_lists_every_command():
     for command in ("synth", "label", "dataset"):
         assert command in result.output
     run_help = runner.invoke(cli.app, ["label", "run", "--help"], env={"COLUMNS": "200"})
-    assert run_help.exit_code == 0 and "--history-seconds" in run_help.output
-    assert "--dist2-threshold" in run_help.output and "500.0" in run_help.output  # default shown
+    assert (
+        run_help.exit_code == 0 and "--settings" in run_help.output and "--set" in run_help.output
+    )
+    # a flag's help is its setting's, read from the field (written once)
+    assert "Frames in the KNN background model (paper: 10)." in run_help.output
+    listed = runner.invoke(cli.app, ["label", "settings"], env={"COLUMNS": "200"})
+    assert listed.exit_code == 0
+    for field in dataclasses.fields(LabelConfig):  # every setting, with its default and help
+        line = next(row for row in listed.output.splitlines() if f" {field.name} " in row)
+        assert repr(field.default) in line and field.metadata["help"][:30] in line
 
 
 def test_label_passes_config_to_the_library(monkeypatch, tmp_path):
@@ -48,8 +60,8 @@ def test_label_passes_config_to_the_library(monkeypatch, tmp_path):
         str(tmp_path / "ds"),
         "--history",
         "25",
-        "--dist2-threshold",
-        "300",
+        "--set",
+        "dist2_threshold=300",
         "--every",
         "2",
         "--val-flights",
@@ -109,37 +121,49 @@ def test_synth_then_compare(tmp_path):
     assert result.exit_code == 1 and "no such file" in result.output
 
 
-def test_every_label_setting_is_an_option(monkeypatch, tmp_path):
-    """Each LabelConfig field, set on the command line to a non-default value, reaches the
-    library: no option is parsed and then dropped."""
+def test_every_label_setting_can_be_set(monkeypatch, tmp_path):
+    """Each LabelConfig field, given as --set KEY=VALUE with a non-default value, reaches the
+    library; a settings file comes first, --set after it, a flag last."""
     seen = {}
-    monkeypatch.setattr(
-        cli, "label_dataset", lambda s, o, cfg, **k: seen.setdefault("cfg", cfg) and []
-    )
+    monkeypatch.setattr(cli, "label_dataset", lambda s, o, cfg, **k: seen.update(cfg=cfg) or [])
     args = ["label", "a.mp4", "--out", str(tmp_path)]
     expected = {}
     for field in dataclasses.fields(LabelConfig):
-        option = f"--{field.name.replace('_', '-')}"
-        if field.type == "bool":  # a flag: pass the opposite of its default
-            default = getattr(LabelConfig(), field.name)
-            args.append(option if not default else f"--no-{option[2:]}")
-            expected[field.name] = not default
-            continue
-        value = 7 if field.type in ("int", "int | None") else 0.125
-        # valid, non-default values where 0.125 is not: a ratio >= 1, an area above min_area
-        value = {"max_size_change": 1.25, "max_area": 0.5}.get(field.name, value)
-        args += [option, str(value)]
+        if field.type == "bool":
+            value = not field.default
+        elif field.type in ("int", "int | None"):
+            value = 7
+        else:  # valid, non-default values where 0.125 is not: a ratio >= 1, an area above min_area
+            value = {"max_size_change": 1.25, "max_area": 0.5}.get(field.name, 0.125)
+        args += ["--set", f"{field.name}={str(value).lower()}"]
         expected[field.name] = value
-    result = runner.invoke(cli.app, args)
-    assert "cfg" in seen, result.output
+    runner.invoke(cli.app, args)
     assert dataclasses.asdict(seen["cfg"]) == pytest.approx(expected)
+    file = tmp_path / "flight.yaml"
+    LabelConfig(history=30, every=3, dilate_iterations=9).save(file)
+    layered = [
+        "--settings",
+        str(file),
+        "--set",
+        "every=4",
+        "--set",
+        "history=40",
+        "--history",
+        "50",
+    ]
+    runner.invoke(cli.app, ["label", "a.mp4", "--out", str(tmp_path), *layered])
+    assert seen["cfg"] == LabelConfig(history=50, every=4, dilate_iterations=9)
+    bad = runner.invoke(cli.app, ["label", "a.mp4", "--out", str(tmp_path), "--set", "histroy=3"])
+    assert bad.exit_code == 1 and "overrides: unknown label settings ['histroy']" in bad.output
+    typo = runner.invoke(cli.app, ["label", "a.mp4", "--out", str(tmp_path), "--set", "every=x"])
+    assert typo.exit_code == 1 and "every must be an integer, got 'x'" in typo.output
 
 
 def test_bad_label_settings_are_one_line_errors(tmp_path):
     """--every 0 used to end in a ZeroDivisionError traceback; a shadow ratio above 1 ran on."""
     result = runner.invoke(
         cli.app,
-        ["label", "a.mp4", "--out", str(tmp_path), "--every", "0", "--shadow-threshold", "2"],
+        ["label", "a.mp4", "--out", str(tmp_path), "--every", "0", "--set", "shadow_threshold=2"],
     )
     assert result.exit_code == 1
     assert result.output.strip().splitlines() == [
@@ -205,27 +229,33 @@ def test_calibrate_on_a_real_clip(tmp_path):
 
 def test_calibrate_fits_with_the_settings_the_flight_was_labelled_with(monkeypatch, tmp_path):
     """`label calibrate` once ran with defaults but for three options, whatever the flights were
-    labelled with; --settings takes the file `vswarm label` writes beside each flight, and an
-    explicit option still overrides it."""
+    labelled with; --settings takes the file `vswarm label` writes beside each flight, and
+    --set and the flags still override it."""
     used = LabelConfig(history=25, shadow_threshold=0.5, min_box_px=3.0)
     used.save(tmp_path / "flight.yaml")
     seen = {}
 
-    def fake_run_labeller(source, cfg, progress=None):
-        seen["cfg"] = cfg
+    def fake_calibrate_sources(sources, references, cfg, **kwargs):
+        seen.update(sources=sources, references=references, cfg=cfg, **kwargs)
         raise VswarmError("stop here")
 
-    monkeypatch.setattr(cli, "open_source", lambda p, topic=None, fps=None: p)
-    monkeypatch.setattr(cli, "load_labels", lambda p: {})
-    monkeypatch.setattr(cli, "run_labeller", fake_run_labeller)
+    monkeypatch.setattr(cli, "calibrate_sources", fake_calibrate_sources)
     args = ["label", "calibrate", "a.mp4", "--reference", "ref", "--out", str(tmp_path / "m")]
-    args += ["--settings", str(tmp_path / "flight.yaml"), "--dilate-iterations", "7"]
+    args += ["--settings", str(tmp_path / "flight.yaml"), "--set", "dilate_iterations=7"]
     result = runner.invoke(cli.app, args)
     assert result.exit_code == 1 and "stop here" in result.output
     assert seen["cfg"] == dataclasses.replace(used, dilate_iterations=7)
+    assert seen["sources"] == [Path("a.mp4")] and seen["references"] == [Path("ref")]
     (tmp_path / "bad.yaml").write_text("label_settings: {histroy: 3}\n")
     bad = runner.invoke(cli.app, [*args[:7], "--settings", str(tmp_path / "bad.yaml")])
     assert bad.exit_code == 1 and "unknown label settings ['histroy']" in bad.output
+
+
+def test_calibrate_needs_one_reference_or_one_per_source(tmp_path):
+    args = ["label", "calibrate", "a.mp4", "b.mp4", "c.mp4", "--out", str(tmp_path / "m")]
+    result = runner.invoke(cli.app, [*args, "--reference", "r1", "--reference", "r2"])
+    assert result.exit_code == 1
+    assert "2 --reference for 3 sources: give 1 or one each" in result.output
 
 
 def test_calibrate_reads_an_image_folder_at_the_frame_rate_it_was_labelled_at(
@@ -236,16 +266,11 @@ def test_calibrate_reads_an_image_folder_at_the_frame_rate_it_was_labelled_at(
     on a folder labelled with `--fps 10` must be told 10 too, or it fits on other raw boxes."""
     seen = {}
 
-    def fake_open_source(path, topic=None, fps=None):
+    def fake_calibrate_sources(sources, references, cfg, fps=None, **kwargs):
         seen["fps"] = fps
-        return path
-
-    def fake_run_labeller(source, cfg, progress=None):
         raise VswarmError("stop here")
 
-    monkeypatch.setattr(cli, "open_source", fake_open_source)
-    monkeypatch.setattr(cli, "load_labels", lambda p: {})
-    monkeypatch.setattr(cli, "run_labeller", fake_run_labeller)
+    monkeypatch.setattr(cli, "calibrate_sources", fake_calibrate_sources)
     args = ["label", "calibrate", "frames", "--reference", "ref", "--out", str(tmp_path / "m")]
     result = runner.invoke(cli.app, [*args, "--fps", "10"])
     assert result.exit_code == 1 and "stop here" in result.output
@@ -263,9 +288,9 @@ def test_calibrate_reads_an_image_folder_at_the_frame_rate_it_was_labelled_at(
 def test_train_passes_config_and_hyp_overrides(monkeypatch, tmp_path):
     seen = {}
 
-    def fake_train(config, hyp):
+    def fake_train(config, hyp, *, log, on_batch):
         seen.update(config=config, hyp=hyp)
-        return {"run_dir": str(tmp_path / "run")}
+        return TrainResult(tmp_path / "run", {})
 
     monkeypatch.setattr(cli, "train_run", fake_train)
     args = ["train", "--data", "d.yaml", "--epochs", "5", "--batch", "16", "--img", "320"]
@@ -302,7 +327,9 @@ def test_train_resume_needs_only_the_run_folder(monkeypatch, tmp_path):
     run.mkdir()
     write_yaml(run / "args.yaml", {"data": "d.yaml", "epochs": 5, "batch": 16, "img": 320})
     seen = {}
-    monkeypatch.setattr(cli, "train_run", lambda c, h: seen.update(c=c) or {"run_dir": str(run)})
+    monkeypatch.setattr(
+        cli, "train_run", lambda c, h, **k: seen.update(c=c) or TrainResult(run, {})
+    )
     result = runner.invoke(cli.app, ["train", "--resume", str(run), "--workers", "1"])
     assert result.exit_code == 0, result.output
     c = seen["c"]
@@ -326,7 +353,9 @@ def test_train_recipe_auto_counts_the_run(monkeypatch, tmp_path):
 
     data = write_dataset(tmp_path / "ds", 10, 0, FlightConfig(width=160, height=120))
     seen = {}
-    monkeypatch.setattr(cli, "train_run", lambda c, h: seen.update(h=h) or {"run_dir": "r"})
+    monkeypatch.setattr(
+        cli, "train_run", lambda c, h, **k: seen.update(h=h) or TrainResult(None, {})
+    )
     args = ["train", "--data", str(data), "--epochs", "5"]
     result = runner.invoke(cli.app, args)
     assert result.exit_code == 0, result.output
@@ -363,7 +392,12 @@ def test_train_end_to_end_through_the_cli(tmp_path, monkeypatch):
 
 def test_export_passes_its_options(monkeypatch, tmp_path):
     seen = {}
-    monkeypatch.setattr(cli, "run_export", lambda w, c, e, log: seen.update(w=w, c=c, e=e))
+
+    def fake_export(w, c, e, *, log):
+        seen.update(w=w, c=c, e=e)
+        return ExportResult(tmp_path / "x", {})
+
+    monkeypatch.setattr(cli, "run_export", fake_export)
     result = runner.invoke(
         cli.app,
         [
@@ -400,15 +434,15 @@ def test_eval_passes_its_options(monkeypatch, tmp_path):
     seen = {}
     result_row = {"AP50": 0.5, "AP50-95": 0.25, "P": 0.9, "R": 0.8, "F1": 0.85, "images": 3}
     result_row |= {"boxes": 4, "split": "test", "input": "416x320", "runtime": "onnxruntime"}
-    result_row |= {"device": "cpu", "conf": 0.01, "nms_iou": 0.6, "run_dir": str(tmp_path)}
+    result_row |= {"device": "cpu", "conf": 0.01, "nms_iou": 0.6}
     result_row["deploy"] = {"confidence": 0.5, "nms_iou": 0.6}
     result_row["best_f1"] = {"confidence": 0.37, "P": 0.88, "R": 0.86, "F1": 0.87}
     sweep = {"size": "320x240", "AP50": 0.4, "median_ms": 80.0, "p90_ms": 90.0}
     result_row["sizes"] = [sweep | {"images_per_s": 50.0}]
 
-    def fake(weights, data, cfg, ecfg, log, on_batch):
+    def fake(weights, data, cfg, ecfg, *, on_batch):
         seen.update(weights=weights, data=data, ecfg=ecfg)
-        return result_row
+        return EvalReport(tmp_path, result_row)
 
     monkeypatch.setattr(cli, "run_eval", fake)
     args = ["eval", "--weights", "w.onnx", "--data", "d.yaml", "--img", "416x320"]
@@ -431,9 +465,9 @@ def test_detect_passes_its_options(monkeypatch, tmp_path):
 
     seen = {}
 
-    def fake(sources, weights, cfg, dcfg, on_frames, on_warning, source_names):
+    def fake(sources, weights, cfg, dcfg, *, source_names, on_frames, on_warning):
         seen.update(sources=sources, weights=weights, dcfg=dcfg, names=source_names)
-        return tmp_path, [SourceSummary("clip", frames=8, detections=3, seconds=2.0)]
+        return DetectResult(tmp_path, [SourceSummary("clip", frames=8, detections=3, seconds=2.0)])
 
     monkeypatch.setattr(cli, "run_detect", fake)
     args = ["detect", "a.mp4", "frames/", "--weights", "best.onnx", "--conf", "0.4"]

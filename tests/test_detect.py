@@ -71,13 +71,14 @@ def test_detect_on_every_source_kind_writes_what_it_reports(tmp_path, weights):
     write_ros2_bag(tmp_path / "bag", frames)
     dcfg = DetectConfig(conf=0.005, width=128, height=96, project=tmp_path / "runs", name="d")
     progress = []
-    out, summaries = run_detect(
+    result = run_detect(
         [video, folder, single, tmp_path / "bag"],
         weights,
         CFG,
         dcfg,
         on_frames=lambda name, done, total: progress.append((name, done)),
     )
+    out, summaries = result.run_dir, result.sources
     assert out == tmp_path / "runs" / "d"
     assert [(s.name, s.frames) for s in summaries] == [
         ("flight", 6),
@@ -120,9 +121,8 @@ def test_detect_on_every_source_kind_writes_what_it_reports(tmp_path, weights):
     assert cv2.imread(str(out / "one" / "frame_000000.jpg")).shape == (60, 80, 3)
     assert not list((tmp_path / "runs").glob(".tmp-*"))
     renamed = DetectConfig(conf=0.5, width=128, height=96, project=tmp_path / "runs", name="n")
-    out, summaries = run_detect(
-        [single, single], weights, CFG, renamed, source_names=["left", "right"]
-    )
+    result = run_detect([single, single], weights, CFG, renamed, source_names=["left", "right"])
+    out, summaries = result.run_dir, result.sources
     assert [s.name for s in summaries] == ["left", "right"]
     assert sorted(p.name for p in (out / "labels").iterdir()) == ["left", "right"]
 
@@ -145,11 +145,11 @@ def test_detect_bad_input_fails_before_writing(tmp_path, weights):
     assert not (tmp_path / "runs").exists()
     (tmp_path / "runs" / "d").mkdir(parents=True)
     (tmp_path / "runs" / "d" / "kept.txt").write_text("earlier run")
-    out, _ = run_detect([tmp_path / "a"], weights, CFG, dcfg)
+    out = run_detect([tmp_path / "a"], weights, CFG, dcfg).run_dir
     assert out == tmp_path / "runs" / "d2"
     assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == ["d", "d2"]
     assert [p.name for p in (tmp_path / "runs" / "d").iterdir()] == ["kept.txt"]
-    replaced, _ = run_detect([tmp_path / "a"], weights, CFG, replace(dcfg, exist_ok=True))
+    replaced = run_detect([tmp_path / "a"], weights, CFG, replace(dcfg, exist_ok=True)).run_dir
     assert replaced == tmp_path / "runs" / "d" and not (replaced / "kept.txt").exists()
     assert (replaced / "detections.jsonl").exists()
 
@@ -179,7 +179,7 @@ def test_detect_with_a_camera_localises_every_detection(tmp_path, weights):
     small = {"conf": 0.005, "width": 128, "height": 96, "project": tmp_path / "runs"}
     dcfg = DetectConfig(**small, name="d", camera=camera, drone_size=0.4, range_model="paper",
                         save_media=False)  # fmt: skip
-    out, _ = run_detect([video], weights, CFG, dcfg)
+    out = run_detect([video], weights, CFG, dcfg).run_dir
     lines = [json.loads(line) for line in (out / "detections.jsonl").read_text().splitlines()]
     assert sum(len(r["boxes_xyxy_px"]) for r in lines) > 0
     cam = Camera.load(camera)

@@ -214,26 +214,30 @@ def test_eval_scores_every_exported_format_alike(tmp_path):
         ),
         run_eval(weights, data, CFG, EvalConfig(**common, runtime="onnxruntime"), **QUIET),
     ]
-    assert [r["runtime"] for r in runs] == ["onnxruntime", "pytorch", "pytorch", "onnxruntime"]
-    assert source["images"] == 2
-    predictions = json.loads((Path(source["run_dir"]) / "predictions.json").read_text())
+    assert [r.metrics["runtime"] for r in runs] == [
+        "onnxruntime",
+        "pytorch",
+        "pytorch",
+        "onnxruntime",
+    ]
+    assert source.metrics["images"] == 2
+    predictions = json.loads((source.run_dir / "predictions.json").read_text())
     assert predictions
     for run in runs:
-        assert run["AP50"] == pytest.approx(source["AP50"], abs=1e-6)
-        other = json.loads((Path(run["run_dir"]) / "predictions.json").read_text())
+        assert run.metrics["AP50"] == pytest.approx(source.metrics["AP50"], abs=1e-6)
+        other = json.loads((run.run_dir / "predictions.json").read_text())
         assert len(other) == len(predictions)
         assert (
             max(abs(x["score"] - y["score"]) for x, y in zip(predictions, other, strict=True))
             < 1e-3
         )
-    rows = (Path(source["run_dir"]) / "sizes.csv").read_text().splitlines()
+    rows = (source.run_dir / "sizes.csv").read_text().splitlines()
     assert rows[0].startswith("size,AP50") and [r.split(",")[0] for r in rows[1:]] == [
         "320x240",
         "256x192",
     ]
     assert [
-        r["size"]
-        for r in json.loads((Path(source["run_dir"]) / "metrics.json").read_text())["sizes"]
+        r["size"] for r in json.loads((source.run_dir / "metrics.json").read_text())["sizes"]
     ] == ["320x240", "256x192"]
 
 
@@ -255,7 +259,7 @@ def test_eval_writes_curve_and_previews_with_true_boxes(tmp_path):
         EvalConfig(width=320, height=256, project=tmp_path / "ev", sizes=((160, 128),), previews=1),
         **QUIET,
     )
-    run = Path(r["run_dir"])
+    run = r.run_dir
     for name in ("pr_curve.png", "sizes.png"):
         assert cv2.imread(str(run / name)) is not None
     assert not (run / "val_batch1_pred.jpg").exists()
@@ -340,5 +344,5 @@ def test_eval_without_predictions_scores_zero(tmp_path):
         EvalConfig(conf=0.999, width=160, height=128, project=tmp_path / "ev"),
         **QUIET,
     )
-    assert r["AP50"] == 0.0 and r["P"] == 0.0
-    assert json.loads((Path(r["run_dir"]) / "predictions.json").read_text()) == []
+    assert r.metrics["AP50"] == 0.0 and r.metrics["P"] == 0.0
+    assert json.loads((r.run_dir / "predictions.json").read_text()) == []

@@ -140,7 +140,7 @@ def test_half_onnx_within_tolerance(checkpoint, tmp_path):
         ExportConfig(formats=("onnx",), project=tmp_path, half=True, height=96, width=128),
         log=lambda _: None,
     )
-    (entry,) = m["files"]
+    (entry,) = m.manifest["files"]
     assert entry["half"] and not list(tmp_path.glob(".tmp-*"))
 
 
@@ -177,13 +177,13 @@ def test_recommended_threshold_is_the_checkpoints_best_f1(checkpoint, tmp_path):
     validated = tmp_path / "validated.pt"
     torch.save(state, validated)
     small = {"project": tmp_path, "height": 64, "width": 64, "formats": ("vswarm",)}
-    manifest = export(validated, CFG, ExportConfig(name="a", **small), log=lambda m: None)
+    manifest = export(validated, CFG, ExportConfig(name="a", **small)).manifest
     assert manifest["deploy"]["confidence"] == 0.23
     assert manifest["deploy"]["validation"] == {"P": 0.9, "R": 0.8, "F1": 0.847}
     node = yaml.safe_load((tmp_path / "a" / "object_detection_node.yaml").read_text())
     assert node == {"confidence_threshold": 0.23, "iou_threshold": 0.6}
     given = ExportConfig(name="b", confidence=0.4, **small)
-    assert export(validated, CFG, given, log=lambda m: None)["deploy"]["confidence"] == 0.4
+    assert export(validated, CFG, given).manifest["deploy"]["confidence"] == 0.4
     with pytest.raises(ValueError, match="confidence"):
         ExportConfig(confidence=1.5)
 
@@ -206,5 +206,5 @@ def test_large_decoded_boxes_verify_relative_to_their_size(tmp_path):
     path = tmp_path / "wide.pt"
     torch.save({"ema": model.state_dict()}, path)
     config = ExportConfig(project=tmp_path, name="w", height=64, width=64, formats=("onnx",))
-    manifest = export(path, CFG, config, log=lambda m: None)
+    manifest = export(path, CFG, config).manifest
     assert manifest["files"][0]["max_difference"] < 1e-4

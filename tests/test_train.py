@@ -118,7 +118,6 @@ def _cfg(data, tmp, name, epochs=2, **kw):
         workers=0,
         project=tmp,
         name=name,
-        log=kw.pop("log", lambda m: None),
         **kw,
     )
 
@@ -140,14 +139,14 @@ def test_resume_equals_uninterrupted(tiny_data, tmp_path, hyp):
         if message.startswith("epoch 1/"):
             signal.raise_signal(signal.SIGINT)
 
-    b = train(_cfg(tiny_data, tmp_path, "b", epochs=3, log=stop_after_first), hyp)
-    assert b["epoch"] == 0
-    assert load_checkpoint(Path(b["run_dir"]) / "weights" / "last.pt")["epoch"] == 0
-    c = train(TrainConfig(resume=Path(b["run_dir"]), workers=0, log=lambda m: None), Hyp())
-    assert c["run_dir"] == b["run_dir"]
+    b = train(_cfg(tiny_data, tmp_path, "b", epochs=3), hyp, log=stop_after_first)
+    assert b.last_epoch["epoch"] == 0
+    assert load_checkpoint(b.run_dir / "weights" / "last.pt")["epoch"] == 0
+    c = train(TrainConfig(resume=b.run_dir, workers=0), Hyp())
+    assert c.run_dir == b.run_dir
 
     def rows(run):
-        with open(Path(run["run_dir"]) / "results.csv") as f:
+        with open(run.run_dir / "results.csv") as f:
             return [{k: v for k, v in r.items() if k != "time"} for r in csv.DictReader(f)]
 
     ra, rc = rows(a), rows(c)
@@ -155,8 +154,8 @@ def test_resume_equals_uninterrupted(tiny_data, tmp_path, hyp):
     for x, y in zip(ra, rc, strict=True):
         for k in x:
             assert float(x[k] or 0) == pytest.approx(float(y[k] or 0), rel=1e-4, abs=1e-6), k
-    wa = load_checkpoint(Path(a["run_dir"]) / "weights" / "last.pt")
-    wc = load_checkpoint(Path(c["run_dir"]) / "weights" / "last.pt")
+    wa = load_checkpoint(a.run_dir / "weights" / "last.pt")
+    wc = load_checkpoint(c.run_dir / "weights" / "last.pt")
     assert wa["ema_updates"] == wc["ema_updates"] and wa["iteration"] == wc["iteration"]
     for k, v in wa["ema"].items():
         assert torch.allclose(v.float(), wc["ema"][k].float(), atol=1e-5), k
@@ -192,19 +191,19 @@ def test_resume_from_another_directory(tiny_data, tmp_path, monkeypatch):
         if message.startswith("epoch 1/"):
             signal.raise_signal(signal.SIGINT)
 
-    cfg = _cfg(Path(tiny_data.name), tmp_path, "rel", epochs=2, log=stop_after_first)
-    run = Path(train(cfg, Hyp(warmup_iterations=2))["run_dir"])
+    cfg = _cfg(Path(tiny_data.name), tmp_path, "rel", epochs=2)
+    run = train(cfg, Hyp(warmup_iterations=2), log=stop_after_first).run_dir
     assert yaml.safe_load((run / "args.yaml").read_text())["data"] == str(tiny_data.resolve())
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     monkeypatch.chdir(elsewhere)
-    done = train(TrainConfig(resume=run.resolve(), workers=0, log=lambda m: None), Hyp())
-    assert done["epoch"] == 1 and done["run_dir"] == str(run.resolve())
+    done = train(TrainConfig(resume=run.resolve(), workers=0), Hyp())
+    assert done.last_epoch["epoch"] == 1 and done.run_dir == run.resolve()
 
 
 def test_run_folder_layout(tiny_data, tmp_path):
     r = train(_cfg(tiny_data, tmp_path, "exp", epochs=1), Hyp())
-    run = Path(r["run_dir"])
+    run = r.run_dir
     for f in (
         "args.yaml",
         "hyp.yaml",
@@ -217,7 +216,7 @@ def test_run_folder_layout(tiny_data, tmp_path):
     ):
         assert (run / f).exists(), f
     again = train(_cfg(tiny_data, tmp_path, "exp", epochs=1), Hyp())
-    assert Path(again["run_dir"]).name == "exp2"  # never overwrites a run
+    assert again.run_dir.name == "exp2"  # never overwrites a run
     state = torch.load(run / "weights" / "last.pt", weights_only=True)
     assert len(state["ema"]) == 70
 
@@ -258,12 +257,11 @@ def test_overfit_a_handful_of_images(tmp_path):
             project=tmp_path,
             name="ovf",
             val_every=1000,
-            log=lambda m: None,
         ),
         hyp,
     )
     model = build_model(CFG)
-    model.load_state_dict(load_checkpoint(Path(r["run_dir"]) / "weights" / "last.pt")["ema"])
+    model.load_state_dict(load_checkpoint(r.run_dir / "weights" / "last.pt")["ema"])
     ds = YoloDataset(load_split(data, "val"), 320, None)
     loader = torch.utils.data.DataLoader(ds, batch_size=8, collate_fn=collate)
     images, _, _, _ = next(iter(loader))
@@ -313,4 +311,4 @@ def test_ddp_two_cpu_processes(tiny_data, tmp_path):
     with open(run / "results.csv") as f:
         ddp_giou = float(next(csv.DictReader(f))["train/giou_loss"])
     single = train(_cfg(tiny_data, tmp_path, "single", epochs=1), Hyp())
-    assert ddp_giou == pytest.approx(single["train/giou_loss"], rel=0.15)
+    assert ddp_giou == pytest.approx(single.last_epoch["train/giou_loss"], rel=0.15)

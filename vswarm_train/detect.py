@@ -44,27 +44,39 @@ from .localize import RANGE_MODELS, localization_fields, localize_boxes
 from .plots import draw_scored_boxes
 from .runs import run_folder, staged_folder
 from .runtime import make_predictor
-from .settings import check_settings
+from .settings import check_settings, setting
 from .thresholds import DEPLOY_CONF, DEPLOY_IOU
 
 
 @dataclass
 class DetectConfig:
-    conf: float = DEPLOY_CONF  # the paper's deployment thresholds
-    iou: float = DEPLOY_IOU
-    width: int = 512  # px, input size (plain resize)
-    height: int = 384
-    batch: int = 4  # frames per forward pass (one per camera onboard)
-    device: str = "cpu"
-    runtime: str = "pytorch"  # or onnxruntime
-    topic: str | None = None  # image topic of a ROS bag
-    save_media: bool = True  # annotated images or video
-    project: Path = Path("runs/detect")
-    name: str = "exp"
-    exist_ok: bool = False
-    camera: Path | None = None  # Kalibr camera.yaml: adds range and bearing to each detection
-    drone_size: float = 0.5  # m, side of the cube holding the drone (flight stack: object_width)
-    range_model: str = "flightstack"  # see localize.RANGE_MODELS
+    conf: float = setting(DEPLOY_CONF, "confidence threshold (deployment: 0.5)")
+    iou: float = setting(DEPLOY_IOU, "NMS IoU (deployment: 0.6)")
+    width: int = setting(512, "px, input width (plain resize, as onboard)")
+    height: int = setting(384, "px, input height")
+    batch: int = setting(4, "frames per forward pass (one per camera onboard)")
+    device: str = setting("cpu", "cpu, cuda or cuda:N")
+    runtime: str = setting("pytorch", "pytorch or onnxruntime (a .pt is exported to ONNX first)")
+    topic: str | None = setting(None, "image topic of a ROS bag")
+    save_media: bool = setting(
+        True, "write annotated images or video (labels and JSON lines always)"
+    )
+    project: Path = setting(Path("runs/detect"), "folder of the runs")
+    name: str = setting("exp", "run folder under the project")
+    exist_ok: bool = setting(
+        False, "write into an existing NAME, replacing it, instead of NAME2, NAME3..."
+    )
+    camera: Path | None = setting(
+        None, "Kalibr camera.yaml of the footage: adds range and bearing to each detection"
+    )
+    drone_size: float = setting(
+        0.5, "m, side of the cube holding the drone (flight stack: object_width)"
+    )
+    range_model: str = setting(
+        "flightstack",
+        "flightstack (the drone's code: width, no depth term), paper (+ half the drone's "
+        "depth) or cube (a camera-aligned cube at the box's bearing)",
+    )
 
     def __post_init__(self) -> None:
         check_settings(
@@ -251,15 +263,24 @@ def detect_source_boxes(
     return out
 
 
+@dataclass(frozen=True)
+class DetectResult:
+    """What ``run_detect`` returns."""
+
+    run_dir: Path  # runs/detect/<name>
+    sources: list[SourceSummary]  # one per source, in order
+
+
 def run_detect(
     sources: Sequence[Path],
     weights: Path,
     cfg: Path,
     dcfg: DetectConfig,
+    *,
+    source_names: Sequence[str] | None = None,
     on_frames: Callable[[str, int, int], None] | None = None,
     on_warning: Callable[[str], None] = lambda msg: None,
-    source_names: Sequence[str] | None = None,
-) -> tuple[Path, list[SourceSummary]]:
+) -> DetectResult:
     """Detect in every source; returns the run folder and a summary per source. Outputs are
     named after each source's file stem, or after ``source_names`` (one per source).
 
@@ -295,4 +316,4 @@ def run_detect(
             ]
         for leftover in tmp.glob("*.onnx"):  # the runtime's temporary export
             leftover.unlink()
-    return final, summaries
+    return DetectResult(final, summaries)

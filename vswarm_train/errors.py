@@ -16,3 +16,7 @@ class VswarmError(Exception):
 
 class SettingsError(VswarmError, ValueError):
     """A setting out of its range, or settings that contradict each other."""
+
+
+class OutputExistsError(VswarmError, FileExistsError):
+    """An output that exists already and would be replaced without being asked to."""

@@ -33,7 +33,7 @@ from .formats import BoxXYXY, atomic_write_text, coco_document, write_json
 from .plots import batch_sheet, xy_chart
 from .runs import run_folder, staged_folder
 from .runtime import EvalError, latency_ms, make_predictor
-from .settings import check_settings
+from .settings import check_settings, setting
 from .thresholds import DEPLOY_CONF, DEPLOY_IOU, EVAL_CONF, EVAL_IOU, PREVIEW_CONF
 
 COCO_MAX_DETS = 100  # pycocotools scores AP on the 100 best detections per image: keep no more
@@ -378,19 +378,25 @@ def evaluate_split(
 
 @dataclass
 class EvalConfig:
-    split: str = "val"
-    width: int = 512  # px, the flight stack's input
-    height: int = 384
-    batch: int = 4  # one image per camera
-    conf: float = EVAL_CONF
-    iou: float = EVAL_IOU
-    sizes: tuple[tuple[int, int], ...] = ()  # (width, height) for the speed/accuracy sweep
-    device: str = "cpu"  # cpu or cuda[:N]
-    runtime: str = "pytorch"  # or onnxruntime (a .pt is exported to ONNX per size)
-    previews: int = 3  # val_batch<k>_pred.jpg sheets
-    project: Path = Path("runs/eval")
-    name: str = "exp"
-    exist_ok: bool = False  # write into an existing runs/eval/<name> instead of <name>2, ...
+    split: str = setting("val", "val or test")
+    width: int = setting(512, "px, input width (plain resize; the flight stack: 512)")
+    height: int = setting(384, "px, input height (the flight stack: 384)")
+    batch: int = setting(4, "images per batch (one per camera onboard)")
+    conf: float = setting(EVAL_CONF, "confidence threshold for AP")
+    iou: float = setting(EVAL_IOU, "NMS IoU for AP")
+    sizes: tuple[tuple[int, int], ...] = setting(
+        (), "(width, height) pairs of the speed/accuracy sweep"
+    )
+    device: str = setting("cpu", "cpu, cuda or cuda:N")
+    runtime: str = setting(
+        "pytorch", "pytorch or onnxruntime (a .pt is exported to ONNX for each input size)"
+    )
+    previews: int = setting(3, "val_batch<k>_pred.jpg sheets to draw")
+    project: Path = setting(Path("runs/eval"), "folder of the runs")
+    name: str = setting("exp", "run folder under the project")
+    exist_ok: bool = setting(
+        False, "write into an existing NAME, replacing it, instead of NAME2, NAME3..."
+    )
 
     def __post_init__(self) -> None:
         bad = any(w < 1 or h < 1 for w, h in self.sizes)
@@ -405,21 +411,33 @@ class EvalConfig:
         )
 
 
+@dataclass(frozen=True)
+class EvalReport:
+    """What ``run_eval`` returns: its folder and what its ``metrics.json`` holds."""
+
+    run_dir: Path  # runs/eval/<name>
+    # AP50, AP50-95, P, R, F1 (at the deployment thresholds), best_f1, images, boxes, input,
+    # runtime, device, ...; with a size sweep, "sizes": one row per input size
+    metrics: dict
+
+
 def run_eval(
     weights: Path,
     data: Path,
     cfg: Path,
     ecfg: EvalConfig,
-    log: Callable[[str], None] = print,
+    *,
+    log: Callable[[str], None] | None = None,
     on_batch: Callable[[str, int, int], None] | None = None,
-) -> dict:
+) -> EvalReport:
     """Score ``weights`` (our .pt, the flight-stack .pt, Darknet .weights or .onnx) on a split.
 
     Writes ``metrics.json`` (with the F1-best confidence), ``predictions.json`` (COCO
     results), ``pr_curve.png``, ``f1_curve.png`` and ``val_batch<k>_pred.jpg``; with ``sizes``
-    also ``sizes.csv`` and ``sizes.png``. Returns the metrics (with ``sizes`` rows and
-    ``run_dir``). ``on_batch(task, done, total)`` reports progress per scored size.
+    also ``sizes.csv`` and ``sizes.png``. ``log`` gets the summary lines (None: nothing);
+    ``on_batch(task, done, total)`` reports progress per scored size.
     """
+    log = log or (lambda _: None)
     weights = Path(weights)
     runtime = "onnxruntime" if weights.suffix == ".onnx" else ecfg.runtime
     ecfg = dataclasses.replace(ecfg, runtime=runtime)
@@ -492,7 +510,7 @@ def run_eval(
         f"best F1 {best.f1:.3f} at confidence {best.confidence:.2f}: P {best.precision:.3f}  "
         f"R {best.recall:.3f} (vswarm export writes it into object_detection_node.yaml)"
     )
-    return {**report, "run_dir": str(out)}
+    return EvalReport(out, report)
 
 
 def _sweep_row(width: int, height: int, predict, ap50: float, ecfg: EvalConfig) -> dict:

@@ -41,7 +41,7 @@ from .errors import VswarmError
 from .formats import FormatError, atomic_write_bytes, atomic_write_text, write_json
 from .runs import run_folder, staged_folder
 from .runtime import write_onnx
-from .settings import check_settings
+from .settings import check_settings, setting
 from .thresholds import DEPLOY_CONF, DEPLOY_IOU
 
 FORMATS = ("vswarm", "onnx", "darknet", "torchscript")
@@ -87,18 +87,23 @@ class ExportError(VswarmError, RuntimeError):
 
 @dataclass
 class ExportConfig:
-    formats: tuple[str, ...] = FORMATS
-    height: int = 384  # px; the flight stack's 512x384 (W x H)
-    width: int = 512
-    batch: int = 4  # one image per camera
-    opset: int = 11  # TensorRT 7 parses <= 11
-    half: bool = False  # ONNX with FP16 weights, FP32 inputs and outputs
-    dynamic: bool = False  # dynamic batch in the ONNX file
-    # confidence_threshold to fly with; None: the F1-best one of the training run's validation
-    confidence: float | None = None
-    project: Path = Path("runs/export")
-    name: str = "exp"
-    exist_ok: bool = False
+    formats: tuple[str, ...] = setting(FORMATS, "vswarm, onnx, darknet, torchscript")
+    height: int = setting(384, "px, input height (flight stack: 384)")
+    width: int = setting(512, "px, input width (flight stack: 512)")
+    batch: int = setting(4, "fixed batch (one image per camera)")
+    opset: int = setting(11, "ONNX opset (TensorRT 7 parses <= 11)")
+    half: bool = setting(False, "ONNX with FP16 weights, FP32 input and output")
+    dynamic: bool = setting(False, "ONNX with a dynamic batch")
+    confidence: float | None = setting(
+        None,
+        "confidence_threshold to fly with (default: the F1-best one of the training run's "
+        "validation, else 0.5)",
+    )
+    project: Path = setting(Path("runs/export"), "folder of the runs")
+    name: str = setting("exp", "run folder under the project")
+    exist_ok: bool = setting(
+        False, "write into an existing NAME, replacing it, instead of NAME2, NAME3..."
+    )
 
     def __post_init__(self) -> None:
         check_settings(
@@ -155,12 +160,21 @@ def detection_node_yaml(thresholds: dict) -> str:
     )
 
 
+@dataclass(frozen=True)
+class ExportResult:
+    """What ``export`` returns."""
+
+    run_dir: Path  # runs/export/<name>
+    manifest: dict  # as manifest.json: input, output, deploy thresholds, files with sha256
+
+
 def export(
-    weights: Path, cfg: Path, ecfg: ExportConfig, log: Callable[[str], None] = print
-) -> dict:
+    weights: Path, cfg: Path, ecfg: ExportConfig, *, log: Callable[[str], None] | None = None
+) -> ExportResult:
     """Write and verify the requested artefacts, and ``object_detection_node.yaml`` with the
-    thresholds to fly with (``recommended_thresholds``); returns the manifest (also
-    manifest.json)."""
+    thresholds to fly with (``recommended_thresholds``). ``log`` gets a line per file verified
+    (None: nothing)."""
+    log = log or (lambda _: None)
     unknown = [f for f in ecfg.formats if f not in FORMATS]
     if unknown:
         raise ExportError(f"unknown format {unknown[0]!r} (choose from {', '.join(FORMATS)})")
@@ -212,7 +226,7 @@ def export(
             f"iou_threshold {thresholds['nms_iou']:g} ({thresholds['source']})"
         )
         write_json(tmp / "manifest.json", manifest)
-    return manifest
+    return ExportResult(final, manifest)
 
 
 def _check(fmt: str, diff: float, limit: float) -> None:

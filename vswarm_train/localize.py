@@ -49,7 +49,7 @@ from .errors import SettingsError, VswarmError
 from .formats import BoxXYXY, FormatError, atomic_write_text, read_json, write_yaml
 from .plots import box_plot
 from .runs import run_folder, staged_folder
-from .settings import check_settings
+from .settings import check_settings, setting
 
 RANGE_MODELS = ("flightstack", "paper", "cube")
 FLIGHTSTACK_RANGE_SIGMA_M = 0.2  # the flight stack's tracker R (extended_gmphd_filter_2d_polar)
@@ -412,12 +412,19 @@ def fit_noise(errors: Errors, bins: Sequence[dict]) -> Noise:
 class LocalizeConfig:
     """What ``run_localize`` measures and where it writes."""
 
-    drone_size: float | None = None  # m; None: the truth's drone_size_m, else 0.5
-    range_model: str = "flightstack"  # what the drone computes; every model is in summary.json
-    bin_m: float = 1.0  # m, width of the distance bins
-    project: Path = Path("runs/localize")
-    name: str = "exp"
-    exist_ok: bool = False  # write into runs/localize/<name> instead of <name>2, ...
+    drone_size: float | None = setting(
+        None, "m, side of the cube holding the drone (default: the truth's, else 0.5)"
+    )
+    range_model: str = setting(
+        "flightstack",
+        "the model the tables show (the drone's: flightstack); every model is in summary.json",
+    )
+    bin_m: float = setting(1.0, "m, width of the distance bins")
+    project: Path = setting(Path("runs/localize"), "folder of the runs")
+    name: str = setting("exp", "run folder under the project")
+    exist_ok: bool = setting(
+        False, "write into an existing NAME, replacing it, instead of NAME2, NAME3..."
+    )
 
     def __post_init__(self) -> None:
         check_settings(

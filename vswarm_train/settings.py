@@ -132,14 +132,15 @@ def _as_type(value: Any, kind: Any) -> Any:
             raise TypeError("must be true or false")
         return value
     if kind in (int, float):
+        what = "an integer" if kind is int else "a number"
         if kind is float and isinstance(value, str):  # YAML reads 1e-3 (no dot) as text
             try:
                 value = float(value)
             except ValueError:
-                raise TypeError("must be a float") from None
+                raise TypeError(f"must be {what}") from None
         ok = isinstance(value, int | float) and not isinstance(value, bool)
         if not ok or (kind is int and value != int(value)):
-            raise TypeError(f"must be a {kind.__name__}")
+            raise TypeError(f"must be {what}")
         return kind(value)
     if kind in (str, Path):
         if not isinstance(value, str | int | float) or isinstance(value, bool):

@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 
 from .camera import Camera, point_at
+from .errors import OutputExistsError
 from .formats import (
     BoxXYXY,
     atomic_write_bytes,
@@ -33,7 +34,7 @@ from .formats import (
     write_json,
     write_yolo,
 )
-from .settings import check_settings
+from .settings import check_settings, setting
 
 TRUTH_ALPHA = 0.15  # opacity above which a drone pixel can count as visible in the truth box
 VISIBLE_CONTRAST = 8.0  # gray levels (4 sigma of sensor noise) a visible pixel differs by
@@ -44,20 +45,22 @@ SUBPIXEL_SHIFT = 4  # cv2 drawing with 1/16 px precision
 class FlightConfig:
     """One synthetic flight; every length in metres, every angle in degrees."""
 
-    frames: int = 200
-    fps: float = 10.0  # frames per second of the video
-    width: int = 720  # px, the paper's Firefly resolution
-    height: int = 540
-    drone_size: float = 0.5  # side of the cube that holds the whole drone, rotors included
-    min_range: float = 1.5  # closest approach to the camera (>= 1 m)
-    max_range: float = 12.0
-    max_azimuth: float = 45.0  # flight stays inside +-this bearing left/right
-    min_elevation: float = -5.0
-    max_elevation: float = 30.0
-    noise_sigma: float = 2.0  # gray levels of sensor noise
-    illumination_drift: float = 0.06  # relative amplitude of the slow brightness change
-    shutter: float = 0.5  # exposure as a fraction of the frame interval (motion blur)
-    distractors: bool = False  # a distant walker and a tree swaying in the wind
+    frames: int = setting(200, "frames per flight")
+    fps: float = setting(10.0, "frames per second of the video")
+    width: int = setting(720, "px, frame width (the paper's Firefly: 720)")
+    height: int = setting(540, "px, frame height (the paper's Firefly: 540)")
+    drone_size: float = setting(
+        0.5, "m, side of the cube that holds the whole drone, rotors included"
+    )
+    min_range: float = setting(1.5, "m, closest approach to the camera (>= 1)")
+    max_range: float = setting(12.0, "m, farthest range")
+    max_azimuth: float = setting(45.0, "deg, the flight stays inside +-this bearing left and right")
+    min_elevation: float = setting(-5.0, "deg, lowest elevation")
+    max_elevation: float = setting(30.0, "deg, highest elevation")
+    noise_sigma: float = setting(2.0, "gray levels of sensor noise")
+    illumination_drift: float = setting(0.06, "relative amplitude of the slow brightness change")
+    shutter: float = setting(0.5, "exposure as a fraction of the frame interval (motion blur)")
+    distractors: bool = setting(False, "add a distant walker and a tree swaying in the wind")
 
     def __post_init__(self) -> None:
         ranges_ok = 1 <= self.min_range < self.max_range
@@ -488,6 +491,34 @@ def render_dataset_image(
     return _finish_frame(img, rng, gain, cfg.noise_sigma), boxes
 
 
+def write_flights(
+    out: Path,
+    flights: int,
+    cfg: FlightConfig,
+    seed: int = 0,
+    *,
+    overwrite: bool = False,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> list[Path]:
+    """Write ``flights`` flights ``out/flight_000``, ... (flight k from seed ``seed + k``);
+    returns their videos. Each is checked before any is written: an existing flight is kept
+    unless ``overwrite``. ``progress(flight, frames done, frames)`` reports each frame."""
+    folders = [Path(out) / f"flight_{k:03d}" for k in range(flights)]
+    for folder in folders:
+        if (folder / "truth.json").exists() and not overwrite:
+            raise OutputExistsError(
+                f"{folder}: flight exists already (pass `overwrite=True` to replace it)"
+            )
+    videos = []
+    for k, folder in enumerate(folders):
+        done = iter(range(1, cfg.frames + 1))
+        report = (
+            (lambda n=folder.name, d=done: progress(n, next(d), cfg.frames)) if progress else None
+        )
+        videos.append(write_flight(folder, cfg, seed + k, progress=report))
+    return videos
+
+
 def write_dataset(
     root: Path,
     images: int,
@@ -495,8 +526,15 @@ def write_dataset(
     cfg: FlightConfig,
     val_fraction: float = 0.2,
     progress: Callable[[], None] | None = None,
+    *,
+    overwrite: bool = False,
 ) -> Path:
-    """Write a YOLO dataset (``images/{train,val}``, ``labels/...``, ``data.yaml``) from truth."""
+    """Write a YOLO dataset (``images/{train,val}``, ``labels/...``, ``data.yaml``) from truth;
+    an existing one is kept unless ``overwrite``."""
+    if (Path(root) / "data.yaml").exists() and not overwrite:
+        raise OutputExistsError(
+            f"{root}: a dataset exists already (pass `overwrite=True` to replace it)"
+        )
     rng = np.random.default_rng(seed)
     cam = Camera.default_for(cfg.width, cfg.height)
     n_val = max(1, round(images * val_fraction)) if images > 1 else 0

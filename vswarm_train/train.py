@@ -19,7 +19,7 @@ import shutil
 import signal
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 
@@ -55,7 +55,7 @@ from .formats import (
 from .loss import build_targets, compute_loss
 from .plots import batch_sheet, histogram_panels, line_panels
 from .runs import run_folder
-from .settings import check_settings
+from .settings import check_settings, setting
 from .shipped import MODEL_CFG
 
 RESULTS_COLUMNS = [
@@ -153,25 +153,26 @@ class Hyp:
 class TrainConfig:
     """What to train on and where to write; no hyperparameters here (see ``Hyp``)."""
 
-    data: Path | None = None  # dataset YAML; a resume takes its run's own
-    cfg: Path = MODEL_CFG
-    weights: Path | None = None  # our .pt, or Darknet .weights / .conv.15; None: from scratch
-    epochs: int = 77  # paper
-    batch: int = 64  # images per iteration (accumulated to Hyp.nominal_batch)
-    img: int = 512  # px, base training size (square mosaics) and validation long side
-    device: str = "cpu"
-    workers: int = 2
-    cache: bool = False  # keep decoded images in RAM
-    project: Path = Path("runs/train")
-    name: str = "exp"
-    exist_ok: bool = False
-    resume: Path | None = None  # a run folder: continue from its weights/last.pt
-    val_every: int = 1  # epochs between validations (the last epoch always validates)
-    skip_bad: bool = False  # train on the rest when some label files are malformed
-    seed: int = 0
-    log: Callable[[str], None] = field(default=print, repr=False)
-    # (epoch, batches done, batches in the epoch, mean giou, mean obj): for a progress bar
-    on_batch: Callable[[int, int, int, float, float], None] | None = field(default=None, repr=False)
+    data: Path | None = setting(None, "dataset YAML (path/train/val/names); a resume keeps its own")
+    cfg: Path = setting(MODEL_CFG, "Darknet model cfg")
+    weights: Path | None = setting(
+        None, "start from our .pt or Darknet .weights / .conv.15 (e.g. COCO yolov3-tiny.weights)"
+    )
+    epochs: int = setting(77, "epochs (paper: 77)")
+    batch: int = setting(64, "images per iteration, accumulated to the recipe's nominal batch")
+    img: int = setting(512, "px, base training size (square mosaics) and validation long side")
+    device: str = setting("cpu", "cpu, cuda or cuda:N")
+    workers: int = setting(2, "data-loading worker processes")
+    cache: bool = setting(False, "keep decoded images in RAM")
+    project: Path = setting(Path("runs/train"), "folder of the runs")
+    name: str = setting("exp", "run folder under the project")
+    exist_ok: bool = setting(False, "reuse an existing NAME instead of NAME2, NAME3...")
+    resume: Path | None = setting(
+        None, "a run folder to continue from weights/last.pt, with its own settings (args.yaml)"
+    )
+    val_every: int = setting(1, "epochs between validations (the last epoch always validates)")
+    skip_bad: bool = setting(False, "train on the rest when some label files are malformed")
+    seed: int = setting(0, "random seed")
 
     def __post_init__(self) -> None:
         check_settings(
@@ -189,7 +190,7 @@ class TrainConfig:
 # What a resumed run takes from its caller rather than from its args.yaml: where it runs and
 # how it reports. Everything else (data, epochs, batch, size, ...) is the run's own, so the
 # schedule and the results.csv rows match an uninterrupted run.
-RESUME_FROM_CALLER = ("device", "workers", "log", "on_batch")
+RESUME_FROM_CALLER = ("device", "workers")
 PATH_SETTINGS = ("data", "cfg", "weights", "project", "resume")
 
 
@@ -299,9 +300,10 @@ def warmup_iterations(hyp: Hyp, batches_per_epoch: int, epochs: int) -> int:
 
 def train_one_epoch(
     model: nn.Module,
-    ema: ModelEMA | None,
     optimizer: torch.optim.Optimizer,
     loader,
+    *,
+    ema: ModelEMA | None,
     device: torch.device,
     epoch: int,
     epochs: int,
@@ -505,12 +507,7 @@ def new_run_folder(cfg: TrainConfig, hyp: Hyp, log: Callable[[str], None]) -> Pa
     run_dir = run_folder(cfg.project, cfg.name, cfg.exist_ok)
     remove_run_litter(run_dir, log)
     (run_dir / "weights").mkdir(parents=True, exist_ok=True)
-    # Field by field: asdict() would deep-copy the log callable (a console with a lock).
-    args = {
-        f.name: getattr(cfg, f.name)
-        for f in dataclasses.fields(cfg)
-        if f.name not in ("log", "on_batch")
-    }
+    args = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
     # Absolute paths: a resume may start from another working directory.
     write_yaml(
         run_dir / "args.yaml",
@@ -537,12 +534,15 @@ def distributed_setup(requested: str) -> tuple[int, int, torch.device]:
     return rank, world, device
 
 
-def make_datasets(cfg: TrainConfig, hyp: Hyp, classes: int) -> tuple[YoloDataset, YoloDataset]:
-    """Training (augmented) and validation (letterboxed) datasets, labels checked."""
+def make_datasets(
+    cfg: TrainConfig, hyp: Hyp, classes: int, log: Callable[[str], None]
+) -> tuple[YoloDataset, YoloDataset]:
+    """Training (augmented) and validation (letterboxed) datasets, labels checked (each label
+    file skipped with ``skip_bad`` is logged)."""
     train_split = load_split(Path(cfg.data), "train", cfg.skip_bad, classes)
     val_split = load_split(Path(cfg.data), "val", cfg.skip_bad, classes)
     for problem in train_split.bad + val_split.bad:
-        cfg.log(f"warning: skipped {problem}")
+        log(f"warning: skipped {problem}")
     if not train_split.images:
         raise FormatError(f"{cfg.data}: the train split holds no images")
     augment = AugmentConfig(mosaic=hyp.mosaic, brightness=hyp.brightness, flip_lr=hyp.flip_lr)
@@ -580,16 +580,37 @@ def epoch_row(epoch: int, seconds: float, stats: dict, m: Metrics | None) -> dic
     return row
 
 
-def train(cfg: TrainConfig, hyp: Hyp) -> dict:
-    """Train; returns the last epoch's row of results.csv and the run folder.
+@dataclass(frozen=True)
+class TrainResult:
+    """What ``train`` returns."""
 
+    run_dir: Path | None  # runs/train/<name>; None on the other processes of a distributed run
+    last_epoch: dict  # the last row of results.csv (epoch, losses, val/AP50, ...); {}: none ran
+
+    @property
+    def best_weights(self) -> Path | None:
+        return self.run_dir / "weights" / "best.pt" if self.run_dir else None
+
+
+def train(
+    cfg: TrainConfig,
+    hyp: Hyp,
+    *,
+    log: Callable[[str], None] | None = None,
+    on_batch: Callable[[int, int, int, float, float], None] | None = None,
+) -> TrainResult:
+    """Train; returns the run folder and the last epoch's row of results.csv.
+
+    ``log`` gets each line a run reports (the epochs, warnings; None: nothing); ``on_batch``
+    (epoch, batches done, batches in the epoch, mean giou, mean obj) drives a progress bar.
     Under ``torchrun`` every process runs this; ``cfg.batch`` is the global batch, and only
     rank 0 logs, validates and writes files.
     """
     if cfg.resume:
         cfg = resumed_config(cfg)
     rank, world, device = distributed_setup(cfg.device)
-    main, log = rank == 0, cfg.log if rank == 0 else (lambda _: None)
+    main = rank == 0
+    log = log if log is not None and main else (lambda _: None)
     if cfg.batch % world:
         raise SettingsError(f"`batch` {cfg.batch} does not divide over {world} processes")
     torch.manual_seed(cfg.seed)
@@ -597,9 +618,7 @@ def train(cfg: TrainConfig, hyp: Hyp) -> dict:
     model = build_model(cfg.cfg).to(device)
     if cfg.weights and not resumed:
         log(f"weights: {cfg.weights}: {load_weights_into(model, Path(cfg.weights), str(cfg.cfg))}")
-    train_ds, val_ds = make_datasets(
-        dataclasses.replace(cfg, log=log), hyp, model.yolo_layers[0].no - 5
-    )
+    train_ds, val_ds = make_datasets(cfg, hyp, model.yolo_layers[0].no - 5, log)
     if cfg.resume:
         run_dir: Path | None = Path(cfg.resume)
     else:  # only the main process of a distributed run writes
@@ -657,20 +676,20 @@ def train(cfg: TrainConfig, hyp: Hyp) -> dict:
             t0 = time.time()
             stats = train_one_epoch(
                 net,
-                ema,
                 optimizer,
                 loader,
-                device,
-                epoch,
-                cfg.epochs,
-                hyp,
-                cfg.img,
-                iteration,
-                warmup,
-                lambda: bool(interrupted),
-                world,
-                scaler,
-                partial(cfg.on_batch, epoch) if cfg.on_batch and main else None,
+                ema=ema,
+                device=device,
+                epoch=epoch,
+                epochs=cfg.epochs,
+                hyp=hyp,
+                base_size=cfg.img,
+                iteration0=iteration,
+                warmup_iters=warmup,
+                stop=lambda: bool(interrupted),
+                world=world,
+                scaler=scaler,
+                on_batch=partial(on_batch, epoch) if on_batch and main else None,
             )
             iteration = stats["iteration"]
             scheduler.step()
@@ -709,7 +728,7 @@ def train(cfg: TrainConfig, hyp: Hyp) -> dict:
             dist.destroy_process_group()
     if interrupted:
         log(f"interrupted: last.pt holds the state; continue with `resume` {run_dir}")
-    return {**row, "run_dir": str(run_dir) if run_dir else None}
+    return TrainResult(run_dir, row)
 
 
 def format_epoch(m: dict, epochs: int, images_per_s: float, data_share: float = 0.0) -> str:

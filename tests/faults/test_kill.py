@@ -25,7 +25,7 @@ from vswarm_train.synth import FlightConfig, write_dataset, write_flight
 
 pytestmark = pytest.mark.faults
 
-PRIME_FRAMES = 50  # --prime-seconds 5 at 10 frames/s: the first 50 frames wait for priming
+PRIME_FRAMES = 50  # prime_seconds 5 at 10 frames/s: the first 50 frames wait for priming
 FRAMES = 80  # per flight
 MOVES = len(LAYOUT_FOLDERS) + 4  # folders, then annotations, report csv, sheet and settings
 

@@ -102,8 +102,8 @@ def _stopped_after(tiny: Path, tmp_path: Path, epochs_done: int) -> Path:
             signal.raise_signal(signal.SIGINT)
 
     cfg = TrainConfig(data=tiny, epochs=3, batch=4, img=128, workers=0, project=tmp_path,
-                      name="r", log=stop)  # fmt: skip
-    return Path(train(cfg, Hyp(warmup_iterations=2))["run_dir"])
+                      name="r")  # fmt: skip
+    return train(cfg, Hyp(warmup_iterations=2), log=stop).run_dir
 
 
 def test_resume_falls_back_on_the_checkpoint_before_an_unreadable_last_pt(tiny, tmp_path):
@@ -115,13 +115,13 @@ def test_resume_falls_back_on_the_checkpoint_before_an_unreadable_last_pt(tiny, 
     assert load_checkpoint(run / "weights" / "last.prev.pt")["epoch"] == 0
     last.write_bytes(last.read_bytes()[: last.stat().st_size // 2])
     said: list[str] = []
-    done = train(TrainConfig(resume=run, workers=0, log=said.append), Hyp())
+    done = train(TrainConfig(resume=run, workers=0), Hyp(), log=said.append)
     warnings = [m for m in said if m.startswith("warning:")]
     assert len(warnings) == 1 and "\n" not in warnings[0]
     assert f"{last}: not a checkpoint" in warnings[0]
     assert "resuming from" in warnings[0] and "last.prev.pt (epoch 1)" in warnings[0]
     assert f"resuming {run} at epoch 2" in said
-    assert done["epoch"] == 2
+    assert done.last_epoch["epoch"] == 2
     with (run / "results.csv").open() as f:
         assert [r["epoch"] for r in csv.DictReader(f)] == ["0", "1", "2"]
 
@@ -132,4 +132,4 @@ def test_resume_with_no_readable_checkpoint_names_last_pt(tiny, tmp_path):
     last.write_bytes(b"cut")
     assert not (run / "weights" / "last.prev.pt").exists()  # one epoch: nothing before it
     with pytest.raises(FormatError, match=r"last\.pt: not a checkpoint of plain tensors"):
-        train(TrainConfig(resume=run, workers=0, log=lambda m: None), Hyp())
+        train(TrainConfig(resume=run, workers=0), Hyp())

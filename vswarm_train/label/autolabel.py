@@ -53,6 +53,7 @@ from ..formats import (
     write_json,
 )
 from ..runs import staged_folder
+from .compare import load_labels
 from .config import REASONS, Decision, LabelConfig
 from .labeller import STAGE_OF_SKIP, FrameLabeller
 from .size_map import SizeMap, fit_size_map
@@ -529,6 +530,31 @@ def calibrate(
 
 
 ProgressFn = Callable[[str, int, int], None]  # (flight, frames done, frames expected or 0)
+
+
+def calibrate_sources(
+    sources: Sequence[Path],
+    references: Sequence[Path],
+    cfg: LabelConfig,
+    *,
+    topic: str | None = None,
+    fps: float | None = None,
+    on_progress: ProgressFn | None = None,
+) -> Calibration:
+    """Label each source with ``cfg`` (writing nothing) and ``calibrate`` a size map on its
+    reference boxes: a YOLO or LabelMe folder per source, or one folder for all of them. Fit with
+    the settings the flights are labelled with: the raw boxes depend on them."""
+    if len(references) not in (1, len(sources)):
+        raise SettingsError(
+            f"{len(references)} `reference` for {len(sources)} sources: give 1 or one each"
+        )
+    opened = [open_source(Path(p), topic=topic, fps=fps) for p in sources]
+    refs = [load_labels(references[k if len(references) > 1 else 0]) for k in range(len(opened))]
+    results = []
+    for s in opened:
+        report = (lambda d, s=s: on_progress(s.name, d, len(s))) if on_progress else None
+        results.append(run_labeller(s, cfg, progress=report))
+    return calibrate(results, refs)
 
 
 def label_dataset(

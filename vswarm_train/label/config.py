@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from enum import StrEnum
+from enum import Enum
 from pathlib import Path
 from typing import Any
 
@@ -18,8 +18,15 @@ from ..settings import check_settings, load_settings, setting
 from .size_map import SizeMap
 
 
-class Skip(StrEnum):
-    """Why a frame got no label; the value is what the report CSV and the summary table say."""
+class Skip(str, Enum):
+    """Why a frame got no label; the value is what the report CSV and the summary table say
+    (a str, equal to its value; ``enum.StrEnum`` needs Python 3.11)."""
+
+    def __str__(self) -> str:
+        return self.value
+
+    def __format__(self, spec: str) -> str:
+        return format(self.value, spec)
 
     WARMUP = "warmup"
     FLOOD = "foreground_flood"
