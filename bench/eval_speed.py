@@ -22,8 +22,8 @@ import torch
 from results import record
 
 from vswarm_train.darknet import load_model
-from vswarm_train.data import collate, load_split, to_input
-from vswarm_train.evaluate import PlainResize, evaluate_split
+from vswarm_train.data import PlainResize, collate, load_split, to_input
+from vswarm_train.evaluate import evaluate_split
 from vswarm_train.synth import FlightConfig, write_dataset
 
 ROOT = Path(__file__).resolve().parents[1]

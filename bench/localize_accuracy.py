@@ -22,7 +22,6 @@ from results import record
 from vswarm_train.camera import Camera
 from vswarm_train.detect import DetectConfig, detect_source_boxes
 from vswarm_train.localize import (
-    RANGE_MODELS,
     Errors,
     bins_by_range,
     fit_noise,
@@ -30,6 +29,7 @@ from vswarm_train.localize import (
     match_detections,
     read_truth,
 )
+from vswarm_train.ranging import RANGE_MODELS
 from vswarm_train.synth import FlightConfig, write_flight
 
 ROOT = Path(__file__).resolve().parents[1]

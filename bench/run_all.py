@@ -33,6 +33,7 @@ TRAIN_QUALITY = "train_quality.py --images 300 --epochs 6 --recipe short --basel
 BENCHMARKS = [
     ("label_speed", ["label_speed.py", "--frames", "300", "--repeats", "2"], False),
     ("label_quality", ["label_quality.py", "--flights", "2", "--frames", "200"], True),
+    ("label_identity", ["label_identity.py", "--check", "label_identity.json"], False),
     ("train_speed", ["train_speed.py"], False),
     ("train_quality", TRAIN_QUALITY.split(), False),
     ("autolabel_train", ["autolabel_train.py", "--epochs", "3", "--every", "15", "--hand"], True),

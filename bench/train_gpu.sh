@@ -26,10 +26,9 @@ data = write_dataset(work / "ds", images, 0, FlightConfig())
 print(f"synthetic dataset: {images} images in {time.time() - t0:.0f} s")
 rows = []
 cfg = TrainConfig(data=data, epochs=2, batch=64, img=512, device="cuda", workers=workers,
-                  project=work / "runs", name="gpu", val_every=2,
-                  log=lambda m: (print(m), rows.append(m)))
+                  project=work / "runs", name="gpu", val_every=2)
 torch.cuda.reset_peak_memory_stats()
-result = train(cfg, Hyp())
+result = train(cfg, Hyp(), log=lambda m: (print(m), rows.append(m)))
 print(f"peak GPU memory: {torch.cuda.max_memory_allocated() / 2**30:.2f} GiB")
 print("per-epoch lines above give img/s and the data loader's share of step time")
 PYEOF

@@ -34,9 +34,9 @@ import numpy as np
 from results import record
 
 from vswarm_train.data import load_split, read_gray
-from vswarm_train.evaluate import coco_ap, match_detections, operating_point
 from vswarm_train.formats import BoxXYXY, encode_image, write_data_yaml
 from vswarm_train.label.sources import VideoSource
+from vswarm_train.metrics import coco_ap, match_detections, operating_point
 from vswarm_train.recipes import RECIPES, run_hyperparameters
 from vswarm_train.synth import FlightConfig, write_dataset
 from vswarm_train.train import TrainConfig, train

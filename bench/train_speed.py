@@ -22,8 +22,9 @@ from vswarm_train.darknet import build_model
 from vswarm_train.data import AugmentConfig, YoloDataset, collate, load_split, to_input
 from vswarm_train.loss import build_targets, compute_loss
 from vswarm_train.model import flops_per_image
+from vswarm_train.schedule import make_optimizer
 from vswarm_train.synth import FlightConfig, write_dataset
-from vswarm_train.train import Hyp, make_optimizer
+from vswarm_train.train_config import Hyp
 
 CFG = Path(__file__).resolve().parents[1] / "configs" / "yolov3-tiny.cfg"
 

@@ -15,8 +15,8 @@ from vswarm_train.errors import VswarmError
 from vswarm_train.evaluate import EvalReport
 from vswarm_train.export import ExportResult
 from vswarm_train.formats import BoxXYXY, write_yaml
-from vswarm_train.label.autolabel import FlightResult
 from vswarm_train.label.config import Decision, LabelConfig
+from vswarm_train.label.report import FlightResult
 from vswarm_train.label.size_map import SizeMap
 from vswarm_train.train import TrainResult
 

@@ -172,7 +172,7 @@ def test_detect_with_a_camera_localises_every_detection(tmp_path, weights):
     its file; detect_source_boxes finds the same boxes without writing anything."""
     from vswarm_train.camera import Camera
     from vswarm_train.detect import detect_source_boxes
-    from vswarm_train.localize import localize_boxes
+    from vswarm_train.ranging import localize_boxes
 
     video = write_flight(tmp_path / "flight", FlightConfig(frames=4, width=160, height=120), 0)
     camera = tmp_path / "flight" / "camera.yaml"

@@ -9,19 +9,18 @@ import numpy as np
 import pytest
 import torch
 
-from vswarm_train.evaluate import (
+from vswarm_train.formats import BoxXYXY
+from vswarm_train.metrics import (
     F1_GRID,
     best_f1_point,
     coco_ap,
     coco_evaluation,
     match_detections,
-    nms,
     operating_point,
-    postprocess,
     pr_curve,
     precision_recall,
 )
-from vswarm_train.formats import BoxXYXY
+from vswarm_train.nms import nms, postprocess
 
 TRUTH = [[BoxXYXY(10, 10, 50, 40)], [BoxXYXY(100, 100, 130, 120), BoxXYXY(5, 5, 25, 25)]]
 SIZES = [(200, 300), (200, 300)]

@@ -20,18 +20,17 @@ from vswarm_train import cli
 from vswarm_train.camera import Camera, point_at
 from vswarm_train.formats import BoxXYXY, FormatError
 from vswarm_train.localize import (
-    RANGE_MODELS,
     Errors,
     LocalizeConfig,
     TruthFrame,
     bins_by_range,
     fit_noise,
     fit_range_sigma,
-    localize_boxes,
     match_detections,
     read_detections,
     run_localize,
 )
+from vswarm_train.ranging import RANGE_MODELS, localize_boxes
 from vswarm_train.synth import FlightConfig, write_flight
 
 # Firefly S 19308182 as calibrated for the vswarm drones (lis-epfl/vswarm

@@ -11,23 +11,21 @@ import pytest
 import torch
 import yaml
 
+from vswarm_train.checkpoints import load_checkpoint
 from vswarm_train.darknet import build_model
 from vswarm_train.data import AugmentConfig, YoloDataset, collate, load_split, to_input
 from vswarm_train.evaluate import evaluate
 from vswarm_train.loss import compute_loss
-from vswarm_train.synth import FlightConfig, write_dataset
-from vswarm_train.train import (
-    Hyp,
+from vswarm_train.schedule import (
     ModelEMA,
-    TrainConfig,
     cosine_lr_factor,
     ema_settings,
-    load_checkpoint,
     make_optimizer,
     mosaic_at,
-    train,
     warmup_iterations,
 )
+from vswarm_train.synth import FlightConfig, write_dataset
+from vswarm_train.train import Hyp, TrainConfig, train
 
 CFG = Path(__file__).resolve().parents[1] / "configs" / "yolov3-tiny.cfg"
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"

@@ -25,8 +25,8 @@ from .label.size_map import SizeMap
 from .localize import LocalizeConfig, read_detections, run_localize
 from .recipes import run_hyperparameters
 from .synth import FlightConfig, write_dataset, write_flights
-from .train import Hyp, TrainConfig, resumed_config
 from .train import train as train_run
+from .train_config import Hyp, TrainConfig, resumed_config
 
 app = typer.Typer(
     cls=o.ErrorsAsOneLine,

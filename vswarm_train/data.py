@@ -357,3 +357,34 @@ def seed_worker(worker_id: int) -> None:
     seed = torch.initial_seed() % 2**32
     np.random.seed(seed)
     random.seed(seed)
+
+
+def flight_input(gray: np.ndarray, width: int, height: int) -> np.ndarray:
+    """A gray frame stretched to (``width``, ``height``) as the flight stack feeds its model,
+    padded right and bottom to multiples of 32 (320x240 runs as 320x256).
+
+    Bilinear, because the flight stack's ``YoloDetector.detect_multi`` calls ``cv.resize``
+    with OpenCV's default interpolation: the pixels scored here are the ones flown with.
+    """
+    return pad_to_stride(cv2.resize(gray, (width, height), interpolation=cv2.INTER_LINEAR))
+
+
+class PlainResize(torch.utils.data.Dataset):
+    """Images stretched to (width, height) like the flight stack's input; labels unchanged
+    (normalised cxcywh survives a stretch)."""
+
+    def __init__(self, split, width: int, height: int):
+        self.split, self.width, self.height = split, width, height
+
+    def __len__(self) -> int:
+        return len(self.split.images)
+
+    def __getitem__(self, i: int):
+        original = read_gray(self.split.images[i])
+        img = flight_input(original, self.width, self.height)
+        labels = into_padded(self.split.labels[i], (self.height, self.width), img.shape)
+        return img, labels, str(self.split.images[i]), original.shape
+
+    def input_to_original(self, height: int, width: int) -> tuple[float, float]:
+        """(x, y) factors from input pixels to those of an original (height, width) image."""
+        return width / self.width, height / self.height

@@ -30,8 +30,7 @@ import numpy as np
 import torch
 
 from .camera import Camera
-from .data import to_input
-from .evaluate import flight_input, postprocess
+from .data import flight_input, to_input
 from .formats import (
     BoxXYXY,
     FormatError,
@@ -40,8 +39,9 @@ from .formats import (
     open_video_writer,
 )
 from .label.sources import FolderSource, Frame, FrameSource, open_source
-from .localize import RANGE_MODELS, localization_fields, localize_boxes
+from .nms import postprocess
 from .plots import draw_scored_boxes
+from .ranging import RANGE_MODELS, localization_fields, localize_boxes
 from .runs import run_folder, staged_folder
 from .runtime import make_predictor
 from .settings import check_settings, setting

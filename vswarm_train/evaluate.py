@@ -1,261 +1,42 @@
-"""Detections from decoded rows (NMS), AP@0.5 and AP@.5:.95 by pycocotools, P/R at deployment.
-
-Decoded rows are the model's eval output [cx, cy, w, h in input px, obj, cls]; detections are
-(k, 5) float arrays [x1, y1, x2, y2 in *original image* px, score], score = obj * cls.
-"""
+"""`vswarm eval`: a detector scored on a dataset split (``metrics``), at one input size or a
+sweep of them, with its PR and F1 curves and preview sheets in ``runs/eval/<name>/``; also the
+validation ``train`` runs after each epoch (``evaluate``)."""
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import io
 import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
-from pycocotools.coco import COCO
-from pycocotools.cocoeval import COCOeval
 
 from .data import (
+    PlainResize,
     collate,
-    into_padded,
     load_split,
-    pad_to_stride,
-    read_gray,
     stride_multiple,
     to_input,
 )
-from .formats import BoxXYXY, atomic_write_text, coco_document, write_json
+from .formats import BoxXYXY, atomic_write_text, write_json
+from .metrics import (
+    F1_GRID,
+    Metrics,
+    ap_of,
+    best_f1_point,
+    coco_evaluation,
+    match_detections,
+    operating_point,
+    pr_curve,
+)
+from .nms import COCO_MAX_DETS, postprocess
 from .plots import batch_sheet, xy_chart
 from .runs import run_folder, staged_folder
 from .runtime import EvalError, latency_ms, make_predictor
 from .settings import check_settings, setting
 from .thresholds import DEPLOY_CONF, DEPLOY_IOU, EVAL_CONF, EVAL_IOU, PREVIEW_CONF
-
-COCO_MAX_DETS = 100  # pycocotools scores AP on the 100 best detections per image: keep no more
-F1_GRID = tuple(round(0.01 * k, 2) for k in range(1, 100))  # confidences the best F1 is sought at
-
-
-def nms(
-    boxes: torch.Tensor, scores: torch.Tensor, iou: float, max_keep: int | None = None
-) -> torch.Tensor:
-    """Greedy non-maximum suppression of pixel xyxy ``boxes``: indices kept, best first, at
-    most ``max_keep``."""
-    keep = _nms(boxes.detach().cpu().numpy(), scores.detach().cpu().numpy(), iou, max_keep)
-    return torch.as_tensor(keep, device=boxes.device)
-
-
-def _nms(boxes: np.ndarray, scores: np.ndarray, iou: float, max_keep: int | None) -> np.ndarray:
-    """Greedy NMS, exact, with two economies.
-
-    Whether a box survives depends only on the boxes scored above it, so with ``max_keep`` the
-    best ``4 * max_keep`` boxes are tried first: if they yield ``max_keep`` survivors, those are
-    the answer; else the prefix grows fourfold. And each step compares the best remaining box
-    with views of one (6, n) table [x1, y1, x2, y2, area, index] and compresses it once.
-    """
-    order = np.argsort(-scores, kind="stable")
-    x1, y1, x2, y2 = boxes[order].astype(np.float64).T
-    area = np.maximum(x2 - x1, 0) * np.maximum(y2 - y1, 0)
-    table = np.stack((x1, y1, x2, y2, area, order.astype(np.float64)))
-    n = table.shape[1]
-    prefix = n if max_keep is None else min(n, 4 * max_keep)
-    while True:
-        keep = _greedy(table[:, :prefix], iou, max_keep)
-        if prefix == n or len(keep) == max_keep:
-            return keep
-        prefix = min(n, 4 * prefix)
-
-
-def _greedy(table: np.ndarray, iou: float, max_keep: int | None) -> np.ndarray:
-    keep = []
-    while table.shape[1] and (max_keep is None or len(keep) < max_keep):
-        best, rest = table[:, 0], table[:, 1:]
-        keep.append(int(best[5]))
-        w = np.minimum(best[2], rest[2]) - np.maximum(best[0], rest[0])
-        h = np.minimum(best[3], rest[3]) - np.maximum(best[1], rest[1])
-        inter = np.maximum(w, 0) * np.maximum(h, 0)
-        table = rest[:, inter <= iou * (best[4] + rest[4] - inter + 1e-9)]  # IoU <= iou
-    return np.array(keep, np.int64)
-
-
-PRE_NMS_LIMIT = 3000  # an untrained model passes most rows at 0.001: bound the NMS work
-
-
-def postprocess(
-    rows: torch.Tensor, conf: float, iou: float, max_det: int = 300
-) -> list[torch.Tensor]:
-    """Per image: (k, 5) [x1, y1, x2, y2 (input px), score] after thresholding and NMS, best
-    first. (Numpy inside: on a few thousand rows its per-call cost is far below torch's.)"""
-    rows = rows.detach().cpu().float().numpy()
-    scores = rows[..., 4] * rows[..., 5:].max(-1)
-    centre, size = rows[..., :2], rows[..., 2:4]
-    xyxy = np.concatenate((centre - size / 2, centre + size / 2), -1)
-    out = []
-    for boxes, score in zip(xyxy, scores, strict=True):
-        passing = np.flatnonzero(score > conf)
-        if len(passing) > PRE_NMS_LIMIT:
-            passing = passing[np.argpartition(-score[passing], PRE_NMS_LIMIT)[:PRE_NMS_LIMIT]]
-        boxes, score = boxes[passing], score[passing]
-        keep = _nms(boxes, score, iou, max_det)
-        out.append(torch.from_numpy(np.concatenate((boxes[keep], score[keep, None]), 1)))
-    return out
-
-
-@dataclass(frozen=True)
-class OperatingPoint:
-    """Precision, recall and F1 of the detections scoring above ``confidence``."""
-
-    confidence: float
-    precision: float
-    recall: float
-    f1: float
-
-    def as_dict(self) -> dict:
-        return {"confidence": self.confidence, "P": self.precision, "R": self.recall,
-                "F1": self.f1}  # fmt: skip
-
-
-@dataclass
-class Metrics:
-    ap50: float
-    ap: float  # AP@.5:.95
-    precision: float  # at the deployment thresholds
-    recall: float
-    images: int
-    boxes: int
-    best_f1: OperatingPoint = OperatingPoint(DEPLOY_CONF, 0.0, 0.0, 0.0)  # the F1-best confidence
-
-    def as_dict(self) -> dict:
-        return {
-            "AP50": self.ap50,
-            "AP50-95": self.ap,
-            "P": self.precision,
-            "R": self.recall,
-            "images": self.images,
-            "boxes": self.boxes,
-            "best_f1": self.best_f1.as_dict(),
-        }
-
-
-def coco_evaluation(
-    truth: Sequence[Sequence[BoxXYXY]],
-    detections: Sequence[np.ndarray],
-    sizes: Sequence[tuple[int, int]],
-) -> COCOeval | None:
-    """pycocotools' accumulated evaluation, or None where it cannot run (no detections or no
-    true boxes: pycocotools raises on an empty result list).
-
-    ``truth`` per image: pixel xyxy boxes; ``detections`` per image: (k, 5) [x1, y1, x2, y2 in
-    pixels, score]; ``sizes`` per image: (height, width).
-    """
-    gt = COCO()
-    gt.dataset = coco_document(
-        [(f"{i}", w, h, boxes) for i, (boxes, (h, w)) in enumerate(zip(truth, sizes, strict=True))]
-    )
-    with contextlib.redirect_stdout(io.StringIO()):
-        gt.createIndex()
-    results = [
-        {
-            "image_id": i + 1,
-            "category_id": 0,
-            "bbox": [float(d[0]), float(d[1]), float(d[2] - d[0]), float(d[3] - d[1])],
-            "score": float(d[4]),
-        }
-        for i, dets in enumerate(detections)
-        for d in dets
-    ]
-    if not results or not gt.getAnnIds():
-        return None
-    with contextlib.redirect_stdout(io.StringIO()):
-        dt = gt.loadRes(results)
-        ev = COCOeval(gt, dt, "bbox")
-        # Only the "all" area range: stats[0] and stats[1] use nothing else, and the small /
-        # medium / large ranges would triple pycocotools' per-image matching (they read -1).
-        ev.params.areaRng, ev.params.areaRngLbl = [[0, 1e10]], ["all"]
-        ev.evaluate()
-        ev.accumulate()
-        ev.summarize()
-    return ev
-
-
-def coco_ap(
-    truth: Sequence[Sequence[BoxXYXY]],
-    detections: Sequence[np.ndarray],
-    sizes: Sequence[tuple[int, int]],
-) -> tuple[float, float]:
-    """(AP@0.5, AP@.5:.95) of the detections; 0 for none."""
-    return ap_of(coco_evaluation(truth, detections, sizes))
-
-
-def ap_of(ev: COCOeval | None) -> tuple[float, float]:
-    """(AP@0.5 = ``stats[1]``, AP@.5:.95 = ``stats[0]``) of an evaluation; 0 without one."""
-    return (0.0, 0.0) if ev is None else (float(ev.stats[1]), float(ev.stats[0]))
-
-
-def pr_curve(ev: COCOeval | None) -> np.ndarray:
-    """(101, 2) [recall, precision] at IoU 0.5, all areas, 100 detections per image: the curve
-    whose mean is AP@0.5. Recall levels never reached have precision 0 (COCO stores -1)."""
-    if ev is None:
-        return np.zeros((0, 2))
-    precision = ev.eval["precision"][0, :, 0, 0, -1]  # [IoU, recall, class, area, max dets]
-    return np.stack([ev.params.recThrs, np.clip(precision, 0, None)], 1)
-
-
-def match_detections(
-    truth: Sequence[Sequence[BoxXYXY]], detections: Sequence[np.ndarray], iou: float = 0.5
-) -> tuple[np.ndarray, np.ndarray, int]:
-    """(scores, hits, true boxes): every detection's score and whether it matches a true box.
-
-    Greedy one-to-one matching at ``iou``, best score first within each image. The detections
-    above any confidence then match exactly as they would on their own, so one matching gives
-    precision and recall at every threshold.
-    """
-    scores, hits, n_true = [], [], 0
-    for boxes, dets in zip(truth, detections, strict=True):
-        n_true += len(boxes)
-        used: set[int] = set()
-        for d in sorted(dets, key=lambda d: -d[4]):
-            det = BoxXYXY(*d[:4])
-            best = max(
-                ((det.iou(b), j) for j, b in enumerate(boxes) if j not in used), default=(0, -1)
-            )
-            hit = best[0] >= iou
-            if hit:
-                used.add(best[1])
-            scores.append(float(d[4]))
-            hits.append(hit)
-    return np.array(scores, np.float64), np.array(hits, bool), n_true
-
-
-def operating_point(
-    scores: np.ndarray, hits: np.ndarray, n_true: int, confidence: float
-) -> OperatingPoint:
-    """P, R and F1 of the matched detections (``match_detections``) above ``confidence``."""
-    above = scores > confidence
-    tp, kept = int(hits[above].sum()), int(above.sum())
-    p = tp / kept if kept else 0.0
-    r = tp / n_true if n_true else 0.0
-    return OperatingPoint(confidence, p, r, 2 * p * r / (p + r) if p + r else 0.0)
-
-
-def best_f1_point(points: Sequence[OperatingPoint], default: OperatingPoint) -> OperatingPoint:
-    """The point of highest F1 (e.g. over ``F1_GRID``); a tie goes to the higher confidence
-    (as many drones found, fewer false alarms). Where no confidence finds a drone (F1 0
-    everywhere) there is nothing to choose by: ``default`` (the paper's ``DEPLOY_CONF``)."""
-    best = max(points, key=lambda q: (round(q.f1, 9), q.confidence))
-    return best if best.f1 > 0 else default
-
-
-def precision_recall(
-    truth: Sequence[Sequence[BoxXYXY]], detections: Sequence[np.ndarray], iou: float = 0.5
-) -> tuple[float, float]:
-    """Greedy one-to-one matching at ``iou``; detections already thresholded."""
-    q = operating_point(*match_detections(truth, detections, iou), confidence=-np.inf)
-    return q.precision, q.recall
 
 
 @torch.no_grad()
@@ -272,37 +53,6 @@ def evaluate(
 
 # ---------------------------------------------------------------------------------------------
 # `vswarm eval`: a weights file on a dataset split, as the flight stack feeds it
-
-
-def flight_input(gray: np.ndarray, width: int, height: int) -> np.ndarray:
-    """A gray frame stretched to (``width``, ``height``) as the flight stack feeds its model,
-    padded right and bottom to multiples of 32 (320x240 runs as 320x256).
-
-    Bilinear, because the flight stack's ``YoloDetector.detect_multi`` calls ``cv.resize``
-    with OpenCV's default interpolation: the pixels scored here are the ones flown with.
-    """
-    return pad_to_stride(cv2.resize(gray, (width, height), interpolation=cv2.INTER_LINEAR))
-
-
-class PlainResize(torch.utils.data.Dataset):
-    """Images stretched to (width, height) like the flight stack's input; labels unchanged
-    (normalised cxcywh survives a stretch)."""
-
-    def __init__(self, split, width: int, height: int):
-        self.split, self.width, self.height = split, width, height
-
-    def __len__(self) -> int:
-        return len(self.split.images)
-
-    def __getitem__(self, i: int):
-        original = read_gray(self.split.images[i])
-        img = flight_input(original, self.width, self.height)
-        labels = into_padded(self.split.labels[i], (self.height, self.width), img.shape)
-        return img, labels, str(self.split.images[i]), original.shape
-
-    def input_to_original(self, height: int, width: int) -> tuple[float, float]:
-        """(x, y) factors from input pixels to those of an original (height, width) image."""
-        return width / self.width, height / self.height
 
 
 @dataclass

@@ -15,7 +15,7 @@ from .detect import DetectConfig
 from .errors import VswarmError
 from .label.config import LabelConfig
 from .settings import setting_help
-from .train import TrainConfig
+from .train_config import TrainConfig
 
 
 def opt(config: type, name: str, *flags: str, **kwargs: Any) -> Any:

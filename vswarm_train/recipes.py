@@ -15,7 +15,7 @@ from pathlib import Path
 from .data import load_split
 from .errors import SettingsError
 from .shipped import config_file
-from .train import Hyp
+from .train_config import Hyp
 
 RECIPES = ("auto", "paper", "short")
 # Runs of at least this many updates of 64 images get the paper's recipe. SGD at lr 0.01 with

@@ -1,7 +1,8 @@
-"""Range checks of configuration values, shared by every stage's config dataclass.
+"""Settings dataclasses: each field's help written once (``setting``), the one loader for every
+one of them (``load_settings``: a YAML file, then ``KEY=VALUE`` overrides) and their range checks.
 
 Each config calls ``check_settings`` from its ``__post_init__``, so a library caller and the CLI
-alike get one ValueError that names every bad setting and its value, before any work starts.
+alike get one error that names every bad setting and its value, before any work starts.
 """
 
 from __future__ import annotations

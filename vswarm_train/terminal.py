@@ -19,8 +19,8 @@ from rich.progress import (
 )
 from rich.table import Table
 
-from .label.autolabel import summary_rows
 from .label.config import REASONS
+from .label.report import summary_rows
 from .localize import FLIGHTSTACK_BEARING_SIGMA_DEG, FLIGHTSTACK_RANGE_SIGMA_M, LocalizeResult
 from .settings import setting_help
 

@@ -20,7 +20,7 @@ import torch
 import yaml
 
 from vswarm_train.formats import read_data_yaml
-from vswarm_train.label.autolabel import LAYOUT_FOLDERS, flight_paths
+from vswarm_train.label.dataset import LAYOUT_FOLDERS, flight_paths
 from vswarm_train.synth import FlightConfig, write_dataset, write_flight
 
 pytestmark = pytest.mark.faults

@@ -14,8 +14,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vswarm_train.data import AugmentConfig, into_padded, mosaic, photometric, stride_multiple
-from vswarm_train.evaluate import PlainResize, _nms
+from vswarm_train.data import (
+    AugmentConfig,
+    PlainResize,
+    into_padded,
+    mosaic,
+    photometric,
+    stride_multiple,
+)
 from vswarm_train.formats import (
     BoxXYXY,
     coco_document,
@@ -24,6 +30,7 @@ from vswarm_train.formats import (
     read_yolo,
     write_yolo,
 )
+from vswarm_train.nms import _nms
 
 pytestmark = pytest.mark.faults
 EXAMPLES = settings(max_examples=60, deadline=None)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from vswarm_train.checkpoints import load_checkpoint
 from vswarm_train.formats import (
     FormatError,
     read_data_yaml,
@@ -18,9 +19,9 @@ from vswarm_train.formats import (
     stale_temporaries,
     write_data_yaml,
 )
-from vswarm_train.label.autolabel import flight_paths, recover_dataset
+from vswarm_train.label.dataset import flight_paths, recover_dataset
 from vswarm_train.synth import FlightConfig, write_dataset
-from vswarm_train.train import Hyp, TrainConfig, load_checkpoint, train
+from vswarm_train.train import Hyp, TrainConfig, train
 
 pytestmark = pytest.mark.faults
 

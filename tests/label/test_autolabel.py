@@ -14,15 +14,10 @@ from pycocotools.coco import COCO
 
 from tests.conftest import CLIPS, REAL, require_shared, video_of
 from vswarm_train.formats import read_data_yaml, read_yolo
-from vswarm_train.label.autolabel import (
-    DatasetError,
-    calibrate,
-    label_dataset,
-    run_labeller,
-    update_data_yaml,
-)
+from vswarm_train.label.autolabel import calibrate, label_dataset, run_labeller
 from vswarm_train.label.compare import compare_labels, load_labels
 from vswarm_train.label.config import LabelConfig, labelled_fps
+from vswarm_train.label.dataset import DatasetError, update_data_yaml
 from vswarm_train.label.labeller import STAGE_OF_SKIP, FrameLabeller
 from vswarm_train.label.sources import open_source
 from vswarm_train.synth import FlightConfig, write_flight

@@ -1,15 +1,5 @@
-"""The labelling run: one source in, one flight of a YOLO dataset out.
-
-Layout written under the dataset root (what Ultralytics, CVAT and FiftyOne read)::
-
-    images/<flight>/frame_<index:06d>.png      accepted frames only
-    labels/<flight>/frame_<index:06d>.txt      YOLO, normalised cx cy w h
-    labelme/<flight>/frame_<index:06d>.json    LabelMe, imagePath relative
-    annotations/<flight>.json                  COCO, with area and iscrowd
-    report/<flight>.csv                        every frame: index, status, reason, box
-    report/<flight>.png                        contact sheet
-    report/<flight>.yaml                       the labeller settings, frame rate and size map used
-    data.yaml                                  path/train/val/names, split by flight
+"""The labelling run: each source through the labeller, one flight of a YOLO dataset out
+(``dataset`` for the layout), and the size-map calibration against hand boxes.
 
 A flight is written to a hidden temporary folder and moved into place only when complete, so an
 interrupted run leaves no half flight; an existing flight is replaced only with ``overwrite``.
@@ -17,24 +7,16 @@ interrupted run leaves no half flight; an existing flight is replaced only with 
 
 from __future__ import annotations
 
-import contextlib
-import csv
-import fcntl
-import io
 import itertools
 import json
-import os
 import queue
-import shutil
 import threading
-from collections import Counter
 from collections.abc import Callable, Generator, Iterator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TypeVar
 
-import cv2
 import numpy as np
 
 from ..errors import SettingsError, VswarmError
@@ -46,113 +28,31 @@ from ..formats import (
     encode_image,
     format_yolo_line,
     labelme_document,
-    read_data_yaml,
-    stale_temporaries,
-    write_data_yaml,
     write_file,
     write_json,
 )
 from ..runs import staged_folder
 from .compare import load_labels
-from .config import REASONS, Decision, LabelConfig
-from .labeller import STAGE_OF_SKIP, FrameLabeller
+from .config import Decision, LabelConfig
+from .dataset import (
+    LAYOUT_FOLDERS,
+    DatasetError,
+    dataset_lock,
+    flight_exists,
+    move_flight_into_place,
+    recover_dataset,
+    update_data_yaml,
+)
+from .labeller import FrameLabeller
+from .report import ContactSheet, FlightResult, report_csv
 from .size_map import SizeMap, fit_size_map
 from .sources import Frame, FrameSource, SourceError, open_source
 
-LAYOUT_FOLDERS = ("images", "labels", "labelme")
 T = TypeVar("T")
 
 
 class CalibrationError(VswarmError, ValueError):
     """Too few labelled frames on the reference boxes to fit a size map."""
-
-
-class DatasetError(VswarmError, RuntimeError):
-    """A dataset that cannot be written as asked (an existing flight without overwrite, ...)."""
-
-
-@dataclass
-class FlightResult:
-    """What happened to one flight: per-frame decisions and the counts of the end-of-run table."""
-
-    name: str
-    decisions: list[tuple[int, float, Decision]] = field(default_factory=list)
-    corrupt_frames: int = 0
-    frames_read: int = 0
-    image_size: tuple[int, int] | None = None  # (width, height) of the frames, px
-
-    @property
-    def labelled(self) -> int:
-        return sum(d.labelled for _, _, d in self.decisions)
-
-    def skipped_by_reason(self) -> Counter:
-        return Counter(d.reason for _, _, d in self.decisions if not d.labelled)
-
-
-def flight_paths(root: Path, name: str) -> list[Path]:
-    """Every path that belongs to flight ``name`` in a dataset."""
-    return [
-        *(root / folder / name for folder in LAYOUT_FOLDERS),
-        root / "annotations" / f"{name}.json",
-        root / "report" / f"{name}.csv",
-        root / "report" / f"{name}.png",
-        root / "report" / f"{name}.yaml",
-    ]
-
-
-def flight_exists(root: Path, name: str) -> bool:
-    return any(p.exists() for p in flight_paths(root, name))
-
-
-@contextlib.contextmanager
-def dataset_lock(root: Path) -> Iterator[None]:
-    """An exclusive lock on the dataset folder (flock on the folder itself, so no lock file is
-    left behind), held while ``data.yaml`` is read, merged and rewritten: several ``vswarm
-    label`` processes writing flights into one dataset each add theirs."""
-    root.mkdir(parents=True, exist_ok=True)
-    fd = os.open(root, os.O_RDONLY)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX)
-        yield
-    finally:
-        os.close(fd)  # closing releases the lock
-
-
-def recover_dataset(root: Path) -> list[str]:
-    """Undo what a killed ``vswarm label`` left in ``root``; returns one message per repair.
-
-    A flight is assembled in ``.tmp-<flight>-<pid>/``, moved into place part by part, then
-    merged into ``data.yaml``. A temporary folder whose process is gone is removed; so is that
-    flight wherever it is not whole and listed in ``data.yaml`` (half moved, or moved but not
-    merged): the same command again labels it anew. Other litter of dead processes (atomic
-    writes' temporary files) is removed too.
-    """
-    messages = []
-    with dataset_lock(root):
-        listed = set()
-        if (root / "data.yaml").exists():
-            doc = read_data_yaml(root / "data.yaml")
-            listed = {Path(e).name for e in [*doc["train"], *doc["val"]]}
-        for entry in stale_temporaries(root):
-            messages.append(f"{entry}: removed, left by a process that is gone")
-            if not entry.is_dir():
-                entry.unlink(missing_ok=True)
-                continue
-            shutil.rmtree(entry)
-            name = entry.name[len(".tmp-") :].rsplit("-", 1)[0]
-            paths = flight_paths(root, name)
-            parts = [p for p in paths if p.exists()]
-            whole = len(parts) == len(paths)
-            if parts and not (whole and name in listed):
-                for path in parts:
-                    if path.is_dir():
-                        shutil.rmtree(path)
-                    else:
-                        path.unlink()
-                if name in listed:
-                    _drop_from_data_yaml(root, name)
-                messages.append(f"{root}: flight {name!r} was half written by it; removed")
-    return messages
 
 
 def _prefetch(items: Iterator[T], depth: int = 8) -> Iterator[T]:
@@ -231,7 +131,9 @@ def label_flight(
     sheet = ContactSheet()
     pending: list[Future] = []
     # A flight's files go to five folders of the dataset: staged together, then moved.
-    with staged_folder(root / name, place=lambda tmp: _move_into_place(tmp, root, name)) as tmp:
+    with staged_folder(
+        root / name, place=lambda tmp: move_flight_into_place(tmp, root, name)
+    ) as tmp:
         for folder in LAYOUT_FOLDERS:
             (tmp / folder).mkdir(parents=True)
         with ThreadPoolExecutor(max_workers=writer_threads) as pool:
@@ -262,165 +164,8 @@ def label_flight(
     return result
 
 
-def _move_into_place(tmp: Path, root: Path, name: str) -> None:
-    for path in flight_paths(root, name):
-        if path.is_dir():
-            shutil.rmtree(path)
-        elif path.exists():
-            path.unlink()
-    for folder in LAYOUT_FOLDERS:
-        (root / folder).mkdir(parents=True, exist_ok=True)
-        os.replace(tmp / folder, root / folder / name)
-        kill_point("label.move")
-    for src, dst in (
-        ("annotations.json", f"annotations/{name}.json"),
-        ("report.csv", f"report/{name}.csv"),
-        ("sheet.png", f"report/{name}.png"),
-        ("settings.yaml", f"report/{name}.yaml"),
-    ):
-        (root / dst).parent.mkdir(parents=True, exist_ok=True)
-        os.replace(tmp / src, root / dst)
-        kill_point("label.move")
-
-
-def report_csv(result: FlightResult) -> str:
-    """Every decided frame: index, time, status, the skip reason and the stage that gave it
-    (``labeller.STAGE_OF_SKIP``), label box and raw box (pixel xyxy)."""
-    out = io.StringIO()
-    w = csv.writer(out)
-    w.writerow(
-        [
-            "index",
-            "time_s",
-            "status",
-            "reason",
-            "stage",
-            "x1",
-            "y1",
-            "x2",
-            "y2",
-            "raw_x1",
-            "raw_y1",
-            "raw_x2",
-            "raw_y2",
-        ]
-    )
-    for index, t, d in result.decisions:
-        box = [f"{v:.1f}" for v in d.box.as_list()] if d.box else [""] * 4
-        raw = [f"{v:.1f}" for v in d.raw_box.as_list()] if d.raw_box else [""] * 4
-        stage = STAGE_OF_SKIP.get(d.reason, "")
-        w.writerow([index, f"{t:.4f}", d.status, d.reason, stage, *box, *raw])
-    return out.getvalue()
-
-
-class ContactSheet:
-    """A grid of evenly spread thumbnails: accepted boxes in green, skipped frames marked red.
-
-    Keeps at most ``2 * cells`` thumbnails while streaming and thins them to every other one when
-    full, so memory stays bounded for any flight length.
-    """
-
-    def __init__(self, cells: int = 48, thumb_width: int = 240):
-        self.cells = cells
-        self.thumb_width = thumb_width
-        self.stride = 1
-        self.seen = 0
-        self.thumbs: list[np.ndarray] = []
-
-    def offer(self, frame: Frame, decision: Decision) -> None:
-        self.seen += 1
-        if (self.seen - 1) % self.stride:
-            return
-        h, w = frame.image.shape
-        s = self.thumb_width / w
-        thumb = cv2.cvtColor(
-            cv2.resize(frame.image, (self.thumb_width, round(h * s))), cv2.COLOR_GRAY2BGR
-        )
-        if decision.labelled and decision.box is not None:
-            b = decision.box
-            p1, p2 = (round(b.x1 * s), round(b.y1 * s)), (round(b.x2 * s), round(b.y2 * s))
-            cv2.rectangle(thumb, p1, p2, (0, 220, 0), 1)
-            text, colour = f"{frame.index}", (0, 220, 0)
-        else:
-            cv2.line(thumb, (0, 0), (thumb.shape[1] - 1, thumb.shape[0] - 1), (0, 0, 255), 1)
-            text, colour = f"{frame.index} {decision.reason}", (0, 0, 255)
-        cv2.putText(thumb, text, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, colour, 1, cv2.LINE_AA)
-        self.thumbs.append(thumb)
-        if len(self.thumbs) >= 2 * self.cells:
-            self.thumbs = self.thumbs[::2]
-            self.stride *= 2
-
-    def render(self, columns: int = 8) -> np.ndarray:
-        thumbs = self.thumbs
-        if len(thumbs) > self.cells:
-            step = len(thumbs) / self.cells
-            thumbs = [thumbs[int(i * step)] for i in range(self.cells)]
-        if not thumbs:
-            return np.zeros((32, 32, 3), np.uint8)
-        th, tw = thumbs[0].shape[:2]
-        rows = (len(thumbs) + columns - 1) // columns
-        sheet = np.full((rows * (th + 4), min(columns, len(thumbs)) * (tw + 4), 3), 40, np.uint8)
-        for k, t in enumerate(thumbs):
-            r, c = divmod(k, columns)
-            sheet[r * (th + 4) : r * (th + 4) + th, c * (tw + 4) : c * (tw + 4) + tw] = t
-        return sheet
-
-
 # ---------------------------------------------------------------------------------------------
 # The dataset YAML, split by flight
-
-
-def _drop_from_data_yaml(root: Path, name: str) -> None:
-    doc = read_data_yaml(root / "data.yaml")
-    entry = f"images/{name}"
-    train = [t for t in doc["train"] if t != entry]
-    val = [v for v in doc["val"] if v != entry]
-    write_data_yaml(root / "data.yaml", root.resolve(), train, val)
-
-
-def update_data_yaml(
-    root: Path, flights: Sequence[str], val_flights: Sequence[str] = (), val_fraction: float = 0.0
-) -> dict:
-    """Merge ``flights`` into ``root/data.yaml`` and rewrite it; returns the new document.
-
-    A flight keeps its split if the YAML had it, goes to val if named in ``val_flights``, else to
-    val while the val share of flights is below ``val_fraction``. Splits are by flight, never by
-    frame: neighbouring frames are near duplicates. The caller holds ``dataset_lock``.
-    """
-    path = root / "data.yaml"
-    train: list[str] = []
-    val: list[str] = []
-    if path.exists():
-        doc = read_data_yaml(path)
-        train, val = list(doc["train"]), list(doc["val"])
-    for flight in flights:
-        entry = f"images/{flight}"
-        if flight in val_flights:
-            train = [t for t in train if t != entry]
-            if entry not in val:
-                val.append(entry)
-            continue
-        if entry in train or entry in val:
-            continue
-        total = len(train) + len(val) + 1
-        if val_fraction > 0 and (len(val) + 1) / total <= val_fraction + 1e-9:
-            val.append(entry)
-        else:
-            train.append(entry)
-    write_data_yaml(path, root.resolve(), train, val)
-    return read_data_yaml(path)
-
-
-def summary_rows(results: Sequence[FlightResult]) -> list[dict]:
-    """One row per flight for the end-of-run table: read, labelled, skipped per reason, corrupt."""
-    rows = []
-    for r in results:
-        skipped = r.skipped_by_reason()
-        row = {"flight": r.name, "read": r.frames_read, "labelled": r.labelled}
-        row.update({reason: skipped.get(reason, 0) for reason in REASONS})
-        row["corrupt"] = r.corrupt_frames
-        rows.append(row)
-    return rows
 
 
 def decide_frames(

@@ -1,0 +1,172 @@
+"""Detection metrics: AP@0.5 and AP@.5:.95 by pycocotools, P/R/F1 at a confidence, the F1-best
+operating point. Detections are (k, 5) arrays [x1, y1, x2, y2 in image px, score]; true boxes
+(m, 4) pixel xyxy."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from pycocotools.coco import COCO
+from pycocotools.cocoeval import COCOeval
+
+from .formats import BoxXYXY, coco_document
+from .thresholds import DEPLOY_CONF
+
+F1_GRID = tuple(round(0.01 * k, 2) for k in range(1, 100))  # confidences the best F1 is sought at
+
+
+@dataclass(frozen=True)
+class OperatingPoint:
+    """Precision, recall and F1 of the detections scoring above ``confidence``."""
+
+    confidence: float
+    precision: float
+    recall: float
+    f1: float
+
+    def as_dict(self) -> dict:
+        return {"confidence": self.confidence, "P": self.precision, "R": self.recall,
+                "F1": self.f1}  # fmt: skip
+
+
+@dataclass
+class Metrics:
+    ap50: float
+    ap: float  # AP@.5:.95
+    precision: float  # at the deployment thresholds
+    recall: float
+    images: int
+    boxes: int
+    best_f1: OperatingPoint = OperatingPoint(DEPLOY_CONF, 0.0, 0.0, 0.0)  # the F1-best confidence
+
+    def as_dict(self) -> dict:
+        return {
+            "AP50": self.ap50,
+            "AP50-95": self.ap,
+            "P": self.precision,
+            "R": self.recall,
+            "images": self.images,
+            "boxes": self.boxes,
+            "best_f1": self.best_f1.as_dict(),
+        }
+
+
+def coco_evaluation(
+    truth: Sequence[Sequence[BoxXYXY]],
+    detections: Sequence[np.ndarray],
+    sizes: Sequence[tuple[int, int]],
+) -> COCOeval | None:
+    """pycocotools' accumulated evaluation, or None where it cannot run (no detections or no
+    true boxes: pycocotools raises on an empty result list).
+
+    ``truth`` per image: pixel xyxy boxes; ``detections`` per image: (k, 5) [x1, y1, x2, y2 in
+    pixels, score]; ``sizes`` per image: (height, width).
+    """
+    gt = COCO()
+    gt.dataset = coco_document(
+        [(f"{i}", w, h, boxes) for i, (boxes, (h, w)) in enumerate(zip(truth, sizes, strict=True))]
+    )
+    with contextlib.redirect_stdout(io.StringIO()):
+        gt.createIndex()
+    results = [
+        {
+            "image_id": i + 1,
+            "category_id": 0,
+            "bbox": [float(d[0]), float(d[1]), float(d[2] - d[0]), float(d[3] - d[1])],
+            "score": float(d[4]),
+        }
+        for i, dets in enumerate(detections)
+        for d in dets
+    ]
+    if not results or not gt.getAnnIds():
+        return None
+    with contextlib.redirect_stdout(io.StringIO()):
+        dt = gt.loadRes(results)
+        ev = COCOeval(gt, dt, "bbox")
+        # Only the "all" area range: stats[0] and stats[1] use nothing else, and the small /
+        # medium / large ranges would triple pycocotools' per-image matching (they read -1).
+        ev.params.areaRng, ev.params.areaRngLbl = [[0, 1e10]], ["all"]
+        ev.evaluate()
+        ev.accumulate()
+        ev.summarize()
+    return ev
+
+
+def coco_ap(
+    truth: Sequence[Sequence[BoxXYXY]],
+    detections: Sequence[np.ndarray],
+    sizes: Sequence[tuple[int, int]],
+) -> tuple[float, float]:
+    """(AP@0.5, AP@.5:.95) of the detections; 0 for none."""
+    return ap_of(coco_evaluation(truth, detections, sizes))
+
+
+def ap_of(ev: COCOeval | None) -> tuple[float, float]:
+    """(AP@0.5 = ``stats[1]``, AP@.5:.95 = ``stats[0]``) of an evaluation; 0 without one."""
+    return (0.0, 0.0) if ev is None else (float(ev.stats[1]), float(ev.stats[0]))
+
+
+def pr_curve(ev: COCOeval | None) -> np.ndarray:
+    """(101, 2) [recall, precision] at IoU 0.5, all areas, 100 detections per image: the curve
+    whose mean is AP@0.5. Recall levels never reached have precision 0 (COCO stores -1)."""
+    if ev is None:
+        return np.zeros((0, 2))
+    precision = ev.eval["precision"][0, :, 0, 0, -1]  # [IoU, recall, class, area, max dets]
+    return np.stack([ev.params.recThrs, np.clip(precision, 0, None)], 1)
+
+
+def match_detections(
+    truth: Sequence[Sequence[BoxXYXY]], detections: Sequence[np.ndarray], iou: float = 0.5
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """(scores, hits, true boxes): every detection's score and whether it matches a true box.
+
+    Greedy one-to-one matching at ``iou``, best score first within each image. The detections
+    above any confidence then match exactly as they would on their own, so one matching gives
+    precision and recall at every threshold.
+    """
+    scores, hits, n_true = [], [], 0
+    for boxes, dets in zip(truth, detections, strict=True):
+        n_true += len(boxes)
+        used: set[int] = set()
+        for d in sorted(dets, key=lambda d: -d[4]):
+            det = BoxXYXY(*d[:4])
+            best = max(
+                ((det.iou(b), j) for j, b in enumerate(boxes) if j not in used), default=(0, -1)
+            )
+            hit = best[0] >= iou
+            if hit:
+                used.add(best[1])
+            scores.append(float(d[4]))
+            hits.append(hit)
+    return np.array(scores, np.float64), np.array(hits, bool), n_true
+
+
+def operating_point(
+    scores: np.ndarray, hits: np.ndarray, n_true: int, confidence: float
+) -> OperatingPoint:
+    """P, R and F1 of the matched detections (``match_detections``) above ``confidence``."""
+    above = scores > confidence
+    tp, kept = int(hits[above].sum()), int(above.sum())
+    p = tp / kept if kept else 0.0
+    r = tp / n_true if n_true else 0.0
+    return OperatingPoint(confidence, p, r, 2 * p * r / (p + r) if p + r else 0.0)
+
+
+def best_f1_point(points: Sequence[OperatingPoint], default: OperatingPoint) -> OperatingPoint:
+    """The point of highest F1 (e.g. over ``F1_GRID``); a tie goes to the higher confidence
+    (as many drones found, fewer false alarms). Where no confidence finds a drone (F1 0
+    everywhere) there is nothing to choose by: ``default`` (the paper's ``DEPLOY_CONF``)."""
+    best = max(points, key=lambda q: (round(q.f1, 9), q.confidence))
+    return best if best.f1 > 0 else default
+
+
+def precision_recall(
+    truth: Sequence[Sequence[BoxXYXY]], detections: Sequence[np.ndarray], iou: float = 0.5
+) -> tuple[float, float]:
+    """Greedy one-to-one matching at ``iou``; detections already thresholded."""
+    q = operating_point(*match_detections(truth, detections, iou), confidence=-np.inf)
+    return q.precision, q.recall
