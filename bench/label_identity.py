@@ -76,7 +76,7 @@ def run(tmp: Path) -> dict[str, dict[str, str]]:
     names = [f"synthetic_{k}" for k in range(len(videos))]
     for group, size_map in (("plain", None), ("size_map", SIZE_MAP)):
         out = tmp / group
-        label_dataset(videos, out, LabelConfig(), size_map, names=names)
+        label_dataset(videos, out, LabelConfig(), size_map=size_map, names=names)
         hashes |= {f"{group}/{n}": h for n, h in dataset_hashes(out, names).items()}
     clips = sorted(REAL.glob("videos/*.mp4"))
     if clips:

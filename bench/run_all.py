@@ -35,6 +35,7 @@ BENCHMARKS = [
     ("label_quality", ["label_quality.py", "--flights", "2", "--frames", "200"], True),
     ("label_identity", ["label_identity.py", "--check", "label_identity.json"], False),
     ("train_speed", ["train_speed.py"], False),
+    ("train_identity", ["train_identity.py", "--check", "train_identity.txt"], False),
     ("train_quality", TRAIN_QUALITY.split(), False),
     ("autolabel_train", ["autolabel_train.py", "--epochs", "3", "--every", "15", "--hand"], True),
     ("eval_speed", ["eval_speed.py", "--images", "400"], True),

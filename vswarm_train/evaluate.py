@@ -196,7 +196,7 @@ def run_eval(
         if (stride_multiple(h), stride_multiple(w)) != main_input:
             raise EvalError(
                 f"{weights}: an ONNX file has one input size, so it cannot sweep {w}x{h}; "
-                "sweep with the .pt and --runtime onnxruntime"
+                "sweep with the .pt and `runtime` onnxruntime"
             )
     split = load_split(Path(data), ecfg.split, num_classes=1)
     if not split.images:

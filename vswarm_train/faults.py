@@ -4,7 +4,7 @@
 it reaches ``kill_point(POINT)``: no handler, no ``finally``, no flush, exactly what a power cut
 or the OOM killer leaves behind. Unset, a point costs one environment lookup. Points:
 
-- ``label.read``: a source frame was read (during priming for the first ``--prime-seconds``);
+- ``label.read``: a source frame was read (during priming for the first ``prime_seconds``);
 - ``label.move``: one folder or file of a finished flight was moved into the dataset;
 - ``train.batch``: an optimiser batch finished;
 - ``replace:<file name>``: an atomic write has its temporary file complete, before the rename

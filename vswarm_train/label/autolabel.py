@@ -111,6 +111,7 @@ def label_flight(
     source: FrameSource,
     root: Path,
     cfg: LabelConfig,
+    *,
     size_map: SizeMap | None = None,
     overwrite: bool = False,
     progress: Callable[[int], None] | None = None,
@@ -306,6 +307,7 @@ def label_dataset(
     sources: Sequence[Path],
     out: Path,
     cfg: LabelConfig,
+    *,
     size_map: SizeMap | None = None,
     names: Sequence[str] = (),
     topic: str | None = None,
@@ -352,7 +354,7 @@ def label_dataset(
             if on_progress:
                 on_progress(name, done, total)
 
-        result = label_flight(s, out, cfg, size_map, overwrite=overwrite, progress=report)
+        result = label_flight(s, out, cfg, size_map=size_map, overwrite=overwrite, progress=report)
         results.append(result)
         # Merged flight by flight: a run killed later keeps the flights it finished listed.
         with dataset_lock(out):
