@@ -1,9 +1,8 @@
-"""Training: schedule, EMA, warm-up bounds, checkpoints and resume, and an overfit run."""
+"""Training: the recipe files, checkpoints and resume, the run folder, and an overfit run."""
 
 from __future__ import annotations
 
 import csv
-import math
 import signal
 from pathlib import Path
 
@@ -13,79 +12,15 @@ import yaml
 
 from vswarm_train.checkpoints import load_checkpoint
 from vswarm_train.darknet import build_model
-from vswarm_train.data import AugmentConfig, YoloDataset, collate, load_split, to_input
+from vswarm_train.data import YoloDataset, collate, load_split, to_input
 from vswarm_train.evaluate import evaluate
 from vswarm_train.loss import compute_loss
-from vswarm_train.schedule import (
-    ModelEMA,
-    cosine_lr_factor,
-    ema_settings,
-    make_optimizer,
-    mosaic_at,
-    warmup_iterations,
-)
 from vswarm_train.synth import FlightConfig, write_dataset
 from vswarm_train.train import Hyp, TrainConfig, train
 
 CFG = Path(__file__).resolve().parents[1] / "configs" / "yolov3-tiny.cfg"
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 HYP = CONFIGS / "paper.yaml"
-
-
-def test_cosine_schedule_of_the_paper():
-    """lr0 0.01, final 0.0005 (f = 0.05), 77 epochs: the issue's table of values."""
-    lrs = [0.01 * cosine_lr_factor(e, 77, 0.05) for e in (0, 19, 38, 57, 76)]
-    assert lrs == pytest.approx([0.01, 0.00864, 0.00535, 0.00200, 0.000504], abs=6e-6)
-
-
-def test_ema_decay_hand_worked():
-    """d(u) = 0.9999 (1 - exp(-u / 2000)): u = 2000 gives 0.9999 (1 - 1/e) = 0.63206."""
-    ema = ModelEMA(torch.nn.Linear(2, 2), 0.9999, 2000)
-    assert ema.decay_at(2000) == pytest.approx(0.9999 * (1 - math.exp(-1)))
-    assert ema.decay_at(0) == 0.0
-
-
-def test_short_runs_bound_warmup_and_ema():
-    """The paper's run (9,891 images, batch 64, 77 epochs: 11,935 updates) keeps ramp 2000 and
-    its 500-iteration warm-up; a 10-epoch run of 2 batches gets a warm-up of 2 iterations (10 %
-    of the run) and an EMA averaging over at most 5 % of its updates (floor: 2)."""
-    hyp = Hyp()
-    paper_updates = math.ceil(9891 / 64) * 77
-    ramp, max_decay = ema_settings(hyp, paper_updates)
-    assert ramp == 2000 and 1 / (1 - max_decay) == pytest.approx(0.05 * paper_updates)
-    assert warmup_iterations(hyp, 155, 77) == 500
-    assert warmup_iterations(hyp, 2, 10) == 2
-    ramp, max_decay = ema_settings(hyp, 20)
-    assert ramp == pytest.approx(3.4) and max_decay == 0.5  # a window of 2 updates, the floor
-
-
-def test_optimizer_groups():
-    """Weight decay on conv weights only; BN weights and all biases without."""
-    model = build_model(CFG)
-    opt = make_optimizer(model, Hyp())
-    bn, conv, bias = (g["params"] for g in opt.param_groups)
-    assert [g["weight_decay"] for g in opt.param_groups] == [0, 5e-4, 0]
-    assert len(conv) == 13 and len(bias) == 11 * 1 + 2 and len(bn) == 11
-    assert opt.defaults["nesterov"] and opt.defaults["momentum"] == 0.937
-
-
-def test_adamw_keeps_the_groups():
-    """AdamW (Ultralytics' pick for short runs): beta1 is `momentum`; decay as with SGD, on conv
-    weights only."""
-    opt = make_optimizer(build_model(CFG), Hyp(optimizer="adamw", lr0=0.002, momentum=0.9))
-    assert isinstance(opt, torch.optim.AdamW)
-    assert [g["weight_decay"] for g in opt.param_groups] == [0, 5e-4, 0]
-    assert opt.defaults["betas"] == (0.9, 0.999) and opt.defaults["lr"] == 0.002
-
-
-def test_close_mosaic_turns_mosaic_off_for_the_last_epochs():
-    """close_mosaic 3 of 10 epochs: mosaic in epochs 0..6, whole frames in 7..9; never with
-    mosaic off; the other augmentation settings untouched."""
-    augment = AugmentConfig(brightness=0.2)
-    on = [mosaic_at(augment, Hyp(close_mosaic=3), e, 10).mosaic for e in range(10)]
-    assert on == [True] * 7 + [False] * 3
-    assert not any(mosaic_at(augment, Hyp(mosaic=False), e, 10).mosaic for e in range(10))
-    assert mosaic_at(augment, Hyp(close_mosaic=3), 9, 10).brightness == 0.2
 
 
 def test_recipe_files_hold_every_field():

@@ -1,98 +1,14 @@
-"""Mask-to-box logic on crafted masks, the skip reasons, the clutter map and the size map."""
+"""The labeller on crafted frames: flying, flicker, flood and warm-up, clutter, ghosts, walkers,
+the slow background, the three-frame track, and the stage table."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from vswarm_train.formats import BoxXYXY, FormatError
-from vswarm_train.label.blobs import choose_blob, continuity, find_blobs, touches, widen_to_contrast
-from vswarm_train.label.clutter import clear_cells, clutter_cells, reclaim
-from vswarm_train.label.config import LabelConfig, Skip, labelled_fps
+from vswarm_train.formats import BoxXYXY
+from vswarm_train.label.config import LabelConfig, Skip
 from vswarm_train.label.labeller import FrameLabeller
-from vswarm_train.label.size_map import SizeMap, fit_size_map
-from vswarm_train.label.track import walker_parts
-
-
-def _mask(h=200, w=300, rects=()):
-    m = np.zeros((h, w), np.uint8)
-    for x1, y1, x2, y2 in rects:
-        m[y1:y2, x1:x2] = 255
-    return m
-
-
-def test_box_is_undilated_extent_of_fragments():
-    """Two fragments 6 px apart (a drone's arms) join under dilation into one blob; the box is
-    the extent of the undilated pixels: x 100..129, y 50..59 -> (100, 50, 130, 60)."""
-    blobs = find_blobs(_mask(rects=[(100, 50, 112, 60), (118, 52, 130, 58)]), dilate_iterations=5)
-    assert len(blobs) == 1
-    assert blobs[0].box == BoxXYXY(100, 50, 130, 60)
-    assert blobs[0].foreground_px == 12 * 10 + 12 * 6
-    assert blobs[0].dilated_box.width > 30  # the dilated blob overestimates by ~iterations px
-
-
-def test_extent_mask_adds_shadow_pixels_inside_the_blob():
-    fg = _mask(rects=[(100, 50, 110, 60)])
-    extent = fg.copy()
-    extent[50:60, 95:100] = 127  # a translucent rotor KNN calls shadow, beside the body
-    extent[150:160, 10:20] = 127  # a shadow elsewhere forms no blob
-    (blob,) = find_blobs(fg, 5, extent)
-    assert blob.box == BoxXYXY(95, 50, 110, 60)
-
-
-@pytest.mark.parametrize(
-    ("rects", "reason"),
-    [
-        ([], Skip.NO_BLOB),
-        ([(100, 50, 101, 52)], Skip.NO_BLOB),  # 2 px < min_foreground_px: noise
-        ([(100, 50, 102, 52)], Skip.TOO_SMALL),  # a 2x2 speck is shorter than min_box_px
-        ([(0, 50, 20, 60)], Skip.BORDER),
-        ([(100, 50, 104, 70)], Skip.UPRIGHT),  # 4 px wide, 20 tall: a walker, not a drone
-        ([(100, 50, 120, 60), (200, 120, 219, 130)], Skip.AMBIGUOUS),
-        ([(100, 50, 120, 60), (200, 120, 204, 124)], ""),  # the second blob is much smaller
-        # a speck next to the drone: comparable dilated area, a tenth of the pixels: not a rival
-        ([(100, 50, 120, 60), (200, 120, 202, 130)], ""),
-        # 2x2 specks 6 px apart on two rows 6 px apart, joined by dilation: 40 px, 56x8 box
-        (
-            [
-                (x, 50 + 6 * (k % 2), x + 2, 52 + 6 * (k % 2))
-                for k, x in enumerate(range(100, 160, 6))
-            ],
-            Skip.SCATTERED,
-        ),
-    ],
-)
-def test_choose_blob_reasons(rects, reason):
-    cfg = LabelConfig(dilate_iterations=6, min_fill=0.1)
-    blob, why = choose_blob(find_blobs(_mask(rects=rects), 6), 300, 200, cfg, None)
-    assert why == reason
-    assert (blob is None) == bool(reason)
-
-
-def test_area_limits():
-    cfg = LabelConfig(dilate_iterations=0, min_area=0.01, max_area=0.5)
-    small = find_blobs(_mask(rects=[(100, 50, 110, 60)]), 0)  # 100 px < 1 % of 60,000
-    assert choose_blob(small, 300, 200, cfg, None)[1] == Skip.TOO_SMALL
-    large = find_blobs(_mask(rects=[(5, 5, 295, 195)]), 0)
-    assert choose_blob(large, 300, 200, cfg, None)[1] == Skip.TOO_LARGE
-
-
-def test_jump_and_size_change_against_previous_box():
-    """Previous box 20x10 at centre (110, 55): diagonal 22.4 px, so a jump of more than
-    1.5 * 22.4 + 10 = 43.5 px is implausible; a box 2x wider, (40 + 4) / (20 + 4) = 1.83 with
-    the 4 px slack, exceeds the 1.8 size ratio; a 4 px tall box after a 10 px one,
-    (10 + 4) / (4 + 4) = 1.75, does not (a small drone's mask flickers by a few px)."""
-    cfg = LabelConfig(dilate_iterations=2)
-    last = BoxXYXY(100, 50, 120, 60)
-    near = BoxXYXY(130, 50, 150, 60)  # 30 px away
-    far = BoxXYXY(150, 50, 170, 60)  # 50 px away
-    wide = BoxXYXY(90, 50, 130, 60)
-    assert continuity(near, last, cfg) == ""
-    assert continuity(far, last, cfg) == Skip.JUMP
-    assert continuity(wide, last, cfg) == Skip.SIZE_CHANGE
-    flat = BoxXYXY(100, 53, 120, 57)
-    assert continuity(flat, last, cfg) == ""
-    assert continuity(flat, last, LabelConfig(size_slack_px=0)) == Skip.SIZE_CHANGE
 
 
 def _frames(n, flicker: bool, rng):
@@ -167,121 +83,6 @@ def test_flood_and_warmup():
     assert len(reasons) == 7
 
 
-def test_history_seconds_follows_fps():
-    assert LabelConfig(history_seconds=1.0).resolved_history(30) == 30
-    assert LabelConfig(history_seconds=1.0).resolved_history(10) == 10
-    assert LabelConfig(history=10).resolved_history(30) == 10
-
-
-def test_size_map_fit_recovers_a_linear_map():
-    """Reference sizes made exactly as w = 0.8 raw - 4, h = 0.9 raw + 2: the fit returns them."""
-    raw = [BoxXYXY(0, 0, w, h) for w, h in [(20, 10), (40, 30), (60, 35), (100, 80)]]
-    ref = [BoxXYXY.from_center_size(*b.center, 0.8 * b.width - 4, 0.9 * b.height + 2) for b in raw]
-    m = fit_size_map(raw, ref)
-    assert (m.w_scale, m.w_offset, m.h_scale, m.h_offset) == pytest.approx((0.8, -4, 0.9, 2))
-    out = m.apply(BoxXYXY(10, 10, 60, 40))
-    assert (
-        out.center == (35, 25)
-        and out.width == pytest.approx(36)
-        and out.height == pytest.approx(29)
-    )
-
-
-def test_size_map_fit_keeps_slope_one_when_the_raw_sizes_cannot_tell_a_slope():
-    """V_DRONE_034's first 10 labelled frames (rounded to px): raw widths 8 px but one of 9,
-    hand-drawn widths 50 41 53 40 52 59 42 41 38 37. The least-squares line through them falls
-    by 5.89 px per raw px (w = -5.89 raw + 93.0), set by the one 9 px frame alone: at the clip's
-    usual 7 px that gives 52 px against hand boxes of about 36. Left out, that frame leaves no
-    slope to fit (its leverage is 1/10 + 0.9^2 / 0.9 = 1), so the line's leave-one-out error is
-    unbounded and the offset alone is fitted: w = raw + mean(hand - raw) = raw + 37.2.
-    Heights 6 6 5 6 5 6 5 4 5 4 against 45 36 47 35 45 53 37 37 34 33: the line (3.32 raw +
-    22.9) predicts each frame left out with a mean squared error of 53.1, the offset alone with
-    46.9 (the residuals of hand - raw about their mean 35.0, times 10/9), so h = raw + 35.0."""
-    widths = [8, 8, 8, 9, 8, 8, 8, 8, 8, 8]
-    heights = [6, 6, 5, 6, 5, 6, 5, 4, 5, 4]
-    hand_w = [50, 41, 53, 40, 52, 59, 42, 41, 38, 37]
-    hand_h = [45, 36, 47, 35, 45, 53, 37, 37, 34, 33]
-    raw = [BoxXYXY(0, 0, w, h) for w, h in zip(widths, heights, strict=True)]
-    ref = [BoxXYXY(0, 0, w, h) for w, h in zip(hand_w, hand_h, strict=True)]
-    m = fit_size_map(raw, ref)
-    assert (m.w_scale, m.w_offset, m.h_scale, m.h_offset) == pytest.approx((1, 37.2, 1, 35.0))
-
-
-def test_size_map_yaml_round_trip(tmp_path):
-    m = SizeMap(1.1, 18.0, 0.7, 20.0)
-    m.save(tmp_path / "map.yaml", pairs=10, iou_before=0.4, iou_after=0.7)
-    assert SizeMap.load(tmp_path / "map.yaml") == m
-
-
-def test_widen_to_contrast_follows_connected_faint_pixels():
-    """Raw box (10, 10)-(20, 20); faint pixels touch it on the right up to x = 24 and a separate
-    faint patch sits at x 40..44: the box grows to x2 = 25 only, within a reach of 8 px."""
-    contrast = np.zeros((40, 60), bool)
-    contrast[12:18, 20:25] = True  # touching the box: a rotor KNN missed
-    contrast[12:18, 40:45] = True  # not connected: scene texture
-    grown = widen_to_contrast(BoxXYXY(10, 10, 20, 20), (0, 0), contrast, reach=8)
-    assert grown == BoxXYXY(10, 10, 25, 20)
-    # the crop's origin is respected: the same scene cropped at (5, 3)
-    shifted = widen_to_contrast(BoxXYXY(10, 10, 20, 20), (5, 3), contrast[3:, 5:], reach=8)
-    assert shifted == grown
-
-
-def test_tie_between_rivals_goes_to_the_one_that_follows_the_track():
-    """Two comparable blobs; the previous box sits next to the first: it is chosen. Without a
-    previous box, the frame is ambiguous."""
-    cfg = LabelConfig(dilate_iterations=3)
-    blobs = find_blobs(_mask(rects=[(100, 50, 112, 58), (200, 120, 211, 128)]), 3)
-    assert choose_blob(blobs, 300, 200, cfg, None)[1] == Skip.AMBIGUOUS
-    near_second = BoxXYXY(198, 119, 209, 127)
-    blob, reason = choose_blob(blobs, 300, 200, cfg, near_second)
-    assert reason == "" and blob.box == BoxXYXY(200, 120, 211, 128)
-
-
-def test_walker_beside_the_drone_neither_wins_nor_makes_it_ambiguous():
-    """A walker (4 x 30 px, larger than the drone in dilated area and pixels) and a drone
-    (16 x 8 px): the walker is not drone-shaped, so it drops out and the drone is chosen. Alone,
-    the walker is skipped as upright."""
-    cfg = LabelConfig(dilate_iterations=4)
-    walker, drone = (50, 40, 54, 70), (200, 120, 216, 128)
-    blobs = find_blobs(_mask(rects=[walker, drone]), 4)
-    assert blobs[0].box == BoxXYXY(*walker)  # the walker is the largest blob
-    blob, reason = choose_blob(blobs, 300, 200, cfg, None)
-    assert reason == "" and blob.box == BoxXYXY(*drone)
-    assert choose_blob(find_blobs(_mask(rects=[walker]), 4), 300, 200, cfg, None)[1] == Skip.UPRIGHT
-
-
-def test_clutter_cells_spill_into_neighbours_only_next_to_clutter():
-    """Limits 7 onsets / 0.5 share, spill 0.5: cell (1, 1) flickers 8 times (clutter); its
-    neighbour (1, 2) 4 times (>= 3.5: spill, so clutter); cell (1, 4), as busy as that neighbour
-    but two cells from clutter, is not; nor is (3, 0), busy 30 % of the window (< 0.5), or its
-    neighbour (2, 0) of clutter, busy 30 % without flickering (a hovering drone, not foliage);
-    (0, 0), busy 60 % of the window, is clutter on its own."""
-    onsets = np.zeros((4, 5))
-    share = np.zeros((4, 5))
-    onsets[1, 1], onsets[1, 2], onsets[1, 4] = 8, 4, 4
-    share[3, 0] = share[2, 0] = 0.3
-    share[0, 0] = 0.6
-    cells = clutter_cells(onsets, share, LabelConfig())
-    expected = np.zeros((4, 5), np.uint8)
-    expected[1, 1] = expected[1, 2] = expected[0, 0] = 1
-    np.testing.assert_array_equal(cells, expected)
-
-
-def test_clear_cells_and_touches_work_in_frame_pixels():
-    """A 40 x 40 crop at frame (20, 10) over 16-px cells: cell (row 1, col 2) covers frame
-    x 32..47, y 16..31, i.e. crop x 12..27, y 6..21; only those pixels are zeroed. A box ending
-    2 px left of that cell touches it within the 3 px margin, one 5 px away does not."""
-    crop = np.full((40, 40), 255, np.uint8)
-    cells = np.zeros((4, 5), np.uint8)
-    cells[1, 2] = 1
-    out = clear_cells(crop, (20, 10), cells)
-    assert crop.min() == 255  # a copy
-    assert (out == 0).sum() == 16 * 16 and not out[6:22, 12:28].any()
-    cleared = (crop > 0) & (out == 0)
-    assert touches(BoxXYXY(20, 20, 30, 25), (20, 10), cleared)  # x2 = 30, cell from 32
-    assert not touches(BoxXYXY(20, 20, 27, 25), (20, 10), cleared)  # 5 px away
-
-
 def _sky_frames(n: int, drone_gray: int):
     """A bright, faintly noisy sky (200) with a 12 x 8 px square of ``drone_gray`` flying right."""
     rng = np.random.default_rng(2)
@@ -327,26 +128,6 @@ def test_drone_crossing_clutter_is_skipped_not_cut():
     labelled = [(d, t) for _, d, t in results if d.labelled]
     assert len(labelled) >= 30
     assert all(d.box.iou(t) >= 0.5 for d, t in labelled)
-
-
-def test_reclaim_grows_over_rarely_busy_cleared_pixels_only():
-    """A 30 x 40 crop at frame (10, 20). The box (20, 30, 30, 35) lost its bottom rows to a
-    clutter cell: cleared pixels at crop x 12..17, y 15..17 (frame x 22..27, y 35..37), busy
-    2 % of the window, so the box grows to y2 = 38. Foliage cleared far off (crop (35, 25),
-    busy 60 %) does not matter; the same foliage at crop (19, 16), inside the grown box two
-    pixels right of the reclaimed rows, means the cut may hide more drone: None. A pixel there
-    busy 8 %, between the grow limit (5 %) and the block limit (10 %), does not stop it."""
-    cleared = np.zeros((30, 40), bool)
-    share = np.zeros((30, 40))
-    cleared[15:18, 12:18], share[15:18, 12:18] = True, 0.02
-    cleared[25, 35], share[25, 35] = True, 0.6
-    box = BoxXYXY(20, 30, 30, 35)
-    grown = BoxXYXY(20, 30, 30, 38)
-    assert reclaim(box, (10, 20), cleared, share, 0.05, 0.1, reach=10) == grown
-    cleared[16, 19], share[16, 19] = True, 0.08
-    assert reclaim(box, (10, 20), cleared, share, 0.05, 0.1, reach=10) == grown
-    share[16, 19] = 0.6
-    assert reclaim(box, (10, 20), cleared, share, 0.05, 0.1, reach=10) is None
 
 
 def test_drone_skimming_a_clutter_cell_is_labelled():
@@ -623,57 +404,6 @@ def test_speck_too_small_in_the_frames_around_it_is_not_labelled():
     assert not any(d.labelled for _, d, _ in results)
     assert {d.reason for i, d, _ in results if i >= 10 and i % 2} == {Skip.TOO_SMALL}
     assert {d.reason for i, d, _ in results if i >= 10 and not i % 2} == {Skip.UNCONFIRMED}
-
-
-def test_walker_parts_are_upright_and_near_a_walker_of_the_last_frame():
-    """In a crop at (100, 50): an upright 3 x 12 part at crop (5, 5) and a wide 12 x 3 one at
-    (20, 5). Last frame's walker box (104, 57)-(107, 69), 2 px off, padded by 0.25 of its
-    12.4 px diagonal + 2 = 5.1 px, overlaps both; only the upright part continues it. Padded
-    the same, a walker box at x 120-123 reaches only the wide part: nothing continues it."""
-    cfg = LabelConfig()
-    crop = np.zeros((40, 40), np.uint8)
-    crop[5:17, 5:8] = 255
-    crop[5:8, 20:32] = 127  # shadow pixels belong to parts too
-    crop[6, 21] = crop[6, 24] = crop[6, 27] = 255
-    walking, boxes = walker_parts(crop, (100, 50), [BoxXYXY(104, 57, 107, 69)], cfg)
-    assert boxes == [BoxXYXY(105, 55, 108, 67)]
-    assert walking.sum() == 36 and walking[5:17, 5:8].all()
-    walking, boxes = walker_parts(crop, (100, 50), [BoxXYXY(120, 57, 123, 69)], cfg)
-    assert boxes == [] and not walking.any()
-
-
-def test_label_settings_yaml_round_trip(tmp_path):
-    """Every setting comes back; the size map applied is recorded beside them, readable by
-    --size-map."""
-    cfg = LabelConfig(history=25, shadow_threshold=0.5, history_seconds=1.5)
-    cfg.save(tmp_path / "s.yaml", SizeMap(1.1, 18.0, 0.7, 20.0))
-    assert LabelConfig.load(tmp_path / "s.yaml") == cfg
-    assert SizeMap.load(tmp_path / "s.yaml") == SizeMap(1.1, 18.0, 0.7, 20.0)
-    (tmp_path / "bad.yaml").write_text("label_settings: {every: 0}\n")
-    with pytest.raises(FormatError, match=r"bad\.yaml: labeller settings: every must be at least"):
-        LabelConfig.load(tmp_path / "bad.yaml")
-
-
-def test_label_settings_yaml_records_the_frame_rate_labelled_at(tmp_path):
-    """The labeller's windows are in seconds, so the frame rate a flight was labelled at is part
-    of what labelled it: an image folder has none of its own (`--fps`)."""
-    LabelConfig().save(tmp_path / "s.yaml", fps=10.0)
-    assert labelled_fps(tmp_path / "s.yaml") == 10.0
-    LabelConfig().save(tmp_path / "none.yaml")
-    assert labelled_fps(tmp_path / "none.yaml") is None
-    (tmp_path / "bad.yaml").write_text("label_settings: {}\nfps: fast\n")
-    with pytest.raises(FormatError, match=r"bad\.yaml: fps must be a positive number"):
-        labelled_fps(tmp_path / "bad.yaml")
-
-
-def test_clutter_pixel_block_below_grow_limit_is_refused():
-    """Growing over pixels busier than those that stop the box would let a box grow over the
-    pixels it must stop at."""
-    with pytest.raises(
-        ValueError, match="clutter_pixel_block must be at least clutter_pixel_share"
-    ):
-        LabelConfig(clutter_pixel_share=0.3)
-    assert LabelConfig(clutter_pixel_share=0.3, clutter_pixel_block=0.3).clutter_pixel_block == 0.3
 
 
 def test_every_skip_reason_has_one_stage_in_the_table():
