@@ -28,6 +28,7 @@ mosaic: true             # as the paper: four frames per sample, more drones and
 close_mosaic: 3          # the last 3 epochs see whole frames, as validation and the drone do
 brightness: 0.36         # as the paper
 flip_lr: 0.5             # as the paper
+scale: 0.0               # as the paper (scale jitter measured: see the note of issue 16)
 multiscale: false        # one size: a short run has no updates to spare on sizes it never flies at
 optimizer: adamw         # Ultralytics' optimizer=auto also takes AdamW below 10,000 updates
 obj_target: one          # objectness learns 1 at every positive, not its box's GIoU: scores clear

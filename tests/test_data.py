@@ -27,9 +27,11 @@ def test_multiscale_sizes():
     assert multiscale_sizes(320) == list(range(224, 481, 32))
 
 
-def test_mosaic_keeps_boxes_on_their_pixels():
+@pytest.mark.parametrize("scale", [0.0, 0.5])
+def test_mosaic_keeps_boxes_on_their_pixels(scale):
     """Four images each with one bright rectangle and its label; after the mosaic every bright
-    pixel lies inside a kept box, and every kept box holds bright pixels."""
+    pixel lies inside a kept box, and every kept box holds bright pixels, with each tile at the
+    training size or (scale jitter) at up to 1.5 and down to 0.5 times it."""
     rng = random.Random(3)
     images, labels = [], []
     for k in range(4):
@@ -40,7 +42,7 @@ def test_mosaic_keeps_boxes_on_their_pixels():
         labels.append(np.array([[0, (x1 + x2) / 2 / 160, (y1 + y2) / 2 / 120, (x2 - x1) / 160,
                                  (y2 - y1) / 120]], np.float32))  # fmt: skip
     for _ in range(5):
-        out, lab = mosaic(images, labels, 128, rng, AugmentConfig())
+        out, lab = mosaic(images, labels, 128, rng, AugmentConfig(scale=scale))
         assert out.shape == (128, 128)
         bright = out > 200
         inside = np.zeros_like(bright)
@@ -51,6 +53,25 @@ def test_mosaic_keeps_boxes_on_their_pixels():
             inside[max(0, y1 - 1) : y2 + 1, max(0, x1 - 1) : x2 + 1] = True
         # bright pixels outside every box only where a box was dropped as too small
         assert (bright & ~inside).sum() <= 4 * 5 * 128
+
+
+def test_mosaic_scale_jitter_changes_the_drone_sizes():
+    """A 50 px wide rectangle in a 160 px wide frame is 50 * 128 / 160 = 40 px wide in a 128 px
+    mosaic tile; with scale 0.5 its width is 40 * U(0.5, 1.5): at most 60 px, seldom 40."""
+    img = np.full((120, 160), 30, np.uint8)
+    img[40:80, 50:100] = 250
+    label = np.array([[0, 75 / 160, 60 / 120, 50 / 160, 40 / 120]], np.float32)
+    widths = {}
+    for scale in (0.0, 0.5):
+        rng, found = random.Random(0), []
+        for _ in range(40):
+            _, lab = mosaic([img] * 4, [label] * 4, 128, rng, AugmentConfig(scale=scale))
+            whole = lab[np.abs(lab[:, 3] / lab[:, 4] - 1.25) < 0.05]  # uncut: still 5:4
+            found += [float(w * 128) for w in whole[:, 3]]
+        widths[scale] = np.array(found)
+    at_40 = {scale: np.mean(np.abs(w - 40) <= 1) for scale, w in widths.items()}
+    assert at_40[0.0] > 0.8 and at_40[0.5] < 0.3  # the rest: boxes cut at a tile's edge
+    assert widths[0.5].max() <= 61 and widths[0.5].max() > 50
 
 
 def _dataset(tmp_path, lines: dict[str, str]):

@@ -32,6 +32,9 @@ class AugmentConfig:
     mosaic: bool = True  # every training sample is a mosaic of four
     brightness: float = 0.36  # gain 1 + U(-b, b): the original HSV jitter on gray
     flip_lr: float = 0.5  # probability of a horizontal flip
+    # each mosaic tile's long side is size * U(1 - scale, 1 + scale): drones at other sizes than
+    # the frames hold (Ultralytics' scale); 0: every tile at the training size
+    scale: float = 0.0
     min_box_px: float = 4.0  # a mosaic box must stay wider and taller than this, px
     min_box_area_kept: float = 0.2  # and keep more than this share of its area
     max_box_aspect: float = 10.0  # and stay less elongated than this
@@ -128,7 +131,8 @@ def mosaic(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Four images around a random centre on a 2s x 2s canvas; the central s x s is kept.
 
-    Each image is resized so its long side is ``size`` and placed top-left, top-right,
+    Each image is resized so its long side is ``size`` (times U(1 - scale, 1 + scale) with
+    ``cfg.scale``: a tile larger than the canvas quarter is cut) and placed top-left, top-right,
     bottom-left, bottom-right of the centre (xc, yc) ~ U[0.5 s, 1.5 s]. Boxes are moved with
     their image, clipped to the crop, and kept if wider and taller than ``min_box_px``, keeping
     more than ``min_box_area_kept`` of their area and an aspect ratio under ``max_box_aspect``.
@@ -139,7 +143,8 @@ def mosaic(
     xc, yc = (int(rng.uniform(0.5 * s, 1.5 * s)) for _ in range(2))
     boxes = []
     for k, (image, lab) in enumerate(zip(images, labels, strict=True)):
-        img = resize_long_side(image, s)
+        side = round(s * rng.uniform(1 - cfg.scale, 1 + cfg.scale)) if cfg.scale else s
+        img = resize_long_side(image, min(max(side, 8), 2 * s))
         h, w = img.shape
         if k == 0:  # top-left: its bottom-right corner at the centre
             x1a, y1a, x2a, y2a = max(xc - w, 0), max(yc - h, 0), xc, yc

@@ -217,7 +217,9 @@ def make_datasets(
         log(f"warning: skipped {problem}")
     if not train_split.images:
         raise FormatError(f"{cfg.data}: the train split holds no images")
-    augment = AugmentConfig(mosaic=hyp.mosaic, brightness=hyp.brightness, flip_lr=hyp.flip_lr)
+    augment = AugmentConfig(
+        mosaic=hyp.mosaic, brightness=hyp.brightness, flip_lr=hyp.flip_lr, scale=hyp.scale
+    )
     return YoloDataset(train_split, cfg.img, augment, cfg.cache), YoloDataset(
         val_split, cfg.img, None, cfg.cache
     )

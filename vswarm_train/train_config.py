@@ -44,6 +44,7 @@ class Hyp:
     close_mosaic: int = 0
     brightness: float = 0.36
     flip_lr: float = 0.5
+    scale: float = 0.0
     multiscale: bool = True
     optimizer: str = "sgd"
     obj_target: str = "giou"
@@ -59,7 +60,7 @@ class Hyp:
                           "giou", "obj", "brightness", "close_mosaic", "obj_fine"),
             unit=("lrf", "anchor_iou", "ema_ramp_max_fraction", "ema_window_max_fraction"),
             probability=("momentum", "warmup_momentum", "warmup_max_fraction", "ema_decay",
-                         "flip_lr"),
+                         "flip_lr", "scale"),
             problems=[
                 *([f"optimizer must be one of {OPTIMIZERS}"]
                   if self.optimizer not in OPTIMIZERS else []),
