@@ -67,3 +67,25 @@ def test_every_problem_is_listed_with_the_callers_own():
         "test settings: count must be at least 1 (got 0); size must be a positive multiple of "
         "32 px (got 33); rate must be below share (got 0.5)"
     )
+
+
+def test_load_settings_layers_a_file_and_overrides_and_names_each_problem(tmp_path):
+    """File first, then KEY=VALUE text (parsed as YAML: "1e-3" without a dot is still a number);
+    an unknown key names where it came from; a list where a mapping belongs names the file."""
+    from vswarm_train.formats import FormatError
+    from vswarm_train.settings import load_settings
+    from vswarm_train.train_config import Hyp
+
+    path = tmp_path / "hyp.yaml"
+    path.write_text("lr0: 0.02\nmosaic: false\n")
+    hyp = load_settings(Hyp, path, {"lr0": "1e-3", "close_mosaic": "2"})
+    assert (hyp.lr0, hyp.mosaic, hyp.close_mosaic) == (0.001, False, 2)
+    with pytest.raises(FormatError, match=r"^overrides: unknown settings \['lr'\]"):
+        load_settings(Hyp, path, {"lr": "1"})
+    with pytest.raises(FormatError, match=r"close_mosaic must be an integer, got 2\.5"):
+        load_settings(Hyp, None, {"close_mosaic": "2.5"})
+    with pytest.raises(FormatError, match="mosaic must be true or false, got 'yes please'"):
+        load_settings(Hyp, None, {"mosaic": "yes please"})
+    path.write_text("- lr0\n")
+    with pytest.raises(FormatError, match=r"hyp\.yaml: not a mapping of settings"):
+        load_settings(Hyp, path)

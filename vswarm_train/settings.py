@@ -88,11 +88,14 @@ def load_settings(
     ``vswarm train --hyp F --hyp-set k=v`` mean the same thing. Raises FormatError naming the file
     (or "overrides") and the key.
     """
-    doc: Any = dict(read_yaml(path) or {}) if path else {}
+    doc: Any = (read_yaml(path) or {}) if path else {}
+    if not isinstance(doc, dict):
+        raise FormatError(f"{path}: not a mapping of settings")
     if section is not None and path:
-        doc = doc.get(section) if isinstance(doc, dict) else None
+        doc = doc.get(section)
         if not isinstance(doc, dict):
             raise FormatError(f"{path}: no {section} mapping")
+    doc = dict(doc)
     where = {key: str(path) for key in doc}
     for key, text in (overrides or {}).items():
         try:
