@@ -247,10 +247,6 @@ class TrainResult:
     run_dir: Path | None  # runs/train/<name>; None on the other processes of a distributed run
     last_epoch: dict  # the last row of results.csv (epoch, losses, val/AP50, ...); {}: none ran
 
-    @property
-    def best_weights(self) -> Path | None:
-        return self.run_dir / "weights" / "best.pt" if self.run_dir else None
-
 
 def train(
     cfg: TrainConfig,

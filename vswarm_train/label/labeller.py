@@ -147,6 +147,11 @@ def judge(
     return judged, Track(best.box if best else None, a.index, open_box, tuple(walkers), length)
 
 
+def grow_reach(cfg: LabelConfig) -> int:
+    """px a box may grow over faint or reclaimed pixels: half the dilation's reach, at least 2."""
+    return max(2, cfg.dilate_iterations // 2)
+
+
 def reclaimed(
     blob: Blob, origin: tuple[int, int], cleared: np.ndarray, share: np.ndarray, cfg: LabelConfig
 ) -> tuple[Blob | None, str]:
@@ -155,9 +160,8 @@ def reclaimed(
     pixels in cleared cells stay cleared, so a box does not grow into the edge of foliage."""
     if cfg.clutter_pixel_share == 0:
         return None, Skip.CLUTTER
-    reach = max(2, cfg.dilate_iterations // 2)
     box = reclaim(blob.box, origin, cleared, share, cfg.clutter_pixel_share,
-                  cfg.clutter_pixel_block, reach)  # fmt: skip
+                  cfg.clutter_pixel_block, grow_reach(cfg))  # fmt: skip
     return (None, Skip.CLUTTER) if box is None else (dataclasses.replace(blob, box=box), "")
 
 
@@ -180,7 +184,7 @@ def finalise(
         return Decision("skipped", Skip.UNCONFIRMED, None)
     raw = j.blob.box
     if j.contrast is not None:
-        raw = widen_to_contrast(raw, *j.contrast, reach=max(2, cfg.dilate_iterations // 2))
+        raw = widen_to_contrast(raw, *j.contrast, reach=grow_reach(cfg))
     h, w = a.shape
     box = size_map.apply(raw) if size_map else raw
     return Decision("labelled", "", box.clip(w, h), raw)
