@@ -5,7 +5,7 @@ time of each.
     .venv/bin/python bench/train_quality.py [--data synthetic|real] [--epochs 10] [--batch 16]
         [--img 320] [--images 600] [--every 5] [--weights COCO.weights]
         [--ultralytics /path/to/throwaway-venv/bin/python] [--no-ours] [--recipe auto]
-        [--hyp-set KEY=VALUE ...]
+        [--hyp-set KEY=VALUE ...] [--runs DIR]
 
 - ``synthetic``: ``--images`` images from ``write_dataset`` (80 % train, 20 % val).
 - ``real``: every ``--every``-th frame of the Halmstad clips with their hand-drawn boxes,
@@ -13,6 +13,8 @@ time of each.
 - a dataset YAML: its train and val splits as they are (e.g. ``data/demo/dataset/data.yaml``).
 - ``--weights``: our run starts from that file (e.g. ../shared/weights/yolov3-tiny.weights,
   the paper's way) instead of from scratch; Ultralytics always runs from scratch.
+- ``--runs``: keep our run folders there (default: a temporary folder, removed at the end), to
+  look at the checkpoint afterwards.
 - ``--ultralytics``: a Python with ``ultralytics`` installed (never a dependency of ours), e.g.
   ``python3 -m venv /tmp/ultra && /tmp/ultra/bin/pip install torch==2.14.1 torchvision==0.29.1
   ultralytics``. Its detections on the val images (confidence 0.001, NMS 0.6, at ``--img``)
@@ -132,6 +134,7 @@ def main() -> None:
     parser.add_argument(
         "--hyp-set", nargs="*", default=[], metavar="KEY=VALUE", help="e.g. mosaic=false"
     )
+    parser.add_argument("--runs", type=Path, default=None, help="keep our runs in this folder")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -158,7 +161,7 @@ def main() -> None:
                 img=args.img,
                 workers=args.workers,
                 weights=args.weights,
-                project=tmp / "runs",
+                project=args.runs or tmp / "runs",
                 name=f"run{k}",
                 val_every=args.epochs,
             )
