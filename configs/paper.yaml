@@ -27,3 +27,5 @@ multiscale: true         # each optimiser step draws a size: multiples of 32 in 
 optimizer: sgd           # sgd (paper: Nesterov) or adamw (beta1 = momentum; try lr0 0.002, momentum 0.9)
 obj_target: giou          # objectness target at positives: giou (paper: the box's GIoU) or one
 obj_fine: 1.0            # objectness loss of the finest (stride 16) layer x this (paper: 1, equal)
+obj_ignore: 1.0          # a negative whose box overlaps a drone by more than this IoU is left out
+                         # of the objectness loss (Darknet's ignore_thresh, 0.7; paper: 1, none)

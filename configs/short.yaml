@@ -35,3 +35,4 @@ obj_target: one          # objectness learns 1 at every positive, not its box's 
                          # the flight stack's 0.5 while boxes are still rough
                          # (measured, giou: AP@0.5 0.921, recall 0.463)
 obj_fine: 1.0            # as the paper (measured, 4 as Ultralytics: AP@0.5 0.939, recall 0.901)
+obj_ignore: 1.0          # as the paper: no negative left out

@@ -5,7 +5,14 @@ from __future__ import annotations
 import pytest
 import torch
 
-from vswarm_train.loss import LayerTargets, bbox_giou, build_targets, compute_loss, wh_iou
+from vswarm_train.loss import (
+    LayerTargets,
+    bbox_giou,
+    box_iou_cxcywh,
+    build_targets,
+    compute_loss,
+    wh_iou,
+)
 
 ANCHORS_32 = torch.tensor([[81.0, 82.0], [135.0, 169.0], [344.0, 319.0]])
 ANCHORS_16 = torch.tensor([[10.0, 14.0], [23.0, 27.0], [37.0, 58.0]])
@@ -40,6 +47,10 @@ def test_assignment_of_a_crafted_target():
     assert fine.gx.tolist() == [16] * 3 and fine.gy.tolist() == [12] * 3
     assert fine.box[0].tolist() == pytest.approx([0.32, 0.0, 1.5, 1.75], abs=1e-5)
     assert torch.allclose(fine.anchors, ANCHORS_16 / 16)
+    # every target of the batch, in the layer's grid cells, for the ignore rule
+    assert fine.truth_image.tolist() == [1] and torch.allclose(fine.layer_anchors, ANCHORS_16 / 16)
+    assert fine.truth_box[0].tolist() == pytest.approx([16.32, 12.0, 1.5, 1.75], abs=1e-5)
+    assert coarse.truth_box[0].tolist() == pytest.approx([8.16, 6.0, 0.75, 0.875], abs=1e-5)
 
 
 def test_cells_are_clamped_and_large_boxes_go_coarse():
@@ -99,3 +110,51 @@ def test_objectness_balance_between_layers():
     weighed = compute_loss(heads, [empty, empty], obj_balance=[1.0, 4.0])
     assert weighed.obj == pytest.approx(5 * ln2, rel=1e-5) and weighed.giou == 0.0
     assert float(weighed.total) == pytest.approx(64.3 * 5 * ln2, rel=1e-5)
+
+
+def test_box_iou_hand_worked():
+    """(1, 1, 2, 2) against (2, 1, 2, 2): I = 2, U = 6, IoU 1/3; against itself 1; against
+    (5, 1, 2, 2): 0."""
+    a = torch.tensor([[1.0, 1, 2, 2]])
+    b = torch.tensor([[2.0, 1, 2, 2], [1, 1, 2, 2], [5, 1, 2, 2]])
+    assert box_iou_cxcywh(a, b)[0].tolist() == pytest.approx([1 / 3, 1.0, 0.0])
+
+
+def test_ignored_negative_leaves_the_objectness_loss():
+    """One layer of 3 x 4 cells, anchor (1, 1.5) cells; the drone (2.5, 1.5, 2, 3) in cells,
+    its positive at row 1, column 2 (``one_positive``). The cell at row 1, column 1 predicts
+    (1.5, 1.5, 2, 3) (xy logits 0, wh logits ln 2): against the drone I = 1 * 3, U = 9, IoU
+    1/3. Every other negative keeps its zero logits, box (column + 0.5, row + 0.5, 1, 1.5):
+    IoU at most 0.2 (rows 0 and 2 of column 2: I = 1.25, U = 6.25).
+
+    All obj logits 0: BCE is ln 2 at every cell whatever its target, so L_obj = ln 2 over 12
+    cells. With ``ignore_iou`` 0.3 the cell at (1, 1) leaves the sum, not the count: L_obj =
+    11 / 12 ln 2, and its obj logit gets no gradient; 0.5, or 1 (the paper), ignores none."""
+    t = one_positive()
+    t.truth_image = torch.tensor([0])
+    t.truth_box = torch.tensor([[2.5, 1.5, 2.0, 3.0]])
+    t.layer_anchors = torch.tensor([[1.0, 1.5]])
+    p = torch.zeros(1, 1, 3, 4, 6)
+    p[0, 0, 1, 1, 2:4] = torch.log(torch.tensor(2.0))
+    p.requires_grad_(True)
+    ln2 = 0.693147
+    ignored = compute_loss([p], [t], ignore_iou=0.3)
+    assert ignored.obj == pytest.approx(11 / 12 * ln2, rel=1e-5)
+    ignored.total.backward()
+    assert p.grad[0, 0, 1, 1, 4] == 0.0
+    assert p.grad[0, 0, 0, 0, 4] == pytest.approx(64.3 * 0.5 / 12, rel=1e-4)  # a negative: sigma(0)
+    assert compute_loss([p], [t], ignore_iou=0.5).obj == pytest.approx(ln2, rel=1e-5)
+    assert compute_loss([p], [t], ignore_iou=1.0).obj == pytest.approx(ln2, rel=1e-5)
+
+
+def test_a_positive_is_never_ignored():
+    """The positive's own prediction overlaps its drone most of all; with ``ignore_iou`` 0 every
+    cell overlapping the drone is left out, but the positive stays: its obj logit 0 against
+    target 1 (giou_ratio 0) has gradient 64.3 * (0.5 - 1) / 12."""
+    t = one_positive()
+    t.truth_image = torch.tensor([0])
+    t.truth_box = torch.tensor([[2.5, 1.5, 2.0, 3.0]])
+    t.layer_anchors = torch.tensor([[1.0, 1.5]])
+    p = torch.zeros(1, 1, 3, 4, 6, requires_grad=True)
+    compute_loss([p], [t], giou_ratio=0.0, ignore_iou=0.0).total.backward()
+    assert p.grad[0, 0, 1, 2, 4] == pytest.approx(64.3 * -0.5 / 12, rel=1e-4)

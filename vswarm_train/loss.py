@@ -26,6 +26,9 @@ class LayerTargets:
     """Positives of one [yolo] layer: where they are, and the box each must predict.
 
     ``box`` is (cx - cell x, cy - cell y, w, h) in grid cells; ``anchors`` in grid cells.
+    ``truth_image``, ``truth_box`` (every target of the batch, cxcywh in grid cells) and
+    ``layer_anchors`` (the layer's (A, 2) anchors in grid cells) let ``compute_loss`` leave out
+    of the objectness loss the negatives whose box already covers a drone (``ignore_iou``).
     """
 
     image: torch.Tensor  # (P,) long
@@ -34,6 +37,9 @@ class LayerTargets:
     gx: torch.Tensor  # (P,) long, column
     box: torch.Tensor  # (P, 4)
     anchors: torch.Tensor  # (P, 2)
+    truth_image: torch.Tensor | None = None  # (M,) long
+    truth_box: torch.Tensor | None = None  # (M, 4) cx cy w h, grid cells
+    layer_anchors: torch.Tensor | None = None  # (A, 2), grid cells
 
 
 def wh_iou(wh1: torch.Tensor, wh2: torch.Tensor) -> torch.Tensor:
@@ -67,7 +73,10 @@ def build_targets(
         gx = t[:, 0].long().clamp(0, nx - 1)
         gy = t[:, 1].long().clamp(0, ny - 1)
         box = torch.cat((t[:, 0:1] - gx[:, None], t[:, 1:2] - gy[:, None], t[:, 2:4]), 1)
-        out.append(LayerTargets(images, a, gy, gx, box, anchors[a]))
+        truth = targets[:, 2:6] * gain
+        out.append(
+            LayerTargets(images, a, gy, gx, box, anchors[a], targets[:, 0].long(), truth, anchors)
+        )
     return out
 
 
@@ -91,6 +100,41 @@ def bbox_giou(box1: torch.Tensor, box2: torch.Tensor) -> torch.Tensor:
     return iou - (c_area - union) / c_area
 
 
+def box_iou_cxcywh(box1: torch.Tensor, box2: torch.Tensor) -> torch.Tensor:
+    """IoU of every cxcywh box of (K, 4) with every one of (M, 4) -> (K, M)."""
+    lo1, hi1 = box1[:, None, :2] - box1[:, None, 2:] / 2, box1[:, None, :2] + box1[:, None, 2:] / 2
+    lo2, hi2 = box2[None, :, :2] - box2[None, :, 2:] / 2, box2[None, :, :2] + box2[None, :, 2:] / 2
+    inter = (torch.min(hi1, hi2) - torch.max(lo1, lo2)).clamp(0).prod(2)
+    return inter / (box1[:, None, 2:].prod(2) + box2[None, :, 2:].prod(2) - inter + 1e-16)
+
+
+def ignored_negatives(p: torch.Tensor, t: LayerTargets, ignore_iou: float) -> torch.Tensor:
+    """(N, A, H, W) bool: the cells whose predicted box overlaps some true box of their image by
+    more than ``ignore_iou`` (Darknet's ``ignore_thresh``). Such a cell found the drone, only not
+    as its assigned anchor; teaching it "background" would teach the features that see the
+    drone to say "nothing here"."""
+    ignored = torch.zeros(p.shape[:4], dtype=torch.bool, device=p.device)
+    if t.truth_box is None or t.truth_image is None or t.layer_anchors is None:
+        return ignored
+    if ignore_iou >= 1.0 or not len(t.truth_box):
+        return ignored
+    _, _, ny, nx = p.shape[:4]
+    gy, gx = torch.meshgrid(torch.arange(ny, device=p.device), torch.arange(nx, device=p.device),
+                            indexing="ij")  # fmt: skip
+    grid = torch.stack((gx, gy), -1).to(p.dtype)  # (H, W, 2): x, y
+    with torch.no_grad():
+        xy = torch.sigmoid(p[..., :2]) + grid
+        wh = (
+            torch.exp(p[..., 2:4]).clamp(max=1e3) * t.layer_anchors.to(p.dtype)[None, :, None, None]
+        )
+        boxes = torch.cat((xy, wh), -1)
+        for n in t.truth_image.unique().tolist():
+            truth = t.truth_box[t.truth_image == n]
+            best = box_iou_cxcywh(boxes[n].reshape(-1, 4), truth).max(1).values
+            ignored[n] = best.reshape(ignored.shape[1:]) > ignore_iou
+    return ignored
+
+
 @dataclass
 class LossParts:
     """The loss and its parts (detached), per image of a nominal-64 batch."""
@@ -107,12 +151,15 @@ def compute_loss(
     obj_gain: float = OBJ_GAIN,
     giou_ratio: float = 1.0,
     obj_balance: Sequence[float] | None = None,
+    ignore_iou: float = 1.0,
 ) -> LossParts:
     """``giou_gain * L_giou + obj_gain * L_obj`` (no class term: one class).
 
     The objectness target is 0 everywhere and, at positives, ``(1 - giou_ratio) +
     giou_ratio * GIoU.detach().clamp(0)``: 1 early in warm-up, the box quality after it.
-    ``obj_balance`` weighs each layer's objectness term (default: 1 each, the paper).
+    ``obj_balance`` weighs each layer's objectness term (default: 1 each, the paper). A negative
+    cell whose box overlaps a true box by more than ``ignore_iou`` is left out of the objectness
+    term (weight 0, the mean still over all cells); 1 (the paper) leaves none out.
     """
     device = heads[0].device
     lbox = torch.zeros((), device=device)
@@ -120,6 +167,7 @@ def compute_loss(
     balance = obj_balance if obj_balance is not None else [1.0] * len(heads)
     for p, t, weight in zip(heads, layer_targets, balance, strict=True):
         tobj = torch.zeros_like(p[..., 4])
+        keep = (~ignored_negatives(p, t, ignore_iou)).to(tobj.dtype)
         if len(t.image):
             ps = p[t.image, t.anchor, t.gy, t.gx]
             pbox = torch.cat(
@@ -129,6 +177,7 @@ def compute_loss(
             lbox = lbox + (1.0 - giou).mean()
             quality = giou.detach().clamp(0).to(tobj.dtype)
             tobj[t.image, t.anchor, t.gy, t.gx] = (1.0 - giou_ratio) + giou_ratio * quality
-        lobj = lobj + weight * F.binary_cross_entropy_with_logits(p[..., 4], tobj)
+            keep[t.image, t.anchor, t.gy, t.gx] = 1.0  # a positive is never ignored
+        lobj = lobj + weight * F.binary_cross_entropy_with_logits(p[..., 4], tobj, weight=keep)
     total = giou_gain * lbox + obj_gain * lobj
     return LossParts(total, float(lbox.detach()), float(lobj.detach()))

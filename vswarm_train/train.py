@@ -144,7 +144,10 @@ def train_one_epoch(
         ratio = min(1.0, ni / warmup_iters) if hyp.obj_target == "giou" else 0.0
         finest = min(y.stride for y in layers)
         balance = [hyp.obj_fine if y.stride == finest else 1.0 for y in layers]
-        parts = compute_loss(heads, lt, hyp.giou, hyp.obj, giou_ratio=ratio, obj_balance=balance)
+        parts = compute_loss(
+            heads, lt, hyp.giou, hyp.obj, giou_ratio=ratio, obj_balance=balance,
+            ignore_iou=hyp.obj_ignore,
+        )  # fmt: skip
         if not torch.isfinite(parts.total):
             raise FloatingPointError(f"epoch {epoch}, iteration {ni}: loss is {float(parts.total)}")
         # DDP averages gradients over processes: scale by the global share of the nominal batch.

@@ -49,6 +49,7 @@ class Hyp:
     optimizer: str = "sgd"
     obj_target: str = "giou"
     obj_fine: float = 1.0
+    obj_ignore: float = 1.0
 
     def __post_init__(self) -> None:
         check_settings(
@@ -58,7 +59,8 @@ class Hyp:
             positive=("lr0", "ema_ramp"),
             non_negative=("weight_decay", "warmup_epochs", "warmup_iterations", "warmup_bias_lr",
                           "giou", "obj", "brightness", "close_mosaic", "obj_fine"),
-            unit=("lrf", "anchor_iou", "ema_ramp_max_fraction", "ema_window_max_fraction"),
+            unit=("lrf", "anchor_iou", "obj_ignore", "ema_ramp_max_fraction",
+                  "ema_window_max_fraction"),
             probability=("momentum", "warmup_momentum", "warmup_max_fraction", "ema_decay",
                          "flip_lr", "scale"),
             problems=[
