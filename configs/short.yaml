@@ -4,8 +4,13 @@
 # moves and its detector stays below the flight stack's confidence of 0.5. Each value below says
 # what it changes from paper.yaml and why. Every key is a field of vswarm_train.train.Hyp;
 # --hyp-set KEY=VALUE overrides any. "Measured": the demo's four synthetic training flights (540
-# frames), 6 epochs at 320, batch 16, from scratch, 2 CPU cores; with this file as it is, AP@0.5
-# 0.953 and recall 0.909 at confidence 0.5 on the held-out flight.
+# frames), 6 epochs at 320, batch 16, from scratch, 2 CPU cores, held-out flight; "measured on real
+# clips": the 12 Halmstad clips' hand boxes, every 8th frame (313 train / 158 val frames, split by
+# clip), COCO weights, 10 epochs at 416, batch 16 (`bench/train_quality.py --data real --every 8
+# --epochs 10 --img 416 --weights ../shared/weights/yolov3-tiny.weights`). With this file as it is:
+# real clips AP@0.5 0.920, precision / recall 0.944 / 0.741 at confidence 0.5; demo AP@0.5
+# 0.934, 0.973 / 0.901.
+# Each "measured" below is this file with that one value changed, as the file stood then.
 lr0: 0.002               # AdamW's step is about lr0 per weight, whatever the gradient's scale
 lrf: 0.05                # as the paper: cosine to 5 % of lr0
 momentum: 0.9            # AdamW beta1 (Ultralytics' AdamW choice)
@@ -17,7 +22,7 @@ warmup_bias_lr: 0.1      # as the paper
 warmup_momentum: 0.9     # as the paper (AdamW keeps its betas; SGD only)
 giou: 3.54               # as the paper: 64.3 * k_bal, k_bal = 0.055
 obj: 64.3                # as the paper
-anchor_iou: 0.2          # as the paper
+anchor_iou: 0.2          # as the paper (measured on real clips, 0.1: AP@0.5 0.795, recall 0.658)
 nominal_batch: 16        # an update every 16 images, not 64: four times the updates per epoch
                          # (measured, 64: AP@0.5 0.856, recall 0.421)
 ema_decay: 0.9999        # as the paper, with its short-run bounds:
@@ -28,11 +33,15 @@ mosaic: true             # as the paper: four frames per sample, more drones and
 close_mosaic: 3          # the last 3 epochs see whole frames, as validation and the drone do
 brightness: 0.36         # as the paper
 flip_lr: 0.5             # as the paper
-scale: 0.0               # as the paper (scale jitter measured: see the note of issue 16)
+scale: 0.5               # each mosaic tile's long side x U(0.5, 1.5): drones at more sizes than
+                         # the footage has (measured on real clips, 0: AP@0.5 0.786, recall 0.576)
 multiscale: false        # one size: a short run has no updates to spare on sizes it never flies at
 optimizer: adamw         # Ultralytics' optimizer=auto also takes AdamW below 10,000 updates
 obj_target: one          # objectness learns 1 at every positive, not its box's GIoU: scores clear
                          # the flight stack's 0.5 while boxes are still rough
                          # (measured, giou: AP@0.5 0.921, recall 0.463)
-obj_fine: 1.0            # as the paper (measured, 4 as Ultralytics: AP@0.5 0.939, recall 0.901)
-obj_ignore: 1.0          # as the paper: no negative left out
+obj_fine: 1.0            # as the paper (measured, 4 as Ultralytics: AP@0.5 0.939, recall 0.901;
+                         # on real clips: 0.609, 0.557)
+obj_ignore: 0.7          # Darknet's ignore_thresh: a cell whose box already covers a drone is not
+                         # taught "background", so scores at the drone rise (measured on real
+                         # clips, 1 as the paper: AP@0.5 0.910, recall 0.652)
