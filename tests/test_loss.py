@@ -63,9 +63,14 @@ def test_cells_are_clamped_and_large_boxes_go_coarse():
 
 
 def one_positive() -> LayerTargets:
-    """Image 0, anchor 0 (1 x 1.5 cells), cell row 1 column 2; target (0.5, 0.5, 2, 3) cells."""
+    """Image 0, anchor 0 (1 x 1.5 cells), cell row 1 column 2; target (0.5, 0.5, 2, 3) cells
+    from that cell, the drone (2.5, 1.5, 2, 3) in the layer's cells."""
     index = [torch.tensor([k]) for k in (0, 0, 1, 2)]
-    return LayerTargets(*index, torch.tensor([[0.5, 0.5, 2.0, 3.0]]), torch.tensor([[1.0, 1.5]]))
+    anchors = torch.tensor([[1.0, 1.5]])
+    box = torch.tensor([[0.5, 0.5, 2.0, 3.0]])
+    return LayerTargets(
+        *index, box, anchors, torch.tensor([0]), torch.tensor([[2.5, 1.5, 2.0, 3.0]]), anchors
+    )
 
 
 def test_loss_of_a_perfect_prediction():
@@ -102,8 +107,9 @@ def test_objectness_balance_between_layers():
     """Two layers, no positives, all logits zero: each layer's objectness BCE is ln 2. Equal
     balance (the paper) gives L_obj = 2 ln 2; balance (1, 4), the fine layer weighed four
     times, gives 5 ln 2; the box term is 0 without positives."""
-    empty = LayerTargets(*(torch.zeros(0, dtype=torch.long) for _ in range(4)),
-                         torch.zeros(0, 4), torch.zeros(0, 2))  # fmt: skip
+    none = torch.zeros(0, dtype=torch.long)
+    empty = LayerTargets(none, none, none, none, torch.zeros(0, 4), torch.zeros(0, 2), none,
+                         torch.zeros(0, 4), torch.ones(3, 2))  # fmt: skip
     heads = [torch.zeros(1, 3, 2, 2, 6), torch.zeros(1, 3, 4, 4, 6)]
     ln2 = 0.693147
     assert compute_loss(heads, [empty, empty]).obj == pytest.approx(2 * ln2, rel=1e-5)
@@ -131,9 +137,6 @@ def test_ignored_negative_leaves_the_objectness_loss():
     cells. With ``ignore_iou`` 0.3 the cell at (1, 1) leaves the sum, not the count: L_obj =
     11 / 12 ln 2, and its obj logit gets no gradient; 0.5, or 1 (the paper), ignores none."""
     t = one_positive()
-    t.truth_image = torch.tensor([0])
-    t.truth_box = torch.tensor([[2.5, 1.5, 2.0, 3.0]])
-    t.layer_anchors = torch.tensor([[1.0, 1.5]])
     p = torch.zeros(1, 1, 3, 4, 6)
     p[0, 0, 1, 1, 2:4] = torch.log(torch.tensor(2.0))
     p.requires_grad_(True)
@@ -152,9 +155,6 @@ def test_a_positive_is_never_ignored():
     cell overlapping the drone is left out, but the positive stays: its obj logit 0 against
     target 1 (giou_ratio 0) has gradient 64.3 * (0.5 - 1) / 12."""
     t = one_positive()
-    t.truth_image = torch.tensor([0])
-    t.truth_box = torch.tensor([[2.5, 1.5, 2.0, 3.0]])
-    t.layer_anchors = torch.tensor([[1.0, 1.5]])
     p = torch.zeros(1, 1, 3, 4, 6, requires_grad=True)
     compute_loss([p], [t], giou_ratio=0.0, ignore_iou=0.0).total.backward()
     assert p.grad[0, 0, 1, 2, 4] == pytest.approx(64.3 * -0.5 / 12, rel=1e-4)

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import torch
 from torch.nn import functional as F
 
+from .model import decode
+
 ANCHOR_IOU = 0.20  # a (target, anchor) pair is positive above this width-height IoU
 GIOU_GAIN = 3.54  # = 64.3 * k_bal, k_bal = 0.055 (paper)
 OBJ_GAIN = 64.3
@@ -37,9 +39,9 @@ class LayerTargets:
     gx: torch.Tensor  # (P,) long, column
     box: torch.Tensor  # (P, 4)
     anchors: torch.Tensor  # (P, 2)
-    truth_image: torch.Tensor | None = None  # (M,) long
-    truth_box: torch.Tensor | None = None  # (M, 4) cx cy w h, grid cells
-    layer_anchors: torch.Tensor | None = None  # (A, 2), grid cells
+    truth_image: torch.Tensor  # (M,) long
+    truth_box: torch.Tensor  # (M, 4) cx cy w h, grid cells
+    layer_anchors: torch.Tensor  # (A, 2), grid cells
 
 
 def wh_iou(wh1: torch.Tensor, wh2: torch.Tensor) -> torch.Tensor:
@@ -66,14 +68,13 @@ def build_targets(
     for (ny, nx), anchors, stride in zip(grids, anchors_px, strides, strict=True):
         anchors = anchors.to(targets.device, torch.float32) / stride
         gain = torch.tensor([nx, ny, nx, ny], device=targets.device, dtype=torch.float32)
-        t = targets[:, 2:6] * gain  # cx cy w h in grid cells
-        ious = wh_iou(anchors, t[:, 2:4])  # (A, M)
+        truth = targets[:, 2:6] * gain  # cx cy w h in grid cells
+        ious = wh_iou(anchors, truth[:, 2:4])  # (A, M)
         a, m = (ious > anchor_iou).nonzero(as_tuple=True)
-        t, images = t[m], targets[m, 0].long()
+        t, images = truth[m], targets[m, 0].long()
         gx = t[:, 0].long().clamp(0, nx - 1)
         gy = t[:, 1].long().clamp(0, ny - 1)
         box = torch.cat((t[:, 0:1] - gx[:, None], t[:, 1:2] - gy[:, None], t[:, 2:4]), 1)
-        truth = targets[:, 2:6] * gain
         out.append(
             LayerTargets(images, a, gy, gx, box, anchors[a], targets[:, 0].long(), truth, anchors)
         )
@@ -114,24 +115,11 @@ def ignored_negatives(p: torch.Tensor, t: LayerTargets, ignore_iou: float) -> to
     as its assigned anchor; teaching it "background" would teach the features that see the
     drone to say "nothing here"."""
     ignored = torch.zeros(p.shape[:4], dtype=torch.bool, device=p.device)
-    if t.truth_box is None or t.truth_image is None or t.layer_anchors is None:
-        return ignored
-    if ignore_iou >= 1.0 or not len(t.truth_box):
-        return ignored
-    _, _, ny, nx = p.shape[:4]
-    gy, gx = torch.meshgrid(torch.arange(ny, device=p.device), torch.arange(nx, device=p.device),
-                            indexing="ij")  # fmt: skip
-    grid = torch.stack((gx, gy), -1).to(p.dtype)  # (H, W, 2): x, y
-    with torch.no_grad():
-        xy = torch.sigmoid(p[..., :2]) + grid
-        wh = (
-            torch.exp(p[..., 2:4]).clamp(max=1e3) * t.layer_anchors.to(p.dtype)[None, :, None, None]
-        )
-        boxes = torch.cat((xy, wh), -1)
-        for n in t.truth_image.unique().tolist():
-            truth = t.truth_box[t.truth_image == n]
-            best = box_iou_cxcywh(boxes[n].reshape(-1, 4), truth).max(1).values
-            ignored[n] = best.reshape(ignored.shape[1:]) > ignore_iou
+    boxes = decode(p.detach(), t.layer_anchors, 1)[..., :4]  # stride 1: grid cells, as the truth
+    for n in t.truth_image.unique().tolist():
+        truth = t.truth_box[t.truth_image == n]
+        best = box_iou_cxcywh(boxes[n].reshape(-1, 4), truth).max(1).values
+        ignored[n] = best.reshape(ignored.shape[1:]) > ignore_iou
     return ignored
 
 
@@ -167,7 +155,8 @@ def compute_loss(
     balance = obj_balance if obj_balance is not None else [1.0] * len(heads)
     for p, t, weight in zip(heads, layer_targets, balance, strict=True):
         tobj = torch.zeros_like(p[..., 4])
-        keep = (~ignored_negatives(p, t, ignore_iou)).to(tobj.dtype)
+        # None: every cell weighs 1 (nothing can overlap by more than IoU 1)
+        keep = (~ignored_negatives(p, t, ignore_iou)).to(tobj.dtype) if ignore_iou < 1 else None
         if len(t.image):
             ps = p[t.image, t.anchor, t.gy, t.gx]
             pbox = torch.cat(
@@ -177,7 +166,8 @@ def compute_loss(
             lbox = lbox + (1.0 - giou).mean()
             quality = giou.detach().clamp(0).to(tobj.dtype)
             tobj[t.image, t.anchor, t.gy, t.gx] = (1.0 - giou_ratio) + giou_ratio * quality
-            keep[t.image, t.anchor, t.gy, t.gx] = 1.0  # a positive is never ignored
+            if keep is not None:
+                keep[t.image, t.anchor, t.gy, t.gx] = 1.0  # a positive is never ignored
         lobj = lobj + weight * F.binary_cross_entropy_with_logits(p[..., 4], tobj, weight=keep)
     total = giou_gain * lbox + obj_gain * lobj
     return LossParts(total, float(lbox.detach()), float(lobj.detach()))
