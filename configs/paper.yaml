@@ -29,3 +29,5 @@ obj_target: giou          # objectness target at positives: giou (paper: the box
 obj_fine: 1.0            # objectness loss of the finest (stride 16) layer x this (paper: 1, equal)
 obj_ignore: 1.0          # a negative whose box overlaps a drone by more than this IoU is left out
                          # of the objectness loss (Darknet's ignore_thresh, 0.7; paper: 1, none)
+near_cells: 0.0          # a target is also positive in the neighbouring cell across an edge its
+                         # centre lies within this many cells of (paper: 0, its own cell only)

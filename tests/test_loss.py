@@ -158,3 +158,31 @@ def test_a_positive_is_never_ignored():
     p = torch.zeros(1, 1, 3, 4, 6, requires_grad=True)
     compute_loss([p], [t], giou_ratio=0.0, ignore_iou=0.0).total.backward()
     assert p.grad[0, 0, 1, 2, 4] == pytest.approx(64.3 * -0.5 / 12, rel=1e-4)
+
+
+def test_near_cells_add_the_neighbours_across_close_edges():
+    """The 24x28 px target of test_assignment_of_a_crafted_target, at stride 16 in column 16
+    (offset 0.32) and row 12 (offset 0.0), all three anchors positive. With near_cells 0.25:
+    0.32 is not within 0.25 of either side edge (0.32 > 0.25, 1 - 0.32 = 0.68), 0.0 is within
+    0.25 of the top edge: each anchor also in row 11, offset 1.0 from it. With 0.4 the left
+    neighbour, column 15 at offset 1.32, joins."""
+    targets = torch.tensor([[1, 0, 0.51, 0.5, 24 / 512, 28 / 384]])
+    _, fine = build_targets(targets, GRIDS, [ANCHORS_32, ANCHORS_16], [32, 16], near_cells=0.25)
+    cells = sorted(zip(fine.anchor.tolist(), fine.gy.tolist(), fine.gx.tolist(), strict=True))
+    assert cells == [(k, row, 16) for k in range(3) for row in (11, 12)]
+    above = fine.box[fine.gy == 11]
+    assert above[:, :2].flatten().tolist() == pytest.approx([0.32, 1.0] * 3, abs=1e-5)
+    assert fine.image.tolist() == [1] * 6 and torch.allclose(fine.anchors[3:], ANCHORS_16 / 16)
+    _, wider = build_targets(targets, GRIDS, [ANCHORS_32, ANCHORS_16], [32, 16], near_cells=0.4)
+    assert sorted(set(zip(wider.gy.tolist(), wider.gx.tolist(), strict=True))) == [
+        (11, 16), (12, 15), (12, 16)
+    ]  # fmt: skip
+    assert wider.box[wider.gx == 15][0, 0].item() == pytest.approx(1.32, abs=1e-5)
+
+
+def test_near_cells_stay_inside_the_grid():
+    """A target at the top-left corner (offset 0.1, 0.1 in cell 0, 0) has no cell above or to
+    its left: near_cells 0.25 adds none."""
+    targets = torch.tensor([[0, 0, 1.6 / 512, 1.6 / 384, 24 / 512, 28 / 384]])  # (1.6, 1.6) px
+    _, fine = build_targets(targets, GRIDS, [ANCHORS_32, ANCHORS_16], [32, 16], near_cells=0.25)
+    assert fine.gx.tolist() == [0] * 3 and fine.gy.tolist() == [0] * 3

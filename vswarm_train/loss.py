@@ -56,13 +56,17 @@ def build_targets(
     anchors_px: Sequence[torch.Tensor],
     strides: Sequence[int],
     anchor_iou: float = ANCHOR_IOU,
+    near_cells: float = 0.0,
 ) -> list[LayerTargets]:
     """Assign targets to anchors and cells, layer by layer.
 
     ``grids`` are the layers' (rows, columns), ``anchors_px`` their (A, 2) anchors in input
     pixels, ``strides`` their strides. A target is positive on every anchor whose width-height
     IoU with it exceeds ``anchor_iou``, on every layer, in the one cell holding its centre
-    (clamped into the grid).
+    (clamped into the grid), and also in the neighbouring cell across each edge its centre lies
+    within ``near_cells`` cells of (0: the centre cell only, the paper). Such a neighbour must
+    predict a centre offset just outside (0, 1), which the sigmoid decode nears but cannot reach:
+    ``near_cells`` is how far its box may stay off, in cells.
     """
     out = []
     for (ny, nx), anchors, stride in zip(grids, anchors_px, strides, strict=True):
@@ -74,11 +78,38 @@ def build_targets(
         t, images = truth[m], targets[m, 0].long()
         gx = t[:, 0].long().clamp(0, nx - 1)
         gy = t[:, 1].long().clamp(0, ny - 1)
+        if near_cells > 0:
+            a, t, images, gx, gy = with_near_cells(a, t, images, gx, gy, near_cells, (ny, nx))
         box = torch.cat((t[:, 0:1] - gx[:, None], t[:, 1:2] - gy[:, None], t[:, 2:4]), 1)
         out.append(
             LayerTargets(images, a, gy, gx, box, anchors[a], targets[:, 0].long(), truth, anchors)
         )
     return out
+
+
+def with_near_cells(
+    a: torch.Tensor,
+    t: torch.Tensor,
+    images: torch.Tensor,
+    gx: torch.Tensor,
+    gy: torch.Tensor,
+    reach: float,
+    grid: tuple[int, int],
+) -> tuple[torch.Tensor, ...]:
+    """The positives (anchor, box in cells, image, column, row) and, after them, a copy of each
+    in the cell left / right / above / below it wherever its centre lies within ``reach`` cells
+    of that edge and the cell is inside the ``grid`` (rows, columns)."""
+    ny, nx = grid
+    fx, fy = t[:, 0] - gx, t[:, 1] - gy  # the centre within its cell
+    picks, cols, rows = [torch.arange(len(a), device=a.device)], [gx], [gy]
+    for dx, dy, near in ((-1, 0, fx < reach), (1, 0, fx > 1 - reach),
+                         (0, -1, fy < reach), (0, 1, fy > 1 - reach)):  # fmt: skip
+        ok = near & (gx + dx >= 0) & (gx + dx < nx) & (gy + dy >= 0) & (gy + dy < ny)
+        picks.append(ok.nonzero(as_tuple=True)[0])
+        cols.append(gx[ok] + dx)
+        rows.append(gy[ok] + dy)
+    k = torch.cat(picks)
+    return a[k], t[k], images[k], torch.cat(cols), torch.cat(rows)
 
 
 def bbox_giou(box1: torch.Tensor, box2: torch.Tensor) -> torch.Tensor:

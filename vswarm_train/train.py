@@ -139,6 +139,7 @@ def train_one_epoch(
             [y.anchors for y in layers],
             [y.stride for y in layers],
             hyp.anchor_iou,
+            hyp.near_cells,
         )
         # The GIoU objectness target ramps in from 1 over the warm-up; "one" keeps it at 1.
         ratio = min(1.0, ni / warmup_iters) if hyp.obj_target == "giou" else 0.0

@@ -50,6 +50,7 @@ class Hyp:
     obj_target: str = "giou"
     obj_fine: float = 1.0
     obj_ignore: float = 1.0
+    near_cells: float = 0.0
 
     def __post_init__(self) -> None:
         check_settings(
@@ -68,6 +69,8 @@ class Hyp:
                   if self.optimizer not in OPTIMIZERS else []),
                 *([f"obj_target must be one of {OBJ_TARGETS}"]
                   if self.obj_target not in OBJ_TARGETS else []),
+                *(["near_cells must be in [0, 0.5]"]
+                  if not 0 <= self.near_cells <= 0.5 else []),
             ],
         )  # fmt: skip
 
