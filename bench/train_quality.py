@@ -19,7 +19,10 @@ time of each.
   ``python3 -m venv /tmp/ultra && /tmp/ultra/bin/pip install torch==2.14.1 torchvision==0.29.1
   ultralytics``. Its detections on the val images (confidence 0.001, NMS 0.6, at ``--img``)
   are scored by our pycocotools code, so both sides meet one evaluator; Ultralytics' own
-  mAP50 is printed too.
+  mAP50 is printed too. Its ``yolov3-tiny.yaml`` is the YOLOv3-tiny backbone under its own
+  anchor-free v8 head (two 3x3 convolutions per branch, DFL boxes; 12.1 M parameters for one
+  class against our 8.7 M), not a network the flight stack can load; and with ``epochs`` <=
+  its ``close_mosaic`` of 10 it trains on whole frames throughout.
 """
 
 from __future__ import annotations
