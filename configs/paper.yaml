@@ -31,3 +31,4 @@ obj_ignore: 1.0          # a negative whose box overlaps a drone by more than th
                          # of the objectness loss (Darknet's ignore_thresh, 0.7; paper: 1, none)
 near_cells: 0.0          # a target is also positive in the neighbouring cell across an edge its
                          # centre lies within this many cells of (paper: 0, its own cell only)
+copy_paste: 0            # drones pasted into each sample from other training images (paper: none)

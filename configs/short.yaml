@@ -46,3 +46,4 @@ obj_ignore: 0.7          # Darknet's ignore_thresh: a cell whose box already cov
                          # taught "background", so scores at the drone rise (measured on real
                          # clips, 1 as the paper: AP@0.5 0.910, recall 0.652)
 near_cells: 0.0          # as the paper: each drone positive in the cell of its centre only
+copy_paste: 0            # as the paper: no drones pasted from other images

@@ -1,9 +1,10 @@
-"""Dataset loading and checks, mosaic geometry, multi-scale sizes, collate."""
+"""Dataset loading and checks, mosaic geometry, pasted drones, multi-scale sizes, collate."""
 
 from __future__ import annotations
 
 import random
 
+import cv2
 import numpy as np
 import pytest
 
@@ -15,6 +16,7 @@ from vswarm_train.data import (
     load_split,
     mosaic,
     multiscale_sizes,
+    paste_drones,
     to_input,
 )
 from vswarm_train.formats import FormatError, write_data_yaml
@@ -55,6 +57,43 @@ def test_mosaic_keeps_boxes_on_their_pixels(scale):
         assert (bright & ~inside).sum() <= 4 * 5 * 128
 
 
+def test_pasted_drones_land_on_free_ground_at_the_tile_scale():
+    """A donor frame of 200 x 160 px holds a 20 x 10 px bright drone (250) on dark ground (30),
+    labelled with a 24 x 14 px box at (100, 80); the sample is a 128 x 128 grey (114) image with
+    one box in its top-left quarter. Scaled as a mosaic tile (long side 200 -> 128: factor
+    0.64) the box is 15.36 x 8.96 -> 15 x 9 px. Each paste lies off the existing box; inside it
+    the drone's middle is bright, the box's corners (the donor's dark ground, 0 grey levels from
+    its border's median) keep the sample's grey, and nothing outside the box changed. A donor
+    without labels gives nothing, nor one whose drone is 15 grey levels off its ground (below
+    PASTE_HIGH, 18: no pixel fully drone); the input image is left as it was."""
+    donor = np.full((160, 200), 30, np.uint8)
+    donor[75:85, 90:110] = 250
+    donor_labels = np.array([[0, 100 / 200, 80 / 160, 24 / 200, 14 / 160]], np.float32)
+    sample = np.full((128, 128), 114, np.uint8)
+    own = np.array([[0, 0.25, 0.25, 0.5, 0.5]], np.float32)  # the top-left quarter
+    rng, cfg = random.Random(0), AugmentConfig()
+    for _ in range(20):
+        before = sample.copy()
+        donors = [(donor, donor_labels), (donor, np.zeros((0, 5), np.float32))]
+        out, lab = paste_drones(sample, own, donors, 128, rng, cfg)
+        assert np.array_equal(sample, before) and len(lab) == 2
+        assert np.array_equal(lab[0], own[0])
+        _, cx, cy, w, h = lab[1]
+        assert (round(float(w * 128)), round(float(h * 128))) == (15, 9)
+        x1, y1 = round(float((cx - w / 2) * 128)), round(float((cy - h / 2) * 128))
+        assert x1 >= 64 or y1 >= 64  # not on the box already there
+        box = out[y1 : y1 + 9, x1 : x1 + 15]
+        assert (box[3:6, 3:12] > 200).all()
+        assert box[0, 0] == box[0, -1] == box[-1, 0] == box[-1, -1] == 114
+        outside = out.copy()
+        outside[y1 : y1 + 9, x1 : x1 + 15] = 114
+        assert (outside == 114).all()
+    faint = donor.copy()
+    faint[75:85, 90:110] = 30 + 15  # 15 grey levels off its ground: never fully drone
+    out, lab = paste_drones(sample, own, [(faint, donor_labels)], 128, rng, cfg)
+    assert len(lab) == 1 and np.array_equal(out, sample)
+
+
 def test_mosaic_scale_jitter_changes_the_drone_sizes():
     """A 50 px wide rectangle in a 160 px wide frame is 50 * 128 / 160 = 40 px wide in a 128 px
     mosaic tile; with scale 0.5 its width is 40 * U(0.5, 1.5): at most 60 px, seldom 40."""
@@ -75,8 +114,6 @@ def test_mosaic_scale_jitter_changes_the_drone_sizes():
 
 
 def _dataset(tmp_path, lines: dict[str, str]):
-    import cv2
-
     for name, text in lines.items():
         (tmp_path / "images" / "f").mkdir(parents=True, exist_ok=True)
         (tmp_path / "labels" / "f").mkdir(parents=True, exist_ok=True)
@@ -118,3 +155,28 @@ def test_background_and_validation_letterbox(tmp_path):
     x = to_input(images, "cpu")
     assert x.shape == (2, 3, 32, 32) and float(x.max()) <= 1.0
     assert label_path(split.images[0]).name == "a.txt"
+
+
+def test_training_samples_get_pasted_drones_the_same_each_time(tmp_path):
+    """Three 64 x 48 frames, each a 10 x 6 px bright drone on black in a 14 x 10 px box; whole
+    frames (no mosaic) at 64 px with copy_paste 2: a sample holds its own drone and up to two
+    pasted ones, and the same (epoch, index) draws the same sample again."""
+    for name in "abc":
+        (tmp_path / "images" / "f").mkdir(parents=True, exist_ok=True)
+        (tmp_path / "labels" / "f").mkdir(parents=True, exist_ok=True)
+        frame = np.zeros((48, 64), np.uint8)
+        frame[21:27, 27:37] = 250
+        cv2.imwrite(str(tmp_path / "images" / "f" / f"{name}.png"), frame)
+        (tmp_path / "labels" / "f" / f"{name}.txt").write_text("0 0.5 0.5 0.21875 0.208333\n")
+    write_data_yaml(tmp_path / "data.yaml", tmp_path, ["images/f"], ["images/f"])
+    split = load_split(tmp_path / "data.yaml", "train")
+    plain = YoloDataset(split, 64, AugmentConfig(mosaic=False, flip_lr=0, brightness=0))
+    pasted = YoloDataset(split, 64, AugmentConfig(mosaic=False, flip_lr=0, brightness=0,
+                                                  copy_paste=2))  # fmt: skip
+    counts = [len(pasted[i][1]) for i in range(3) for _ in range(2)]
+    assert [len(plain[i][1]) for i in range(3)] == [1, 1, 1]
+    assert max(counts) == 3 and min(counts) >= 2
+    for i in range(3):
+        first, again = pasted[i], pasted[i]
+        assert np.array_equal(first[0], again[0]) and np.array_equal(first[1], again[1])
+        assert (first[0] > 200).sum() > (plain[i][0] > 200).sum()

@@ -20,7 +20,14 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from .formats import IMAGE_SUFFIXES, FormatError, read_data_yaml, read_yolo, resolve_inside
+from .formats import (
+    IMAGE_SUFFIXES,
+    BoxXYXY,
+    FormatError,
+    read_data_yaml,
+    read_yolo,
+    resolve_inside,
+)
 
 PAD_VALUE = 114  # mosaic canvas and letterbox fill (the authors' grey)
 
@@ -35,6 +42,10 @@ class AugmentConfig:
     # each mosaic tile's long side is size * U(1 - scale, 1 + scale): drones at other sizes than
     # the frames hold (Ultralytics' scale); 0: every tile at the training size
     scale: float = 0.0
+    # drones pasted into each sample, each cut out (its labelled box) of a random training image,
+    # scaled as a mosaic tile would be, and put where it covers no other box: each drone seen
+    # against the backgrounds of other clips; 0: none
+    copy_paste: int = 0
     min_box_px: float = 4.0  # a mosaic box must stay wider and taller than this, px
     min_box_area_kept: float = 0.2  # and keep more than this share of its area
     max_box_aspect: float = 10.0  # and stay less elongated than this
@@ -194,6 +205,77 @@ def mosaic(
     return out, np.concatenate([b[:, :1], cxcywh / s], 1).astype(np.float32)
 
 
+# A pasted box brings only its drone: the pixels that differ from the box's own background (the
+# median of its border) by more than PASTE_LOW grey levels, fully from PASTE_HIGH; the rest shows
+# the sample through, so no rectangle of another clip's sky marks where a drone was put. A box
+# none of whose pixels is fully drone is not pasted (a label on nothing to see). On the Halmstad
+# hand boxes (loose: the drone fills a tenth of its box) these weights cover a median 7 % of a box.
+PASTE_LOW, PASTE_HIGH = 6.0, 18.0
+
+
+def drone_mask(patch: np.ndarray) -> np.ndarray:
+    """(h, w) float weights in [0, 1]: how much of each pixel of ``patch`` is drone."""
+    ring = np.concatenate([patch[0], patch[-1], patch[:, 0], patch[:, -1]]).astype(np.float32)
+    away = np.abs(patch.astype(np.float32) - np.median(ring))
+    return np.clip((away - PASTE_LOW) / (PASTE_HIGH - PASTE_LOW), 0.0, 1.0)
+
+
+def paste_drones(
+    image: np.ndarray,
+    labels: np.ndarray,
+    donors: Sequence[tuple[np.ndarray, np.ndarray]],
+    size: int,
+    rng: random.Random,
+    cfg: AugmentConfig,
+    tries: int = 10,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``image`` with one drone of each donor (image, labels [class, cx, cy, w, h] normalised)
+    pasted in, and ``labels`` (normalised to ``image``) with their boxes appended.
+
+    The donor's box (a random one of its labels; a donor without any gives nothing) is cut out,
+    resized by the factor that makes the donor's long side ``size`` times U(1 - scale,
+    1 + scale) (as ``mosaic`` resizes a tile), and put at a random place where it overlaps no
+    box of ``image``, old or pasted (``tries`` draws, else left out), its drone's pixels
+    (``drone_mask``) blended in. Boxes narrower or lower than ``min_box_px`` once resized, and
+    boxes with no pixel fully drone, are left out. Returns a new image; ``image`` is left as it
+    is.
+    """
+    out, h, w = image.copy(), *image.shape
+    boxes = [BoxXYXY.from_yolo(*lab[1:5], w, h) for lab in labels]  # pixel corners
+    added = []
+    for donor, donor_labels in donors:
+        if not len(donor_labels):
+            continue
+        cls, *cxcywh = donor_labels[rng.randrange(len(donor_labels))]
+        dh, dw = donor.shape
+        cut = BoxXYXY.from_yolo(*cxcywh, dw, dh).clip(dw, dh)
+        x1, y1, x2, y2 = int(cut.x1), int(cut.y1), math.ceil(cut.x2), math.ceil(cut.y2)
+        jitter = rng.uniform(1 - cfg.scale, 1 + cfg.scale) if cfg.scale else 1.0
+        factor = size / max(dh, dw) * jitter
+        pw, ph = round((x2 - x1) * factor), round((y2 - y1) * factor)
+        if pw <= cfg.min_box_px or ph <= cfg.min_box_px or pw >= w or ph >= h:
+            continue
+        for _ in range(tries):
+            px, py = rng.randrange(w - pw + 1), rng.randrange(h - ph + 1)
+            box = BoxXYXY(px, py, px + pw, py + ph)
+            if all(box.iou(b) == 0 for b in boxes):
+                break
+        else:
+            continue
+        interp = cv2.INTER_AREA if factor < 1 else cv2.INTER_LINEAR
+        patch = cv2.resize(donor[y1:y2, x1:x2], (pw, ph), interpolation=interp)
+        alpha = drone_mask(patch)
+        if alpha.max() < 1:
+            continue
+        region = out[py : py + ph, px : px + pw]
+        region[:] = np.rint(alpha * patch + (1 - alpha) * region).astype(np.uint8)
+        boxes.append(box)
+        added.append([cls, (px + pw / 2) / w, (py + ph / 2) / h, pw / w, ph / h])
+    if not added:
+        return out, labels
+    return out, np.concatenate([labels, np.asarray(added, np.float32)]).astype(np.float32)
+
+
 def photometric(cfg: AugmentConfig) -> A.Compose:
     """Brightness gain 1 + U(-b, b) and a horizontal flip (boxes follow), via albumentations."""
     return A.Compose(
@@ -299,6 +381,10 @@ class YoloDataset(torch.utils.data.Dataset):
             )
         else:
             img, lab = self.letterboxed(i, original)
+        if self.augment.copy_paste:
+            picks = [rng.randrange(len(self)) for _ in range(self.augment.copy_paste)]
+            donors = [(self.image(k), self.split.labels[k]) for k in picks]
+            img, lab = paste_drones(img, lab, donors, self.size, rng, self.augment)
         self.transform.set_random_seed(rng.randrange(1 << 31))
         out = self.transform(image=img, bboxes=lab[:, 1:], classes=lab[:, 0])
         boxes = np.asarray(out["bboxes"], np.float32).reshape(-1, 4)

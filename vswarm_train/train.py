@@ -222,7 +222,11 @@ def make_datasets(
     if not train_split.images:
         raise FormatError(f"{cfg.data}: the train split holds no images")
     augment = AugmentConfig(
-        mosaic=hyp.mosaic, brightness=hyp.brightness, flip_lr=hyp.flip_lr, scale=hyp.scale
+        mosaic=hyp.mosaic,
+        brightness=hyp.brightness,
+        flip_lr=hyp.flip_lr,
+        scale=hyp.scale,
+        copy_paste=hyp.copy_paste,
     )
     return YoloDataset(train_split, cfg.img, augment, cfg.cache), YoloDataset(
         val_split, cfg.img, None, cfg.cache

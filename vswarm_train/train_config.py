@@ -51,6 +51,7 @@ class Hyp:
     obj_fine: float = 1.0
     obj_ignore: float = 1.0
     near_cells: float = 0.0
+    copy_paste: int = 0
 
     def __post_init__(self) -> None:
         check_settings(
@@ -59,7 +60,7 @@ class Hyp:
             at_least_one=("nominal_batch",),
             positive=("lr0", "ema_ramp"),
             non_negative=("weight_decay", "warmup_epochs", "warmup_iterations", "warmup_bias_lr",
-                          "giou", "obj", "brightness", "close_mosaic", "obj_fine"),
+                          "giou", "obj", "brightness", "close_mosaic", "obj_fine", "copy_paste"),
             unit=("lrf", "anchor_iou", "obj_ignore", "ema_ramp_max_fraction",
                   "ema_window_max_fraction"),
             probability=("momentum", "warmup_momentum", "warmup_max_fraction", "ema_decay",
