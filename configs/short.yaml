@@ -7,9 +7,10 @@
 # frames), 6 epochs at 320, batch 16, from scratch, 2 CPU cores, held-out flight; "measured on real
 # clips": the 12 Halmstad clips' hand boxes, every 8th frame (313 train / 158 val frames, split by
 # clip), COCO weights, 10 epochs at 416, batch 16 (`bench/train_quality.py --data real --every 8
-# --epochs 10 --img 416 --weights ../shared/weights/yolov3-tiny.weights`). With this file as it is:
-# real clips AP@0.5 0.920, precision / recall 0.944 / 0.741 at confidence 0.5; demo AP@0.5
-# 0.934, 0.973 / 0.901.
+# --epochs 10 --img 416 --weights ../shared/weights/yolov3-tiny.weights`; "from scratch": the same
+# without --weights). With this file as it is: real clips AP@0.5 0.908, precision / recall
+# 0.887 / 0.899 at confidence 0.5 (from scratch 0.301, 0.444 / 0.101); demo AP@0.5 0.953,
+# 0.929 / 0.967.
 # Each "measured" below is this file with that one value changed, as the file stood then.
 lr0: 0.002               # AdamW's step is about lr0 per weight, whatever the gradient's scale
 lrf: 0.05                # as the paper: cosine to 5 % of lr0
@@ -46,4 +47,8 @@ obj_ignore: 0.7          # Darknet's ignore_thresh: a cell whose box already cov
                          # taught "background", so scores at the drone rise (measured on real
                          # clips, 1 as the paper: AP@0.5 0.910, recall 0.652)
 near_cells: 0.0          # as the paper: each drone positive in the cell of its centre only
-copy_paste: 0            # as the paper: no drones pasted from other images
+copy_paste: 2            # two drones pasted into each sample, cut out of other training frames
+                         # and blended in by their own pixels: each drone against other clips'
+                         # backgrounds (measured on real clips, 0: AP@0.5 0.920, recall 0.741;
+                         # from scratch, 0: AP@0.5 0.195, recall 0.032; measured, 0: AP@0.5
+                         # 0.934, recall 0.901)
