@@ -209,7 +209,8 @@ def mosaic(
 # median of its border) by more than PASTE_LOW grey levels, fully from PASTE_HIGH; the rest shows
 # the sample through, so no rectangle of another clip's sky marks where a drone was put. A box
 # none of whose pixels is fully drone is not pasted (a label on nothing to see). On the Halmstad
-# hand boxes (loose: the drone fills a tenth of its box) these weights cover a median 7 % of a box.
+# hand boxes, drawn loose around the drone, these weights cover a median 7 % of a box (10 and 30
+# grey levels, 5 %: more of the drones' fainter pixels left behind).
 PASTE_LOW, PASTE_HIGH = 6.0, 18.0
 
 
