@@ -52,3 +52,4 @@ copy_paste: 2            # two drones pasted into each sample, cut out of other 
                          # backgrounds (measured on real clips, 0: AP@0.5 0.920, recall 0.741;
                          # from scratch, 0: AP@0.5 0.195, recall 0.032; measured, 0: AP@0.5
                          # 0.934, recall 0.901)
+box_loss: giou           # as the paper

@@ -7,6 +7,7 @@ import torch
 
 from vswarm_train.loss import (
     LayerTargets,
+    bbox_ciou,
     bbox_giou,
     box_iou_cxcywh,
     build_targets,
@@ -26,6 +27,17 @@ def test_giou_hand_worked():
     a = torch.tensor([[1.0, 1, 2, 2], [1, 1, 2, 2], [1, 1, 2, 2]])
     b = torch.tensor([[2.0, 1, 2, 2], [4, 1, 2, 2], [1, 1, 2, 2]])
     assert bbox_giou(a, b).tolist() == pytest.approx([1 / 3, -0.2, 1.0])
+
+
+def test_ciou_hand_worked():
+    """[0,2]x[0,2] vs [1,3]x[0,2]: IoU 1/3, centres 1 apart, enclosure 3 x 2 (diagonal^2 13),
+    same aspect (v = 0): CIoU = 1/3 - 1/13.
+    2x2 vs 4x2 on one centre: IoU 4 / 8 = 0.5, d = 0, v = 4 / pi^2 (atan 2 - atan 1)^2 =
+    0.0419560, alpha = v / (0.5 + v) = 0.0774159: CIoU = 0.5 - alpha v = 0.4967519.
+    Identical boxes: 1."""
+    a = torch.tensor([[1.0, 1, 2, 2], [1, 1, 2, 2], [1, 1, 2, 2]])
+    b = torch.tensor([[2.0, 1, 2, 2], [1, 1, 4, 2], [1, 1, 2, 2]])
+    assert bbox_ciou(a, b).tolist() == pytest.approx([1 / 3 - 1 / 13, 0.4967519, 1.0], abs=1e-6)
 
 
 def test_wh_iou_hand_worked():
@@ -101,6 +113,27 @@ def test_loss_gains_and_objectness_target():
     assert float(parts.total.detach()) == pytest.approx(3.54 * 0.75 + 64.3 * 0.693147, rel=1e-5)
     parts.total.backward()
     assert p.grad[0, 0, 1, 2, 4] == pytest.approx(64.3 * (0.5 - 0.25) / 12, rel=1e-4)
+
+
+def test_ciou_box_loss_pulls_a_held_box_to_the_centre():
+    """The x logit ln 3 puts the predicted box's centre at sigmoid(ln 3) = 0.75 in its cell:
+    (0.75, 0.5, 1, 1.5), inside the target (0.5, 0.5, 2, 3). IoU = GIoU = 1.5 / 6 = 0.25
+    wherever the box sits inside, so the GIoU loss has no gradient on x. CIoU subtracts
+    d^2 / c^2 = 0.25^2 / (2^2 + 3^2) = 0.0625 / 13 (same aspect, v = 0): box loss 0.754808,
+    and d(loss)/d(x logit) = 3.54 * 2 * 0.25 / 13 * sigmoid'(ln 3) = 3.54 * 0.0384615 *
+    0.1875 = 0.0255288 (positive: a smaller x brings the centre onto the truth's)."""
+    grads = {}
+    for box_loss in ("giou", "ciou"):
+        p = torch.zeros(1, 1, 3, 4, 6)
+        p[0, 0, 1, 2, 0] = torch.log(torch.tensor(3.0))
+        p.requires_grad_(True)
+        parts = compute_loss([p], [one_positive()], box_loss=box_loss)
+        parts.total.backward()
+        grads[box_loss] = (parts.giou, float(p.grad[0, 0, 1, 2, 0]))
+    assert grads["giou"] == pytest.approx((0.75, 0.0), abs=1e-6)
+    assert grads["ciou"] == pytest.approx((0.754808, 0.0255288), abs=1e-6)
+    with pytest.raises(ValueError, match="box_loss must be giou or ciou"):
+        compute_loss([p], [one_positive()], box_loss="diou")
 
 
 def test_objectness_balance_between_layers():

@@ -10,6 +10,7 @@ cxcywh (the YOLO txt convention); head outputs as the training-mode list of the 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -112,11 +113,11 @@ def with_near_cells(
     return a[k], t[k], images[k], torch.cat(cols), torch.cat(rows)
 
 
-def bbox_giou(box1: torch.Tensor, box2: torch.Tensor) -> torch.Tensor:
-    """Generalised IoU of paired cxcywh boxes (P, 4) x (P, 4) -> (P,).
-
-    GIoU = IoU - (C - U) / C, with C the area of the smallest box enclosing both.
-    """
+def _iou_and_enclosure(
+    box1: torch.Tensor, box2: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """IoU, union, and the width and height of the smallest box enclosing both, of paired
+    cxcywh boxes (P, 4) x (P, 4), each (P,)."""
     b1x1, b1x2 = box1[:, 0] - box1[:, 2] / 2, box1[:, 0] + box1[:, 2] / 2
     b1y1, b1y2 = box1[:, 1] - box1[:, 3] / 2, box1[:, 1] + box1[:, 3] / 2
     b2x1, b2x2 = box2[:, 0] - box2[:, 2] / 2, box2[:, 0] + box2[:, 2] / 2
@@ -125,11 +126,39 @@ def bbox_giou(box1: torch.Tensor, box2: torch.Tensor) -> torch.Tensor:
         torch.min(b1y2, b2y2) - torch.max(b1y1, b2y1)
     ).clamp(0)
     union = box1[:, 2] * box1[:, 3] + box2[:, 2] * box2[:, 3] - inter + 1e-16
-    iou = inter / union
     cw = torch.max(b1x2, b2x2) - torch.min(b1x1, b2x1)
     ch = torch.max(b1y2, b2y2) - torch.min(b1y1, b2y1)
+    return inter / union, union, cw, ch
+
+
+def bbox_giou(box1: torch.Tensor, box2: torch.Tensor) -> torch.Tensor:
+    """Generalised IoU of paired cxcywh boxes (P, 4) x (P, 4) -> (P,).
+
+    GIoU = IoU - (C - U) / C, with C the area of the smallest box enclosing both.
+    """
+    iou, union, cw, ch = _iou_and_enclosure(box1, box2)
     c_area = cw * ch + 1e-16
     return iou - (c_area - union) / c_area
+
+
+def bbox_ciou(box1: torch.Tensor, box2: torch.Tensor) -> torch.Tensor:
+    """Complete IoU (Zheng et al., AAAI 2020) of paired cxcywh boxes (P, 4) x (P, 4) -> (P,).
+
+    CIoU = IoU - d^2 / c^2 - alpha v: d the distance between the centres, c the diagonal of the
+    smallest box enclosing both, v = 4 / pi^2 (atan(w2 / h2) - atan(w1 / h1))^2 the aspect
+    mismatch, alpha = v / (1 - IoU + v) held constant in the gradient (as the paper). Unlike
+    GIoU, whose penalty vanishes once one box holds the other, the centre term keeps pulling
+    an overlapping box's centre onto the truth's.
+    """
+    iou, _, cw, ch = _iou_and_enclosure(box1, box2)
+    d2 = ((box1[:, :2] - box2[:, :2]) ** 2).sum(1)
+    c2 = cw**2 + ch**2 + 1e-16
+    aspect1 = torch.atan(box1[:, 2] / (box1[:, 3] + 1e-16))
+    aspect2 = torch.atan(box2[:, 2] / (box2[:, 3] + 1e-16))
+    v = (4 / math.pi**2) * (aspect2 - aspect1) ** 2
+    with torch.no_grad():
+        alpha = v / (1 - iou + v + 1e-16)
+    return iou - d2 / c2 - alpha * v
 
 
 def box_iou_cxcywh(box1: torch.Tensor, box2: torch.Tensor) -> torch.Tensor:
@@ -171,6 +200,7 @@ def compute_loss(
     giou_ratio: float = 1.0,
     obj_balance: Sequence[float] | None = None,
     ignore_iou: float = 1.0,
+    box_loss: str = "giou",
 ) -> LossParts:
     """``giou_gain * L_giou + obj_gain * L_obj`` (no class term: one class).
 
@@ -179,7 +209,11 @@ def compute_loss(
     ``obj_balance`` weighs each layer's objectness term (default: 1 each, the paper). A negative
     cell whose box overlaps a true box by more than ``ignore_iou`` is left out of the objectness
     term (weight 0, the mean still over all cells); 1 (the paper) leaves none out.
+    ``box_loss`` "ciou" puts ``1 - CIoU`` in place of ``1 - GIoU`` (the objectness target's box
+    quality stays the GIoU).
     """
+    if box_loss not in ("giou", "ciou"):
+        raise ValueError(f"box_loss must be giou or ciou, got {box_loss!r}")
     device = heads[0].device
     lbox = torch.zeros((), device=device)
     lobj = torch.zeros((), device=device)
@@ -194,7 +228,8 @@ def compute_loss(
                 (torch.sigmoid(ps[:, :2]), torch.exp(ps[:, 2:4]).clamp(max=1e3) * t.anchors), 1
             )
             giou = bbox_giou(pbox, t.box)
-            lbox = lbox + (1.0 - giou).mean()
+            overlap = bbox_ciou(pbox, t.box) if box_loss == "ciou" else giou
+            lbox = lbox + (1.0 - overlap).mean()
             quality = giou.detach().clamp(0).to(tobj.dtype)
             tobj[t.image, t.anchor, t.gy, t.gx] = (1.0 - giou_ratio) + giou_ratio * quality
             if keep is not None:

@@ -147,7 +147,7 @@ def train_one_epoch(
         balance = [hyp.obj_fine if y.stride == finest else 1.0 for y in layers]
         parts = compute_loss(
             heads, lt, hyp.giou, hyp.obj, giou_ratio=ratio, obj_balance=balance,
-            ignore_iou=hyp.obj_ignore,
+            ignore_iou=hyp.obj_ignore, box_loss=hyp.box_loss,
         )  # fmt: skip
         if not torch.isfinite(parts.total):
             raise FloatingPointError(f"epoch {epoch}, iteration {ni}: loss is {float(parts.total)}")

@@ -16,6 +16,7 @@ from .shipped import MODEL_CFG
 
 OPTIMIZERS = ("sgd", "adamw")
 OBJ_TARGETS = ("giou", "one")  # objectness target at positives: the box's GIoU (paper), or 1
+BOX_LOSSES = ("giou", "ciou")  # box loss: 1 - GIoU (paper) or 1 - CIoU
 
 
 @dataclass
@@ -52,6 +53,7 @@ class Hyp:
     obj_ignore: float = 1.0
     near_cells: float = 0.0
     copy_paste: int = 0
+    box_loss: str = "giou"
 
     def __post_init__(self) -> None:
         check_settings(
@@ -70,6 +72,8 @@ class Hyp:
                   if self.optimizer not in OPTIMIZERS else []),
                 *([f"obj_target must be one of {OBJ_TARGETS}"]
                   if self.obj_target not in OBJ_TARGETS else []),
+                *([f"box_loss must be one of {BOX_LOSSES}"]
+                  if self.box_loss not in BOX_LOSSES else []),
                 *(["near_cells must be in [0, 0.5]"]
                   if not 0 <= self.near_cells <= 0.5 else []),
             ],
