@@ -138,6 +138,9 @@ def main() -> None:
         "--hyp-set", nargs="*", default=[], metavar="KEY=VALUE", help="e.g. mosaic=false"
     )
     parser.add_argument("--runs", type=Path, default=None, help="keep our runs in this folder")
+    parser.add_argument(
+        "--seed", type=int, default=TrainConfig.seed, help="our runs' seed: rerun to see the noise"
+    )
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -167,6 +170,7 @@ def main() -> None:
                 project=args.runs or tmp / "runs",
                 name=f"run{k}",
                 val_every=args.epochs,
+                seed=args.seed,
             )
             overrides = dict(item.split("=", 1) for item in args.hyp_set)
             hyp, why = run_hyperparameters(
@@ -176,6 +180,7 @@ def main() -> None:
             ours[recipe] = result
             print(
                 f"ours ({why}){' ' + ' '.join(args.hyp_set) if args.hyp_set else ''}, {setting}, "
+                f"seed {args.seed}, "
                 f"from {args.weights or 'scratch'}: AP@0.5 {result['val/AP50']:.3f}, P / R at "
                 f"confidence 0.5 {result['val/P']:.3f} / {result['val/R']:.3f}, "
                 f"{(time.time() - t0) / 60:.1f} min",
