@@ -4,7 +4,8 @@ time of each.
 
     .venv/bin/python bench/train_quality.py [--data synthetic|real] [--epochs 10] [--batch 16]
         [--img 320] [--images 600] [--every 5] [--weights COCO.weights]
-        [--ultralytics /path/to/throwaway-venv/bin/python] [--no-ours] [--recipe auto]
+        [--ultralytics /path/to/throwaway-venv/bin/python] [--yolov5 PYTHON] [--no-ours]
+        [--recipe auto] [--seed 0]
         [--hyp-set KEY=VALUE ...] [--runs DIR]
 
 - ``synthetic``: ``--images`` images from ``write_dataset`` (80 % train, 20 % val).
@@ -23,6 +24,12 @@ time of each.
   anchor-free v8 head (two 3x3 convolutions per branch, DFL boxes; 12.1 M parameters for one
   class against our 8.7 M), not a network the flight stack can load; and with ``epochs`` <=
   its ``close_mosaic`` of 10 it trains on whole frames throughout.
+- ``--yolov5``: a Python with Ultralytics YOLOv5 7.0 (the ``yolov5`` pip package, e.g. in the
+  same venv: ``pip install yolov5``). It trains ``models/hub/yolov3-tiny.yaml``, which is our
+  network: the same layers, the same 1x1 anchor head and anchors, 8.7 M parameters (its
+  convolutions use SiLU where ours use leaky ReLU, and its decode is YOLOv5's). Its defaults
+  (``hyp.scratch-low.yaml``: SGD 0.01, mosaic, scale 0.5, HSV) but no AutoAnchor, so the
+  anchors stay the flight stack's. Scored as ``--ultralytics`` is.
 """
 
 from __future__ import annotations
@@ -92,17 +99,50 @@ def real_dataset(root: Path, every: int) -> Path:
     return root / "data.yaml"
 
 
-def ultralytics_ap(python: str, data: Path, args, tmp: Path) -> tuple[float, float, float, tuple]:
-    """(AP@0.5 by our evaluator, Ultralytics' own mAP50, minutes, (P, R) at confidence 0.5) of
-    Ultralytics' run."""
+YOLOV5_RUN = r"""
+import json, os, sys, time
+from pathlib import Path
+# YOLOv5 downloads its plotting font into its config dir unless one is there; nothing is plotted
+(Path(os.environ["YOLOV5_CONFIG_DIR"]) / "Arial.ttf").touch()
+# YOLOv5 7.0 pickles its whole model and reads its own checkpoints back (in training too), which
+# torch >= 2.6's weights_only refuses; this process reads only the checkpoints it writes itself
+os.environ["TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD"] = "1"
+import yolov5
+from yolov5 import train
+data, epochs, batch, img, workers, project, val_list, out = sys.argv[1:]
+cfg = Path(yolov5.__file__).parent / "models" / "hub" / "yolov3-tiny.yaml"
+t0 = time.time()
+train.run(data=data, cfg=str(cfg), weights="", epochs=int(epochs), batch_size=int(batch),
+          imgsz=int(img), workers=int(workers), device="cpu", project=project, name="u",
+          exist_ok=True, noval=True, noplots=True, noautoanchor=True)
+minutes = (time.time() - t0) / 60
+model = yolov5.load(str(Path(project) / "u" / "weights" / "last.pt"), device="cpu")
+model.conf, model.iou = 0.001, 0.6
+detections = {}
+for path in Path(val_list).read_text().split():
+    boxes = model(path, size=int(img)).xyxy[0].tolist()
+    detections[path] = [b[:5] for b in boxes]
+Path(out).write_text(json.dumps({"minutes": minutes, "map50": float("nan"),
+                                 "detections": detections}))
+"""
+
+
+def baseline_ap(
+    python: str, run: str, data: Path, args, tmp: Path
+) -> tuple[float, float, float, tuple]:
+    """(AP@0.5 by our evaluator, the tool's own mAP50, minutes, (P, R) at confidence 0.5) of
+    another trainer's run: ``run`` (ULTRALYTICS_RUN or YOLOV5_RUN) under ``python``."""
     split = load_split(data, "val")
     val_list = tmp / "val.txt"
     val_list.write_text("\n".join(str(p) for p in split.images))
-    out = tmp / "ultralytics.json"
-    env = dict(os.environ, YOLO_OFFLINE="true", YOLO_CONFIG_DIR=str(tmp / "cfg"))
-    cmd = [python, "-c", ULTRALYTICS_RUN, str(data), str(args.epochs), str(args.batch)]
-    cmd += [str(args.img), str(args.workers), str(tmp / "ultra"), str(val_list), str(out)]
-    subprocess.run(cmd, check=True, env=env, cwd=tmp)
+    work = tmp / ("yolov5" if run is YOLOV5_RUN else "ultralytics")
+    out = work / "detections.json"
+    env = dict(os.environ, YOLO_OFFLINE="true", YOLO_CONFIG_DIR=str(work / "cfg"))
+    env["YOLOV5_CONFIG_DIR"] = str(work / "cfg5")
+    cmd = [python, "-c", run, str(data), str(args.epochs), str(args.batch)]
+    cmd += [str(args.img), str(args.workers), str(work), str(val_list), str(out)]
+    (work / "cfg5").mkdir(parents=True)
+    subprocess.run(cmd, check=True, env=env, cwd=work)
     result = json.loads(out.read_text())
     truth, dets, sizes = [], [], []
     for image, labels in zip(split.images, split.labels, strict=True):
@@ -128,6 +168,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--weights", type=Path, default=None, help="e.g. the COCO .weights")
     parser.add_argument("--ultralytics", default=None, help="a Python with ultralytics")
+    parser.add_argument("--yolov5", default=None, help="a Python with yolov5 (7.0)")
     parser.add_argument("--no-ours", action="store_true", help="run only Ultralytics")
     parser.add_argument("--recipe", choices=RECIPES, default="auto")
     parser.add_argument(
@@ -193,10 +234,20 @@ def main() -> None:
                        ours[args.recipe][key], "share", f"recipe {args.baseline_recipe}",
                        base[key])  # fmt: skip
         if args.ultralytics:
-            ap50, own, minutes, (p, r) = ultralytics_ap(args.ultralytics, data, args, tmp)
+            ap50, own, minutes, (p, r) = baseline_ap(
+                args.ultralytics, ULTRALYTICS_RUN, data, args, tmp
+            )
             print(
                 f"Ultralytics yolov3-tiny.yaml, {setting}, from scratch: AP@0.5 {ap50:.3f} "
                 f"(its own mAP50 {own:.3f}), P / R at confidence 0.5 {p:.3f} / {r:.3f}, "
+                f"{minutes:.1f} min (training and its final val)",
+                flush=True,
+            )
+        if args.yolov5:
+            ap50, _, minutes, (p, r) = baseline_ap(args.yolov5, YOLOV5_RUN, data, args, tmp)
+            print(
+                f"YOLOv5 7.0 models/hub/yolov3-tiny.yaml (our network), {setting}, from scratch: "
+                f"AP@0.5 {ap50:.3f}, P / R at confidence 0.5 {p:.3f} / {r:.3f}, "
                 f"{minutes:.1f} min (training and its final val)",
                 flush=True,
             )
