@@ -69,7 +69,7 @@ def fine_tune(data: Path, args, project: Path, name: str) -> tuple[float, float]
         name=name,
         val_every=args.epochs,
     )
-    hyp, _ = run_hyperparameters("auto", data=data, epochs=args.epochs)
+    hyp, _ = run_hyperparameters("auto", data=data, epochs=args.epochs, pretrained=True)
     return train(cfg, hyp, log=print).last_epoch["val/AP50"], (time.time() - t0) / 60
 
 

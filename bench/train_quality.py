@@ -215,7 +215,11 @@ def main() -> None:
             )
             overrides = dict(item.split("=", 1) for item in args.hyp_set)
             hyp, why = run_hyperparameters(
-                recipe, data=data, epochs=args.epochs, overrides=overrides
+                recipe,
+                data=data,
+                epochs=args.epochs,
+                pretrained=args.weights is not None,
+                overrides=overrides,
             )
             result = train(cfg, hyp, log=print).last_epoch
             ours[recipe] = result

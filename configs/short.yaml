@@ -1,5 +1,7 @@
 # The short-run recipe: `vswarm train --recipe short`, and what `--recipe auto` picks for runs of
-# fewer than 10,000 updates of 64 images (a CPU run, a few epochs on a GPU, a small data set).
+# fewer than 10,000 updates of 64 images (a CPU run, a few epochs on a GPU, a small data set)
+# that start from --weights; from no weights auto picks scratch.yaml, this file with more drones
+# pasted in.
 # The paper's recipe (paper.yaml) is tuned for 11,900 updates; in a few hundred its SGD barely
 # moves and its detector stays below the flight stack's confidence of 0.5. Each value below says
 # what it changes from paper.yaml and why. Every key is a field of vswarm_train.train.Hyp;

@@ -351,8 +351,8 @@ def test_train_resume_needs_only_the_run_folder(monkeypatch, tmp_path):
 
 def test_train_recipe_auto_counts_the_run(monkeypatch, tmp_path):
     """--recipe auto (the default): 8 training images x 5 epochs = 1 update of 64 images,
-    short; the choice and its reason are printed. --recipe paper and --hyp FILE are taken as
-    given; an unknown recipe is a one-line error."""
+    scratch (short with --weights); the choice and its reason are printed. --recipe paper and
+    --hyp FILE are taken as given; an unknown recipe is a one-line error."""
     from vswarm_train.synth import FlightConfig, write_dataset
 
     data = write_dataset(tmp_path / "ds", 10, 0, FlightConfig(width=160, height=120))
@@ -363,8 +363,13 @@ def test_train_recipe_auto_counts_the_run(monkeypatch, tmp_path):
     args = ["train", "--data", str(data), "--epochs", "5"]
     result = runner.invoke(cli.app, args)
     assert result.exit_code == 0, result.output
-    assert "recipe auto -> short: 8 images x 5 epochs = 1 updates" in result.output
-    assert seen["h"].optimizer == "adamw" and seen["h"].nominal_batch == 16
+    assert "recipe auto -> scratch: 8 images x 5 epochs = 1 updates" in result.output
+    assert seen["h"].optimizer == "adamw" and seen["h"].copy_paste == 6
+    weights = tmp_path / "start.pt"
+    weights.write_bytes(b"")  # train_run is replaced: only --weights' presence counts here
+    result = runner.invoke(cli.app, [*args, "--weights", str(weights)])
+    assert "recipe auto -> short: 8 images x 5 epochs = 1 updates" in result.output, result.output
+    assert seen["h"].nominal_batch == 16 and seen["h"].copy_paste == 2
     runner.invoke(cli.app, [*args, "--recipe", "paper"])
     assert seen["h"] == cli.Hyp()
     own = tmp_path / "own.yaml"
@@ -372,7 +377,10 @@ def test_train_recipe_auto_counts_the_run(monkeypatch, tmp_path):
     result = runner.invoke(cli.app, [*args, "--hyp", str(own)], env={"COLUMNS": "300"})
     assert seen["h"].lr0 == 0.02 and f"hyperparameters from {own}" in result.output
     bad = runner.invoke(cli.app, [*args, "--recipe", "long"])
-    assert bad.exit_code == 1 and "recipe must be one of ('auto', 'paper', 'short')" in bad.output
+    assert (
+        bad.exit_code == 1
+        and "recipe must be one of ('auto', 'paper', 'short', 'scratch')" in bad.output
+    )
 
 
 def test_train_unknown_hyperparameter_is_an_error():

@@ -89,3 +89,28 @@ def test_load_settings_layers_a_file_and_overrides_and_names_each_problem(tmp_pa
     path.write_text("- lr0\n")
     with pytest.raises(FormatError, match=r"hyp\.yaml: not a mapping of settings"):
         load_settings(Hyp, path)
+
+
+def test_a_file_takes_what_it_does_not_set_from_its_base(tmp_path):
+    """child.yaml (base: parent.yaml) sets lr0 and takes mosaic and lr0's neighbours from
+    parent.yaml; overrides still come last. A bad key in the parent names the parent; a base
+    outside the folder, or a base with its own base, is an error naming the file."""
+    from vswarm_train.formats import FormatError
+    from vswarm_train.settings import load_settings
+    from vswarm_train.train_config import Hyp
+
+    (tmp_path / "parent.yaml").write_text("lr0: 0.02\nmosaic: false\nclose_mosaic: 2\n")
+    child = tmp_path / "child.yaml"
+    child.write_text("base: parent.yaml\nlr0: 0.005\n")
+    hyp = load_settings(Hyp, child, {"close_mosaic": "4"})
+    assert (hyp.lr0, hyp.mosaic, hyp.close_mosaic) == (0.005, False, 4)
+    (tmp_path / "parent.yaml").write_text("lr: 0.02\n")
+    with pytest.raises(FormatError, match=r"parent\.yaml: unknown settings \['lr'\]"):
+        load_settings(Hyp, child)
+    child.write_text("base: ../parent.yaml\n")
+    with pytest.raises(FormatError, match=r"child\.yaml: base must name a \.yaml file beside it"):
+        load_settings(Hyp, child)
+    (tmp_path / "parent.yaml").write_text("base: child.yaml\n")
+    child.write_text("base: parent.yaml\n")
+    with pytest.raises(FormatError, match=r"parent\.yaml: a base file cannot have a base itself"):
+        load_settings(Hyp, child)

@@ -218,7 +218,12 @@ def train(
         config, hyperparameters = resumed_config(config), Hyp()
     else:
         hyperparameters, why = run_hyperparameters(
-            recipe, data=config.data, epochs=epochs, hyp_file=hyp, overrides=overrides
+            recipe,
+            data=config.data,
+            epochs=epochs,
+            pretrained=weights is not None,
+            hyp_file=hyp,
+            overrides=overrides,
         )
         show.console.print(why)
     with show.progress_bars() as progress:

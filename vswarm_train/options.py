@@ -143,8 +143,8 @@ LabelledFpsOpt = Annotated[
 RecipeOpt = Annotated[
     str,
     typer.Option(
-        help="auto, paper or short (configs/<recipe>.yaml): auto takes the paper's for runs of "
-        ">= 10,000 updates of 64 images, else short."
+        help="auto, paper, short or scratch (configs/<recipe>.yaml): auto takes the paper's for "
+        "runs of >= 10,000 updates of 64 images, else short from --weights, scratch without."
     ),
 ]
 HypSetOpt = Annotated[

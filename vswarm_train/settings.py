@@ -72,6 +72,32 @@ def setting_help(config_type: type) -> dict[str, str]:
     return {f.name: f.metadata.get("help", "") for f in dataclasses.fields(config_type)}
 
 
+def _settings_doc(
+    path: Path, section: str | None, *, may_have_base: bool = True
+) -> tuple[dict, dict[str, str]]:
+    """(the file's settings, the file each came from). ``base: NAME.yaml`` (a file beside this
+    one, itself without a base) supplies every setting the file does not set, so a preset that
+    differs from another in a few values names only those."""
+    doc: Any = read_yaml(path) or {}
+    if not isinstance(doc, dict):
+        raise FormatError(f"{path}: not a mapping of settings")
+    if section is not None:
+        doc = doc.get(section)
+        if not isinstance(doc, dict):
+            raise FormatError(f"{path}: no {section} mapping")
+    doc = dict(doc)
+    base = doc.pop("base", None)
+    where = {key: str(path) for key in doc}
+    if base is None:
+        return doc, where
+    if not may_have_base:
+        raise FormatError(f"{path}: a base file cannot have a base itself")
+    if not isinstance(base, str) or Path(base).name != base or not base.endswith(".yaml"):
+        raise FormatError(f"{path}: base must name a .yaml file beside it, got {base!r}")
+    base_doc, base_where = _settings_doc(path.parent / base, section, may_have_base=False)
+    return {**base_doc, **doc}, {**base_where, **where}
+
+
 def load_settings(
     config_type: type[ConfigT],
     path: Path | None = None,
@@ -84,19 +110,12 @@ def load_settings(
     ``overrides`` (``KEY=VALUE`` text from the command line, each value parsed as a YAML scalar),
     each value checked against its field's type and then by the class's own ``check_settings``.
 
+    A file may start from another (``base: NAME.yaml``, see ``_settings_doc``).
     Every settings class is loaded this way, so ``vswarm label --settings F --set k=v`` and
     ``vswarm train --hyp F --hyp-set k=v`` mean the same thing. Raises FormatError naming the file
     (or "overrides") and the key.
     """
-    doc: Any = (read_yaml(path) or {}) if path else {}
-    if not isinstance(doc, dict):
-        raise FormatError(f"{path}: not a mapping of settings")
-    if section is not None and path:
-        doc = doc.get(section)
-        if not isinstance(doc, dict):
-            raise FormatError(f"{path}: no {section} mapping")
-    doc = dict(doc)
-    where = {key: str(path) for key in doc}
+    doc, where = _settings_doc(path, section) if path else ({}, {})
     for key, text in (overrides or {}).items():
         try:
             doc[key] = yaml.safe_load(text)
