@@ -27,7 +27,8 @@ def test_a_wheel_installed_elsewhere_trains(tmp_path):
          "-q", "-w", str(tmp_path / "dist")], tmp_path, env)  # fmt: skip
     (wheel,) = (tmp_path / "dist").glob("vswarm_train-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
-    assert {"vswarm_train/configs/paper.yaml", "vswarm_train/configs/short.yaml"} <= set(names)
+    recipes = {f"vswarm_train/configs/{name}.yaml" for name in ("paper", "short", "scratch")}
+    assert recipes <= set(names)
     assert "vswarm_train/configs/yolov3-tiny.cfg" in names
     site = tmp_path / "site"
     run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(site),
@@ -43,5 +44,6 @@ def test_a_wheel_installed_elsewhere_trains(tmp_path):
     run([*vswarm, "synth", "ds", "--dataset", "--images", "5", "--size", "160x120"], work, env)
     trained = run([*vswarm, "train", "--data", "ds/data.yaml", "--epochs", "1", "--batch", "4",
                    "--img", "128", "--workers", "0", "--name", "w"], work, env)  # fmt: skip
-    assert "recipe auto -> short" in trained.stdout
+    # from scratch: scratch.yaml, which reads its base short.yaml beside it inside the wheel
+    assert "recipe auto -> scratch" in trained.stdout
     assert (work / "runs" / "train" / "w" / "weights" / "last.pt").exists()
