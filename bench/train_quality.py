@@ -29,7 +29,8 @@ time of each.
   network: the same layers, the same 1x1 anchor head and anchors, 8.7 M parameters (its
   convolutions use SiLU where ours use leaky ReLU, and its decode is YOLOv5's). Its defaults
   (``hyp.scratch-low.yaml``: SGD 0.01, mosaic, scale 0.5, HSV) but no AutoAnchor, so the
-  anchors stay the flight stack's. Scored as ``--ultralytics`` is.
+  anchors stay the flight stack's. Scored as ``--ultralytics`` is. It validates after every
+  epoch (its ``noval`` fails in the pip package's 7.0.14), so its wall time includes 10 vals.
 """
 
 from __future__ import annotations
@@ -114,7 +115,7 @@ cfg = Path(yolov5.__file__).parent / "models" / "hub" / "yolov3-tiny.yaml"
 t0 = time.time()
 train.run(data=data, cfg=str(cfg), weights="", epochs=int(epochs), batch_size=int(batch),
           imgsz=int(img), workers=int(workers), device="cpu", project=project, name="u",
-          exist_ok=True, noval=True, noplots=True, noautoanchor=True)
+          exist_ok=True, noplots=True, noautoanchor=True)  # noval breaks yolov5 7.0.14's loop
 minutes = (time.time() - t0) / 60
 model = yolov5.load(str(Path(project) / "u" / "weights" / "last.pt"), device="cpu")
 model.conf, model.iou = 0.001, 0.6
