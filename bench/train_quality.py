@@ -108,6 +108,9 @@ from pathlib import Path
 # YOLOv5 7.0 pickles its whole model and reads its own checkpoints back (in training too), which
 # torch >= 2.6's weights_only refuses; this process reads only the checkpoints it writes itself
 os.environ["TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD"] = "1"
+import numpy as np
+if not hasattr(np, "trapz"):  # YOLOv5 7.0's AP uses np.trapz, which numpy 2.4 removed
+    np.trapz = np.trapezoid
 import yolov5
 from yolov5 import train
 data, epochs, batch, img, workers, project, val_list, out = sys.argv[1:]
