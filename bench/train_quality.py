@@ -256,7 +256,7 @@ def main() -> None:
             print(
                 f"YOLOv5 7.0 models/hub/yolov3-tiny.yaml (our network), {setting}, from scratch: "
                 f"AP@0.5 {ap50:.3f}, P / R at confidence 0.5 {p:.3f} / {r:.3f}, "
-                f"{minutes:.1f} min (training and its final val)",
+                f"{minutes:.1f} min (training and a val after each epoch)",
                 flush=True,
             )
 
