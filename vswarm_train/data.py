@@ -133,6 +133,12 @@ def resize_long_side(image: np.ndarray, size: int) -> np.ndarray:
     )
 
 
+def scale_jitter(rng: random.Random, scale: float) -> float:
+    """The size factor U(1 - scale, 1 + scale) of a mosaic tile or a pasted drone; 1 (no draw)
+    with scale 0."""
+    return rng.uniform(1 - scale, 1 + scale) if scale else 1.0
+
+
 def mosaic(
     images: Sequence[np.ndarray],
     labels: Sequence[np.ndarray],
@@ -154,7 +160,7 @@ def mosaic(
     xc, yc = (int(rng.uniform(0.5 * s, 1.5 * s)) for _ in range(2))
     boxes = []
     for k, (image, lab) in enumerate(zip(images, labels, strict=True)):
-        side = round(s * rng.uniform(1 - cfg.scale, 1 + cfg.scale)) if cfg.scale else s
+        side = round(s * scale_jitter(rng, cfg.scale))
         img = resize_long_side(image, min(max(side, 8), 2 * s))
         h, w = img.shape
         if k == 0:  # top-left: its bottom-right corner at the centre
@@ -251,8 +257,7 @@ def paste_drones(
         dh, dw = donor.shape
         cut = BoxXYXY.from_yolo(*cxcywh, dw, dh).clip(dw, dh)
         x1, y1, x2, y2 = int(cut.x1), int(cut.y1), math.ceil(cut.x2), math.ceil(cut.y2)
-        jitter = rng.uniform(1 - cfg.scale, 1 + cfg.scale) if cfg.scale else 1.0
-        factor = size / max(dh, dw) * jitter
+        factor = size / max(dh, dw) * scale_jitter(rng, cfg.scale)
         pw, ph = round((x2 - x1) * factor), round((y2 - y1) * factor)
         if pw <= cfg.min_box_px or ph <= cfg.min_box_px or pw >= w or ph >= h:
             continue
