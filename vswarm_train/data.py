@@ -389,7 +389,10 @@ class YoloDataset(torch.utils.data.Dataset):
             img, lab = self.letterboxed(i, original)
         if self.augment.copy_paste:
             picks = [rng.randrange(len(self)) for _ in range(self.augment.copy_paste)]
-            donors = [(self.image(k), self.split.labels[k]) for k in picks]
+            # a frame without a drone gives nothing to paste: not read at all
+            donors = [
+                (self.image(k), self.split.labels[k]) for k in picks if len(self.split.labels[k])
+            ]
             img, lab = paste_drones(img, lab, donors, self.size, rng, self.augment)
         self.transform.set_random_seed(rng.randrange(1 << 31))
         out = self.transform(image=img, bboxes=lab[:, 1:], classes=lab[:, 0])
