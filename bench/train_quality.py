@@ -132,14 +132,15 @@ Path(out).write_text(json.dumps({"minutes": minutes, "map50": float("nan"),
 
 
 def baseline_ap(
-    python: str, run: str, data: Path, args, tmp: Path
+    python: str, run: str, name: str, data: Path, args, tmp: Path
 ) -> tuple[float, float, float, tuple]:
     """(AP@0.5 by our evaluator, the tool's own mAP50, minutes, (P, R) at confidence 0.5) of
-    another trainer's run: ``run`` (ULTRALYTICS_RUN or YOLOV5_RUN) under ``python``."""
+    another trainer's run: ``run`` (ULTRALYTICS_RUN or YOLOV5_RUN) under ``python``, in the
+    folder ``tmp / name``."""
     split = load_split(data, "val")
     val_list = tmp / "val.txt"
     val_list.write_text("\n".join(str(p) for p in split.images))
-    work = tmp / ("yolov5" if run is YOLOV5_RUN else "ultralytics")
+    work = tmp / name
     out = work / "detections.json"
     env = dict(os.environ, YOLO_OFFLINE="true", YOLO_CONFIG_DIR=str(work / "cfg"))
     env["YOLOV5_CONFIG_DIR"] = str(work / "cfg5")
@@ -243,7 +244,7 @@ def main() -> None:
                        base[key])  # fmt: skip
         if args.ultralytics:
             ap50, own, minutes, (p, r) = baseline_ap(
-                args.ultralytics, ULTRALYTICS_RUN, data, args, tmp
+                args.ultralytics, ULTRALYTICS_RUN, "ultralytics", data, args, tmp
             )
             print(
                 f"Ultralytics yolov3-tiny.yaml, {setting}, from scratch: AP@0.5 {ap50:.3f} "
@@ -252,7 +253,9 @@ def main() -> None:
                 flush=True,
             )
         if args.yolov5:
-            ap50, _, minutes, (p, r) = baseline_ap(args.yolov5, YOLOV5_RUN, data, args, tmp)
+            ap50, _, minutes, (p, r) = baseline_ap(
+                args.yolov5, YOLOV5_RUN, "yolov5", data, args, tmp
+            )
             print(
                 f"YOLOv5 7.0 models/hub/yolov3-tiny.yaml (our network), {setting}, from scratch: "
                 f"AP@0.5 {ap50:.3f}, P / R at confidence 0.5 {p:.3f} / {r:.3f}, "
