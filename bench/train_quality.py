@@ -62,13 +62,13 @@ ULTRALYTICS_RUN = r"""
 import json, sys, time
 from pathlib import Path
 from ultralytics import YOLO
-data, epochs, batch, img, workers, project, val_list, out = sys.argv[1:]
+data, epochs, batch, img, workers, project, val_list, out, seed = sys.argv[1:]
 t0 = time.time()
 model = YOLO("yolov3-tiny.yaml")
 result = model.train(data=data, epochs=int(epochs), batch=int(batch), imgsz=int(img),
                      workers=int(workers), device="cpu", project=project, name="u",
-                     exist_ok=True, pretrained=False, amp=False, plots=False, val=False,
-                     verbose=False)
+                     seed=int(seed), exist_ok=True, pretrained=False, amp=False, plots=False,
+                     val=False, verbose=False)
 minutes = (time.time() - t0) / 60
 best = YOLO(str(Path(project) / "u" / "weights" / "best.pt"))
 detections = {}
@@ -113,12 +113,13 @@ if not hasattr(np, "trapz"):  # YOLOv5 7.0's AP uses np.trapz, which numpy 2.4 r
     np.trapz = np.trapezoid
 import yolov5
 from yolov5 import train
-data, epochs, batch, img, workers, project, val_list, out = sys.argv[1:]
+data, epochs, batch, img, workers, project, val_list, out, seed = sys.argv[1:]
 cfg = Path(yolov5.__file__).parent / "models" / "hub" / "yolov3-tiny.yaml"
 t0 = time.time()
 train.run(data=data, cfg=str(cfg), weights="", epochs=int(epochs), batch_size=int(batch),
           imgsz=int(img), workers=int(workers), device="cpu", project=project, name="u",
-          exist_ok=True, noplots=True, noautoanchor=True)  # noval breaks yolov5 7.0.14's loop
+          seed=int(seed), exist_ok=True, noplots=True,
+          noautoanchor=True)  # noval breaks yolov5 7.0.14's loop
 minutes = (time.time() - t0) / 60
 model = yolov5.load(str(Path(project) / "u" / "weights" / "last.pt"), device="cpu")
 model.conf, model.iou = 0.001, 0.6
@@ -145,7 +146,7 @@ def baseline_ap(
     env = dict(os.environ, YOLO_OFFLINE="true", YOLO_CONFIG_DIR=str(work / "cfg"))
     env["YOLOV5_CONFIG_DIR"] = str(work / "cfg5")
     cmd = [python, "-c", run, str(data), str(args.epochs), str(args.batch)]
-    cmd += [str(args.img), str(args.workers), str(work), str(val_list), str(out)]
+    cmd += [str(args.img), str(args.workers), str(work), str(val_list), str(out), str(args.seed)]
     (work / "cfg5").mkdir(parents=True)
     subprocess.run(cmd, check=True, env=env, cwd=work)
     result = json.loads(out.read_text())
@@ -185,7 +186,10 @@ def main() -> None:
     )
     parser.add_argument("--runs", type=Path, default=None, help="keep our runs in this folder")
     parser.add_argument(
-        "--seed", type=int, default=TrainConfig.seed, help="our runs' seed: rerun to see the noise"
+        "--seed",
+        type=int,
+        default=TrainConfig.seed,
+        help="every run's seed (ours, Ultralytics', YOLOv5's): rerun to see the noise",
     )
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
