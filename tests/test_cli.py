@@ -190,6 +190,10 @@ def test_bad_label_settings_are_one_line_errors(tmp_path):
             ["train", "--data", "d.yaml", "--recipe", "short", "--hyp-set", "near_cells=0.6"],
             "near_cells must be in [0, 0.5] (got 0.6)",
         ),
+        (
+            ["train", "--data", "d.yaml", "--recipe", "short", "--hyp-set", "box_loss=diou"],
+            "box_loss must be one of ('giou', 'ciou')",
+        ),
         (["eval", "--weights", "w.pt", "--data", "d.yaml", "--batch", "0"], "batch must be at"),
         (["eval", "--weights", "w.pt", "--data", "d.yaml", "--conf", "2"], "conf must lie in"),
         (["detect", "a.mp4", "--weights", "w.pt", "--conf", "-1"], "conf must lie in [0, 1]"),

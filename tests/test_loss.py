@@ -132,7 +132,7 @@ def test_ciou_box_loss_pulls_a_held_box_to_the_centre():
         grads[box_loss] = (parts.giou, float(p.grad[0, 0, 1, 2, 0]))
     assert grads["giou"] == pytest.approx((0.75, 0.0), abs=1e-6)
     assert grads["ciou"] == pytest.approx((0.754808, 0.0255288), abs=1e-6)
-    with pytest.raises(ValueError, match="box_loss must be giou or ciou"):
+    with pytest.raises(ValueError, match="box_loss must be one of"):
         compute_loss([p], [one_positive()], box_loss="diou")
 
 

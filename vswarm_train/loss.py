@@ -19,6 +19,8 @@ from torch.nn import functional as F
 
 from .model import decode
 
+BOX_LOSSES = ("giou", "ciou")  # box loss: 1 - GIoU (the paper) or 1 - CIoU
+
 ANCHOR_IOU = 0.20  # a (target, anchor) pair is positive above this width-height IoU
 GIOU_GAIN = 3.54  # = 64.3 * k_bal, k_bal = 0.055 (paper)
 OBJ_GAIN = 64.3
@@ -212,8 +214,8 @@ def compute_loss(
     ``box_loss`` "ciou" puts ``1 - CIoU`` in place of ``1 - GIoU`` (the objectness target's box
     quality stays the GIoU).
     """
-    if box_loss not in ("giou", "ciou"):
-        raise ValueError(f"box_loss must be giou or ciou, got {box_loss!r}")
+    if box_loss not in BOX_LOSSES:
+        raise ValueError(f"box_loss must be one of {BOX_LOSSES}, got {box_loss!r}")
     device = heads[0].device
     lbox = torch.zeros((), device=device)
     lobj = torch.zeros((), device=device)

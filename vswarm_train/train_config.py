@@ -11,12 +11,12 @@ from .formats import (
     FormatError,
     read_yaml,
 )
+from .loss import BOX_LOSSES
 from .settings import check_settings, load_settings, setting
 from .shipped import MODEL_CFG
 
 OPTIMIZERS = ("sgd", "adamw")
 OBJ_TARGETS = ("giou", "one")  # objectness target at positives: the box's GIoU (paper), or 1
-BOX_LOSSES = ("giou", "ciou")  # box loss: 1 - GIoU (paper) or 1 - CIoU
 
 
 @dataclass
