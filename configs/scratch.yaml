@@ -12,6 +12,9 @@
 #   copy_paste 0: 0.195 / 0.032 / 12.5 min    2: 0.301 / 0.101 / 11.3 min
 #   copy_paste 4: 0.491 / 0.304 / (shared CPU) 6: 0.554 / 0.266 / 16.9 min
 #   Ultralytics' yolov3-tiny.yaml, its defaults, the same frames: 0.481 / 0.013 / 24.2 min
+# A second seed (the same command with --recipe auto --seed 1 --ultralytics PYTHON, every side
+# reseeded), on a slower day of the same CPU:
+#   copy_paste 6: 0.639 / 0.380 / 18.8 min; Ultralytics 0.299 / 0.000 / 38.7 min
 # With the COCO weights copy_paste 6 gives AP@0.5 0.770, recall 0.816 (2: 0.908, 0.899).
 base: short.yaml
 copy_paste: 6            # six drones of other training frames pasted into each sample
