@@ -53,9 +53,10 @@ def choose_recipe(recipe: str, *, train_images: int, epochs: int, pretrained: bo
     updates = math.ceil(train_images * epochs / UPDATE_IMAGES)
     if updates >= AUTO_PAPER_UPDATES:
         chosen, relation, start = "paper", ">=", ""
+    elif pretrained:
+        chosen, relation, start = "short", "<", ", from weights"
     else:
-        chosen = "short" if pretrained else "scratch"
-        relation, start = "<", ", from weights" if pretrained else ", from scratch"
+        chosen, relation, start = "scratch", "<", ", from scratch"
     reason = (
         f"recipe auto -> {chosen}: {train_images} images x {epochs} epochs = {updates} updates "
         f"of {UPDATE_IMAGES} images {relation} {AUTO_PAPER_UPDATES} (the paper's run: 11,900)"
