@@ -9,11 +9,10 @@ import numpy as np
 import pytest
 from pycocotools.coco import COCO
 
+from vswarm_train.boxes import BoxXYXY
 from vswarm_train.formats import (
-    BoxXYXY,
     FormatError,
     coco_document,
-    encode_png_gray,
     labelme_document,
     read_data_yaml,
     read_labelme,
@@ -23,6 +22,7 @@ from vswarm_train.formats import (
     write_json,
     write_yolo,
 )
+from vswarm_train.media import encode_png_gray
 
 
 def test_yolo_conversion_hand_worked():

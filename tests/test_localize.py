@@ -17,8 +17,9 @@ import yaml
 from typer.testing import CliRunner
 
 from vswarm_train import cli
+from vswarm_train.boxes import BoxXYXY
 from vswarm_train.camera import Camera, point_at
-from vswarm_train.formats import BoxXYXY, FormatError
+from vswarm_train.formats import FormatError
 from vswarm_train.localize import (
     Errors,
     LocalizeConfig,
@@ -26,7 +27,7 @@ from vswarm_train.localize import (
     bins_by_range,
     fit_noise,
     fit_range_sigma,
-    match_detections,
+    match_truth_frames,
     read_detections,
     run_localize,
 )
@@ -52,8 +53,9 @@ CORNERS = np.array(list(itertools.product((-0.5, 0.5), repeat=3))) * SIDE
 
 def cube_box(centre: np.ndarray) -> np.ndarray:
     """The pixel xyxy box of a camera-aligned cube's 8 corners, projected by OpenCV itself."""
-    uv, _ = cv2.fisheye.projectPoints((centre + CORNERS).reshape(-1, 1, 3), np.zeros(3),
-                                      np.zeros(3), K, D)  # fmt: skip
+    uv, _ = cv2.fisheye.projectPoints(
+        (centre + CORNERS).reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, D
+    )
     uv = uv.reshape(-1, 2)
     return np.concatenate([uv.min(axis=0), uv.max(axis=0)])
 
@@ -80,8 +82,11 @@ def test_flightstack_model_is_the_flight_stack_code():
     pinhole ray exists): the same position as its code to 1e-6 m."""
     rng = np.random.default_rng(3)
     for _ in range(50):
-        centre = point_at(rng.uniform(1, 12), math.radians(rng.uniform(-60, 60)),
-                          math.radians(rng.uniform(-40, 40)))  # fmt: skip
+        centre = point_at(
+            rng.uniform(1, 12),
+            math.radians(rng.uniform(-60, 60)),
+            math.radians(rng.uniform(-40, 40)),
+        )
         box = cube_box(centre)
         ours = localize_boxes(box[None], FIREFLY, SIDE, "flightstack")
         assert ours.position_m[0] == pytest.approx(flight_stack_range(box, SIDE), abs=1e-6)
@@ -94,13 +99,23 @@ def test_bearing_at_the_centre_and_near_the_edges_of_a_166_degree_lens():
     degrees every bearing is OpenCV's undistortPoints + K^-1; past 90 degrees (the right
     edge) the bearing still projects back onto its pixel, where a pinhole ray (x, y, 1) points
     the other way."""
-    pixels = np.array([[FIREFLY.pu, FIREFLY.pv], [0, FIREFLY.pv], [719.5, FIREFLY.pv],
-                       [FIREFLY.pu, 0], [FIREFLY.pu, 539.5], [40, 60], [690, 500]])  # fmt: skip
+    pixels = np.array(
+        [
+            [FIREFLY.pu, FIREFLY.pv],
+            [0, FIREFLY.pv],
+            [719.5, FIREFLY.pv],
+            [FIREFLY.pu, 0],
+            [FIREFLY.pu, 539.5],
+            [40, 60],
+            [690, 500],
+        ]
+    )
     rays = FIREFLY.unproject(pixels)
     off_axis = np.degrees(np.arccos(rays[:, 2]))
     assert off_axis[:5] == pytest.approx([0, 75.51, 90.85, 58.92, 62.65], abs=0.01)
-    loc = localize_boxes(np.array([[FIREFLY.pu - 5, FIREFLY.pv - 5, FIREFLY.pu + 5,
-                                    FIREFLY.pv + 5]]), FIREFLY, SIDE)  # fmt: skip
+    loc = localize_boxes(
+        np.array([[FIREFLY.pu - 5, FIREFLY.pv - 5, FIREFLY.pu + 5, FIREFLY.pv + 5]]), FIREFLY, SIDE
+    )
     assert loc.azimuth_deg[0] == pytest.approx(0, abs=1e-9)
     assert loc.elevation_deg[0] == pytest.approx(0, abs=1e-9)
     within = off_axis < 85
@@ -141,8 +156,9 @@ def _relative_errors_at_random_bearings(distance: float, n: int = 300) -> dict[s
     rng = np.random.default_rng(int(distance * 10))
     boxes = []
     while len(boxes) < n:
-        centre = point_at(distance, math.radians(rng.uniform(-70, 70)),
-                          math.radians(rng.uniform(-45, 45)))  # fmt: skip
+        centre = point_at(
+            distance, math.radians(rng.uniform(-70, 70)), math.radians(rng.uniform(-45, 45))
+        )
         box = cube_box(centre)
         if box[0] >= 0 and box[1] >= 0 and box[2] < 720 and box[3] < 540:
             boxes.append(box)
@@ -226,14 +242,15 @@ def test_matching_takes_iou_or_centre_inside_and_counts_the_rest():
     height: 24/40) and one far away (a false positive). Frame 1: a loose box 90-170 x 90-130
     (IoU 800/3200 = 0.25) whose centre (130, 110) is inside: matched. Frame 2: a box beside
     it, IoU 0 and centre outside: not matched, a false positive."""
-    truth = [TruthFrame(k, BoxXYXY(100, 100, 140, 120), np.array([0, 0, 5.0]), 5.0)
-             for k in range(3)]  # fmt: skip
+    truth = [
+        TruthFrame(k, BoxXYXY(100, 100, 140, 120), np.array([0, 0, 5.0]), 5.0) for k in range(3)
+    ]
     detections = {
         0: np.array([[100, 100, 124, 120, 0.9], [400, 400, 420, 420, 0.8]]),
         1: np.array([[90, 90, 170, 130, 0.7]]),
         2: np.array([[150, 100, 190, 120, 0.9]]),
     }
-    matches, false_positives = match_detections(truth, detections)
+    matches, false_positives = match_truth_frames(truth, detections)
     assert [m.truth.frame for m in matches] == [0, 1]
     assert matches[0].iou == pytest.approx(0.6) and matches[1].iou == pytest.approx(0.25)
     assert false_positives == 2
@@ -270,8 +287,12 @@ def _truth_detections(flight: Path, out: Path) -> int:
     with out.open("w") as f:
         for frame in doc["frames"]:
             boxes = [frame["box_xyxy"]] if frame["box_xyxy"] else []
-            record = {"source": "flight", "frame": frame["index"], "boxes_xyxy_px": boxes,
-                      "scores": [1.0] * len(boxes)}  # fmt: skip
+            record = {
+                "source": "flight",
+                "frame": frame["index"],
+                "boxes_xyxy_px": boxes,
+                "scores": [1.0] * len(boxes),
+            }
             f.write(json.dumps(record) + "\n")
     return sum(bool(f["in_view"] and f["box_xyxy"]) for f in doc["frames"])
 
@@ -284,10 +305,19 @@ def test_localize_cli_on_a_synthetic_flight(tmp_path, flight, monkeypatch):
     in_view = _truth_detections(flight, tmp_path / "detections.jsonl")
     result = CliRunner().invoke(
         cli.app,
-        ["localize", str(next(flight.glob("flight.*"))), "--truth", str(flight / "truth.json"),
-         "--camera", str(flight / "camera.yaml"), "--detections", "detections.jsonl",
-         "--name", "t"],
-    )  # fmt: skip
+        [
+            "localize",
+            str(next(flight.glob("flight.*"))),
+            "--truth",
+            str(flight / "truth.json"),
+            "--camera",
+            str(flight / "camera.yaml"),
+            "--detections",
+            "detections.jsonl",
+            "--name",
+            "t",
+        ],
+    )
     assert result.exit_code == 0, result.output
     assert "localization error by true range" in result.output
     run = tmp_path / "runs" / "localize" / "t"
@@ -324,10 +354,25 @@ def test_localize_cli_passes_its_options_to_the_library(tmp_path, monkeypatch, f
     _truth_detections(flight, tmp_path / "d.jsonl")
     result = CliRunner().invoke(
         cli.app,
-        ["localize", "x.mp4", "--truth", "t.json", "--camera", "c.yaml", "--detections",
-         str(tmp_path / "d.jsonl"), "--range-model", "cube", "--drone-size", "0.4", "--bin", "2",
-         "--name", "n"],
-    )  # fmt: skip
+        [
+            "localize",
+            "x.mp4",
+            "--truth",
+            "t.json",
+            "--camera",
+            "c.yaml",
+            "--detections",
+            str(tmp_path / "d.jsonl"),
+            "--range-model",
+            "cube",
+            "--drone-size",
+            "0.4",
+            "--bin",
+            "2",
+            "--name",
+            "n",
+        ],
+    )
     assert result.exit_code == 1 and "stop here" in result.output
     assert seen["truth"] == Path("t.json") and seen["camera"] == Path("c.yaml")
     assert seen["frames"] == list(range(60))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vswarm_train.formats import BoxXYXY
+from vswarm_train.boxes import BoxXYXY
 from vswarm_train.metrics import (
     F1_GRID,
     best_f1_point,

@@ -38,9 +38,15 @@ def test_histogram_bar_sits_over_the_values(tmp_path):
 
 
 def test_xy_chart_circles_the_marker_and_labels_points(tmp_path):
-    fig = xy_chart(tmp_path / "pr.png", "PR", ("recall", "precision"),
-                   [(0.0, 1.0), (0.5, 0.9), (1.0, 0.2)], labels=["a", "b", "c"],
-                   limits=(0, 1, 0, 1.02), marker=(0.5, 0.9))  # fmt: skip
+    fig = xy_chart(
+        tmp_path / "pr.png",
+        "PR",
+        ("recall", "precision"),
+        [(0.0, 1.0), (0.5, 0.9), (1.0, 0.2)],
+        labels=["a", "b", "c"],
+        limits=(0, 1, 0, 1.02),
+        marker=(0.5, 0.9),
+    )
     (ax,) = fig.axes
     curve, marker = ax.get_lines()
     assert curve.get_xdata().tolist() == [0.0, 0.5, 1.0]
@@ -53,13 +59,21 @@ def test_xy_chart_circles_the_marker_and_labels_points(tmp_path):
 
 def test_box_plot_places_each_group_at_its_distance(tmp_path):
     """Groups at 1.5 and 2.5 m (an empty one at 3.5 m is left out): two medians, at 2 and 20."""
-    fig = box_plot(tmp_path / "b.png", [(1.5, np.array([1.0, 2, 3])), (2.5, np.array([10.0, 20,
-                   30])), (3.5, np.zeros(0))], title="t", xlabel="m", ylabel="e", width=1.0,
-                   lines=[("sigma", np.array([1, 4]), np.array([0.5, 0.5]))])  # fmt: skip
+    fig = box_plot(
+        tmp_path / "b.png",
+        [(1.5, np.array([1.0, 2, 3])), (2.5, np.array([10.0, 20, 30])), (3.5, np.zeros(0))],
+        title="t",
+        xlabel="m",
+        ylabel="e",
+        width=1.0,
+        lines=[("sigma", np.array([1, 4]), np.array([0.5, 0.5]))],
+    )
     (ax,) = fig.axes
-    flat = {(round(float(np.mean(line.get_xdata())), 3), float(line.get_ydata()[0]))
-            for line in ax.get_lines() if len(line.get_xdata()) == 2
-            and line.get_ydata()[0] == line.get_ydata()[1]}  # fmt: skip
+    flat = {
+        (round(float(np.mean(line.get_xdata())), 3), float(line.get_ydata()[0]))
+        for line in ax.get_lines()
+        if len(line.get_xdata()) == 2 and line.get_ydata()[0] == line.get_ydata()[1]
+    }
     assert {(1.5, 2.0), (2.5, 20.0)} <= flat  # the medians (also caps, at the whisker ends)
     assert not [x for x, _ in flat if x == 3.5]
     assert ax.get_legend().get_texts()[0].get_text() == "sigma"

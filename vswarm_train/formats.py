@@ -1,208 +1,37 @@
-"""File formats other tools open: YOLO txt, LabelMe JSON, COCO JSON, dataset YAML, ``truth.json``.
+"""File formats other tools open: YOLO txt, LabelMe JSON, COCO JSON, dataset YAML, JSON and YAML.
 
-Boxes cross every boundary here, so the format is always named:
+Boxes cross every boundary here, so the format is always named (``boxes`` holds the box type):
 
-- ``BoxXYXY``: pixel corners ``(x1, y1, x2, y2)``, 0-based, x2/y2 exclusive edges (a box covering
-  pixel columns 10..19 has x1 = 10, x2 = 20). Used inside the package.
-- YOLO txt: normalised ``cx cy w h`` in [0, 1] (``to_yolo`` / ``from_yolo``).
+- ``BoxXYXY``: pixel corners ``(x1, y1, x2, y2)``, the package's own.
+- YOLO txt: normalised ``cx cy w h`` in [0, 1] (``BoxXYXY.to_yolo`` / ``from_yolo``).
 - COCO: pixel ``[x, y, w, h]`` of the top-left corner.
 - LabelMe: pixel ``[[x1, y1], [x2, y2]]``.
 
-Every writer is atomic (temporary file in the same folder, then rename), so an interrupted run
-never leaves a half-written file behind.
+Every writer is atomic (``files.atomic_write_bytes``), so an interrupted run never leaves a
+half-written file behind.
 """
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
-import os
-import re
-import shutil
-import struct
-import tempfile
-import zlib
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import cv2
-import numpy as np
 import yaml
-from isal import isal_zlib
 
+from .boxes import BoxXYXY
 from .errors import VswarmError
-from .faults import kill_point
+from .files import atomic_write_text
 
 DEFAULT_NAMES = {0: "drone"}
-_UMASK = os.umask(0o022)  # read once at import (os.umask can only be read by setting it)
-os.umask(_UMASK)
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 
 
 class FormatError(VswarmError, ValueError):
     """A file that does not hold what its format promises; the message names the file."""
-
-
-@dataclass(frozen=True)
-class BoxXYXY:
-    """Axis-aligned box in pixel corners (x1, y1, x2, y2); see the module docstring."""
-
-    x1: float
-    y1: float
-    x2: float
-    y2: float
-
-    @property
-    def width(self) -> float:
-        return self.x2 - self.x1
-
-    @property
-    def height(self) -> float:
-        return self.y2 - self.y1
-
-    @property
-    def area(self) -> float:
-        return max(0.0, self.width) * max(0.0, self.height)
-
-    @property
-    def center(self) -> tuple[float, float]:
-        return (self.x1 + self.x2) / 2, (self.y1 + self.y2) / 2
-
-    def to_yolo(self, image_w: int, image_h: int) -> tuple[float, float, float, float]:
-        """Normalised (cx, cy, w, h), clipped to the image first."""
-        c = self.clip(image_w, image_h)
-        cx, cy = c.center
-        return cx / image_w, cy / image_h, c.width / image_w, c.height / image_h
-
-    @classmethod
-    def from_yolo(cls, cx: float, cy: float, w: float, h: float, image_w: int, image_h: int):
-        """From normalised (cx, cy, w, h) to pixel corners."""
-        return cls(
-            (cx - w / 2) * image_w,
-            (cy - h / 2) * image_h,
-            (cx + w / 2) * image_w,
-            (cy + h / 2) * image_h,
-        )
-
-    @classmethod
-    def from_center_size(cls, cx: float, cy: float, w: float, h: float) -> BoxXYXY:
-        return cls(cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2)
-
-    def to_coco(self) -> list[float]:
-        """COCO pixel [x, y, w, h]."""
-        return [self.x1, self.y1, self.width, self.height]
-
-    def clip(self, image_w: int, image_h: int) -> BoxXYXY:
-        return BoxXYXY(
-            min(max(self.x1, 0.0), image_w),
-            min(max(self.y1, 0.0), image_h),
-            min(max(self.x2, 0.0), image_w),
-            min(max(self.y2, 0.0), image_h),
-        )
-
-    def iou(self, other: BoxXYXY) -> float:
-        iw = min(self.x2, other.x2) - max(self.x1, other.x1)
-        ih = min(self.y2, other.y2) - max(self.y1, other.y1)
-        inter = max(0.0, iw) * max(0.0, ih)
-        union = self.area + other.area - inter
-        return inter / union if union > 0 else 0.0
-
-    def as_list(self) -> list[float]:
-        return [self.x1, self.y1, self.x2, self.y2]
-
-
-# ---------------------------------------------------------------------------------------------
-# Atomic writes
-
-
-@contextlib.contextmanager
-def naming_os_errors(path: Path) -> Iterator[None]:
-    """An OSError without a file name (a write that finds the disk full) gets ``path``'s, so
-    the one-line error says which file could not be written."""
-    try:
-        yield
-    except OSError as e:
-        if e.filename is None:
-            raise OSError(e.errno, e.strerror, str(path)) from e
-        raise
-
-
-def write_file(path: Path, data: bytes) -> None:
-    """A plain write (inside a folder that is moved into place whole) naming ``path`` in an
-    OSError."""
-    with naming_os_errors(path):
-        Path(path).write_bytes(data)
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename.
-
-    The temporary file is ``.<name>.<pid>.<random>.tmp``: a process killed before the rename
-    leaves it behind, and ``remove_stale_temporaries`` knows from the pid that it is litter.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(
-        dir=path.parent, prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp"
-    )
-    try:
-        with naming_os_errors(path), os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; give the usual file mode
-        kill_point(f"replace:{path.name}")
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-
-
-# Temporaries named with the pid of the process that made them: atomic writes' files, and the
-# folders a flight or a run is assembled in before it is moved into place.
-_TEMPORARY_FILE = re.compile(r"^\..+\.(?P<pid>\d+)\.[^.]+\.tmp$")
-_TEMPORARY_FOLDER = re.compile(r"^\.tmp-.+-(?P<pid>\d+)$")
-
-
-def process_alive(pid: int) -> bool:
-    """Whether a process of that id runs on this machine (signal 0 tests without sending)."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # someone else's process: alive
-        return True
-    return True
-
-
-def stale_temporaries(folder: Path) -> list[Path]:
-    """Temporary files and folders in ``folder`` whose process is gone, by name."""
-    if not Path(folder).is_dir():
-        return []
-    found = []
-    for entry in sorted(Path(folder).iterdir()):
-        pattern = _TEMPORARY_FOLDER if entry.is_dir() else _TEMPORARY_FILE
-        match = pattern.match(entry.name)
-        if match and int(match["pid"]) != os.getpid() and not process_alive(int(match["pid"])):
-            found.append(entry)
-    return found
-
-
-def remove_stale_temporaries(folder: Path) -> list[Path]:
-    """Remove the temporaries a killed process left in ``folder``; returns what was removed."""
-    removed = stale_temporaries(folder)
-    for entry in removed:
-        if entry.is_dir():
-            shutil.rmtree(entry)
-        else:
-            entry.unlink(missing_ok=True)
-    return removed
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def write_json(path: Path, obj: Any) -> None:
@@ -230,50 +59,6 @@ def read_yaml(path: Path) -> Any:
 
 def write_yaml(path: Path, obj: Any) -> None:
     atomic_write_text(path, yaml.safe_dump(obj, sort_keys=False))
-
-
-# ---------------------------------------------------------------------------------------------
-# PNG
-
-
-def _png_chunk(kind: bytes, data: bytes) -> bytes:
-    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
-
-
-def encode_png_gray(image: np.ndarray) -> bytes:
-    """An 8-bit grayscale PNG of ``image`` (H x W uint8), for the labeller's hot path.
-
-    Every row uses PNG's "Up" filter and the stream is deflated by ISA-L at level 1: on 720x540
-    frames about a third of the time of OpenCV's PNG writer at equal size (bench/label_speed.py).
-    Any PNG reader opens it; the pixels read back exactly.
-    """
-    if image.dtype != np.uint8 or image.ndim != 2:
-        raise ValueError(f"expected an H x W uint8 image, got {image.dtype} {image.shape}")
-    h, w = image.shape
-    rows = np.empty((h, w + 1), np.uint8)
-    rows[:, 0] = 2  # filter type Up: each byte minus the byte above, mod 256
-    rows[0, 1:] = image[0]
-    np.subtract(image[1:], image[:-1], out=rows[1:, 1:])
-    header = struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0)  # 8 bit, gray, deflate, no interlace
-    return b"".join(
-        (
-            b"\x89PNG\r\n\x1a\n",
-            _png_chunk(b"IHDR", header),
-            _png_chunk(b"IDAT", isal_zlib.compress(rows.tobytes(), 1)),
-            _png_chunk(b"IEND", b""),
-        )
-    )
-
-
-def encode_image(image: np.ndarray, suffix: str = ".png") -> bytes:
-    """Encoded bytes of ``image`` for a file ending in ``suffix``: gray PNGs by
-    ``encode_png_gray``, everything else by OpenCV."""
-    if suffix.lower() == ".png" and image.ndim == 2 and image.dtype == np.uint8:
-        return encode_png_gray(image)
-    ok, data = cv2.imencode(suffix, image)
-    if not ok:
-        raise ValueError(f"OpenCV cannot encode a {image.dtype} {image.shape} image as {suffix}")
-    return data.tobytes()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -463,18 +248,3 @@ def resolve_inside(root: Path, relative: str, source: Path) -> Path:
     if root != target and root not in target.parents:
         raise FormatError(f"{source}: path {relative!r} escapes its dataset folder {root}")
     return target
-
-
-def open_video_writer(
-    folder: Path, fps: float, size: tuple[int, int], stem: str = "flight"
-) -> tuple[cv2.VideoWriter, Path]:
-    """A ``<stem>.mp4`` writer of (width, height) ``size`` frames, or MJPG ``<stem>.avi`` where
-    this OpenCV has no mp4 encoder."""
-    for suffix, fourcc in ((".mp4", "mp4v"), (".avi", "MJPG")):
-        path = folder / f"{stem}{suffix}"
-        writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), fps, size)
-        if writer.isOpened():
-            return writer, path
-        writer.release()
-        path.unlink(missing_ok=True)
-    raise RuntimeError(f"{folder}: OpenCV can write neither mp4 nor MJPG video")

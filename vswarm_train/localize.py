@@ -14,15 +14,18 @@ import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
+from .boxes import BoxXYXY, as_array, centre_inside, pairwise_iou
 from .camera import Camera
 from .errors import VswarmError
-from .formats import BoxXYXY, FormatError, atomic_write_text, read_json, write_yaml
+from .files import atomic_write_text
+from .formats import FormatError, read_json, write_yaml
 from .plots import box_plot
 from .ranging import RANGE_MODELS, bearing_angles_deg, localize_boxes
-from .runs import run_folder, staged_folder
+from .runs import RunOutput, staged_folder
 from .settings import check_settings, setting
 
 FLIGHTSTACK_RANGE_SIGMA_M = 0.2  # the flight stack's tracker R (extended_gmphd_filter_2d_polar)
@@ -127,28 +130,23 @@ class Match:
     iou: float
 
 
-def match_detections(
+def match_truth_frames(
     truth: Sequence[TruthFrame], detections: dict[int, np.ndarray]
 ) -> tuple[list[Match], int]:
     """Per truth frame, the detection with the highest IoU among those with IoU >= 0.5 or their
     centre inside the true box; returns the matches and the number of detections left over
     (false positives, in frames with truth or without)."""
     matches = []
-    used = 0
     for t in truth:
-        best = None
-        for row in detections.get(t.frame, np.zeros((0, 5))):
-            det = BoxXYXY(*row[:4])
-            cx, cy = det.center
-            iou = det.iou(t.box)
-            inside = t.box.x1 <= cx <= t.box.x2 and t.box.y1 <= cy <= t.box.y2
-            if (iou >= MATCH_IOU or inside) and (best is None or iou > best.iou):
-                best = Match(t, row[:4].copy(), float(row[4]), iou)
-        if best is not None:
-            matches.append(best)
-            used += 1
+        rows = np.asarray(detections.get(t.frame, np.zeros((0, 5))), np.float64).reshape(-1, 5)
+        true_box = as_array([t.box])
+        ious = pairwise_iou(rows[:, :4], true_box)[:, 0]
+        ok = np.flatnonzero((ious >= MATCH_IOU) | centre_inside(rows[:, :4], true_box)[:, 0])
+        if len(ok):
+            k = ok[np.argmax(ious[ok])]  # the first of the highest
+            matches.append(Match(t, rows[k, :4].copy(), float(rows[k, 4]), float(ious[k])))
     total = sum(len(d) for d in detections.values())
-    return matches, total - used
+    return matches, total - len(matches)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -279,8 +277,10 @@ def fit_noise(errors: Errors, bins: Sequence[dict]) -> Noise:
 
 
 @dataclass
-class LocalizeConfig:
+class LocalizeConfig(RunOutput):
     """What ``run_localize`` measures and where it writes."""
+
+    TASK: ClassVar[str] = "localize"
 
     drone_size: float | None = setting(
         None, "m, side of the cube holding the drone (default: the truth's, else 0.5)"
@@ -290,11 +290,6 @@ class LocalizeConfig:
         "the model the tables show (the drone's: flightstack); every model is in summary.json",
     )
     bin_m: float = setting(1.0, "m, width of the distance bins")
-    project: Path = setting(Path("runs/localize"), "folder of the runs")
-    name: str = setting("exp", "run folder under the project")
-    exist_ok: bool = setting(
-        False, "write into an existing NAME, replacing it, instead of NAME2, NAME3..."
-    )
 
     def __post_init__(self) -> None:
         check_settings(
@@ -448,7 +443,7 @@ def run_localize(
             f"{flight.width}x{flight.height} frames; give the camera.yaml of that flight"
         )
     size = lcfg.drone_size or flight.drone_size_m or 0.5
-    matches, false_positives = match_detections(truth, detections)
+    matches, false_positives = match_truth_frames(truth, detections)
     if not matches:
         raise LocalizeError(f"{truth_path}: no detection matches the drone in any frame")
     per_model = {m: localization_errors(matches, camera, size, m) for m in RANGE_MODELS}
@@ -471,7 +466,7 @@ def run_localize(
         "bins": bins,
     }
 
-    final = run_folder(lcfg.project, lcfg.name, lcfg.exist_ok)
+    final = lcfg.run_dir()
     with staged_folder(final) as tmp:
         atomic_write_text(tmp / "errors.csv", _errors_csv(chosen, matches))
         atomic_write_text(tmp / "summary.json", json.dumps(summary, indent=2) + "\n")

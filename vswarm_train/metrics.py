@@ -13,7 +13,8 @@ import numpy as np
 from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 
-from .formats import BoxXYXY, coco_document
+from .boxes import BoxXYXY, as_array, greedy_match, pairwise_iou
+from .formats import coco_document
 from .thresholds import DEPLOY_CONF
 
 F1_GRID = tuple(round(0.01 * k, 2) for k in range(1, 100))  # confidences the best F1 is sought at
@@ -29,8 +30,7 @@ class OperatingPoint:
     f1: float
 
     def as_dict(self) -> dict:
-        return {"confidence": self.confidence, "P": self.precision, "R": self.recall,
-                "F1": self.f1}  # fmt: skip
+        return {"confidence": self.confidence, "P": self.precision, "R": self.recall, "F1": self.f1}
 
 
 @dataclass
@@ -124,24 +124,18 @@ def match_detections(
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """(scores, hits, true boxes): every detection's score and whether it matches a true box.
 
-    Greedy one-to-one matching at ``iou``, best score first within each image. The detections
-    above any confidence then match exactly as they would on their own, so one matching gives
-    precision and recall at every threshold.
+    Greedy one-to-one matching at ``iou``, best score first within each image
+    (``boxes.greedy_match``). The detections above any confidence then match exactly as they
+    would on their own, so one matching gives precision and recall at every threshold.
     """
     scores, hits, n_true = [], [], 0
     for boxes, dets in zip(truth, detections, strict=True):
         n_true += len(boxes)
-        used: set[int] = set()
-        for d in sorted(dets, key=lambda d: -d[4]):
-            det = BoxXYXY(*d[:4])
-            best = max(
-                ((det.iou(b), j) for j, b in enumerate(boxes) if j not in used), default=(0, -1)
-            )
-            hit = best[0] >= iou
-            if hit:
-                used.add(best[1])
-            scores.append(float(d[4]))
-            hits.append(hit)
+        dets = np.asarray(dets, np.float64).reshape(-1, 5)
+        dets = dets[np.argsort(-dets[:, 4], kind="stable")]
+        taken = greedy_match(pairwise_iou(dets[:, :4], as_array(boxes)), iou)
+        scores.extend(dets[:, 4].tolist())
+        hits.extend((taken >= 0).tolist())
     return np.array(scores, np.float64), np.array(hits, bool), n_true
 
 

@@ -1,13 +1,16 @@
-"""From the model's decoded rows to detections: confidence filter, greedy NMS, original pixels.
+"""From the model's decoded rows to detections: confidence filter and greedy NMS.
 
 Decoded rows are the model's eval output [cx, cy, w, h in input px, obj, cls]; detections are
-(k, 5) float arrays [x1, y1, x2, y2 in *original image* px, score], score = obj * cls.
+(k, 5) float arrays [x1, y1, x2, y2 in input px, score], score = obj * cls (the caller maps
+them to the original image's pixels).
 """
 
 from __future__ import annotations
 
 import numpy as np
 import torch
+
+from .boxes import cxcywh_to_xyxy, pairwise_iou
 
 COCO_MAX_DETS = 100  # pycocotools scores AP on the 100 best detections per image: keep no more
 
@@ -22,35 +25,28 @@ def nms(
 
 
 def _nms(boxes: np.ndarray, scores: np.ndarray, iou: float, max_keep: int | None) -> np.ndarray:
-    """Greedy NMS, exact, with two economies.
-
-    Whether a box survives depends only on the boxes scored above it, so with ``max_keep`` the
-    best ``4 * max_keep`` boxes are tried first: if they yield ``max_keep`` survivors, those are
-    the answer; else the prefix grows fourfold. And each step compares the best remaining box
-    with views of one (6, n) table [x1, y1, x2, y2, area, index] and compresses it once.
-    """
+    """Greedy NMS, exact, with one economy: whether a box survives depends only on the boxes
+    scored above it, so with ``max_keep`` the best ``4 * max_keep`` boxes are tried first; if
+    they yield ``max_keep`` survivors, those are the answer, else the prefix grows fourfold."""
     order = np.argsort(-scores, kind="stable")
-    x1, y1, x2, y2 = boxes[order].astype(np.float64).T
-    area = np.maximum(x2 - x1, 0) * np.maximum(y2 - y1, 0)
-    table = np.stack((x1, y1, x2, y2, area, order.astype(np.float64)))
-    n = table.shape[1]
+    ranked = boxes[order].astype(np.float64)
+    n = len(order)
     prefix = n if max_keep is None else min(n, 4 * max_keep)
     while True:
-        keep = _greedy(table[:, :prefix], iou, max_keep)
+        keep = _greedy(ranked[:prefix], order[:prefix], iou, max_keep)
         if prefix == n or len(keep) == max_keep:
             return keep
         prefix = min(n, 4 * prefix)
 
 
-def _greedy(table: np.ndarray, iou: float, max_keep: int | None) -> np.ndarray:
+def _greedy(ranked: np.ndarray, order: np.ndarray, iou: float, max_keep: int | None) -> np.ndarray:
+    """Indices (``order``'s) of the boxes kept from ``ranked`` (best first): each kept box
+    removes every box after it that overlaps it by more than ``iou``."""
     keep = []
-    while table.shape[1] and (max_keep is None or len(keep) < max_keep):
-        best, rest = table[:, 0], table[:, 1:]
-        keep.append(int(best[5]))
-        w = np.minimum(best[2], rest[2]) - np.maximum(best[0], rest[0])
-        h = np.minimum(best[3], rest[3]) - np.maximum(best[1], rest[1])
-        inter = np.maximum(w, 0) * np.maximum(h, 0)
-        table = rest[:, inter <= iou * (best[4] + rest[4] - inter + 1e-9)]  # IoU <= iou
+    while len(order) and (max_keep is None or len(keep) < max_keep):
+        keep.append(int(order[0]))
+        apart = pairwise_iou(ranked[:1], ranked[1:])[0] <= iou
+        ranked, order = ranked[1:][apart], order[1:][apart]
     return np.array(keep, np.int64)
 
 
@@ -64,8 +60,7 @@ def postprocess(
     first. (Numpy inside: on a few thousand rows its per-call cost is far below torch's.)"""
     rows = rows.detach().cpu().float().numpy()
     scores = rows[..., 4] * rows[..., 5:].max(-1)
-    centre, size = rows[..., :2], rows[..., 2:4]
-    xyxy = np.concatenate((centre - size / 2, centre + size / 2), -1)
+    xyxy = cxcywh_to_xyxy(rows[..., :4])
     out = []
     for boxes, score in zip(xyxy, scores, strict=True):
         passing = np.flatnonzero(score > conf)

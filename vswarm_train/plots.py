@@ -13,7 +13,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .formats import atomic_write_bytes, encode_image
+from .boxes import cxcywh_to_xyxy
+from .files import atomic_write_bytes
+from .media import encode_image
 
 
 def _figure(panels: int = 1, columns: int = 4, panel_in: tuple[float, float] = (3.6, 2.7)):
@@ -88,8 +90,15 @@ def xy_chart(
         for (px, py), text in zip(points, labels, strict=False):
             ax.annotate(text, (px, py), textcoords="offset points", xytext=(5, 5), fontsize=9)
     if marker is not None:
-        ax.plot(*marker, "o", markersize=11, markerfacecolor="none", markeredgecolor="tab:red",
-                markeredgewidth=2, label=marker_label)  # fmt: skip
+        ax.plot(
+            *marker,
+            "o",
+            markersize=11,
+            markerfacecolor="none",
+            markeredgecolor="tab:red",
+            markeredgewidth=2,
+            label=marker_label,
+        )
         ax.legend(loc="lower left")
     if limits is not None:
         ax.set_xlim(limits[0], limits[1])
@@ -150,11 +159,10 @@ def batch_sheet(
     sheet = np.full((rows * h, min(n, columns) * w, 3), 40, np.uint8)
     for k in range(n):
         tile = cv2.cvtColor(np.ascontiguousarray(images[k, 0]), cv2.COLOR_GRAY2BGR)
-        for _, _, cx, cy, bw, bh in targets[targets[:, 0] == k].tolist():
-            top_left = (int((cx - bw / 2) * w), int((cy - bh / 2) * h))
-            cv2.rectangle(
-                tile, top_left, (int((cx + bw / 2) * w), int((cy + bh / 2) * h)), TRUE_COLOUR, 1
-            )
+        mine = targets[targets[:, 0] == k, 2:6].astype(np.float64)
+        corners = cxcywh_to_xyxy(mine) * (w, h, w, h)
+        for x1, y1, x2, y2 in corners.astype(int).tolist():
+            cv2.rectangle(tile, (x1, y1), (x2, y2), TRUE_COLOUR, 1)
         if predictions is not None:
             for row in predictions[k]:
                 colour = PREDICTED_COLOUR if row[4] >= strong else WEAK_COLOUR

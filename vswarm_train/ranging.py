@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .boxes import xyxy_to_cxcywh
 from .camera import Camera
 from .errors import SettingsError
 
@@ -74,7 +75,7 @@ def cube_boxes(camera: Camera, centres_m: np.ndarray, side_m: float) -> np.ndarr
 
 def _centres(boxes: np.ndarray) -> np.ndarray:
     """(N, 2) pixel centres of (N, 4) xyxy boxes."""
-    return (boxes[:, :2] + boxes[:, 2:]) / 2
+    return xyxy_to_cxcywh(boxes)[:, :2]
 
 
 def _half_width_angle(camera: Camera, boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -13,8 +13,8 @@ import torch
 from torch import nn
 
 from .darknet import load_model
-from .data import stride_multiple
 from .errors import VswarmError
+from .sizes import stride_multiple
 
 
 class EvalError(VswarmError, RuntimeError):

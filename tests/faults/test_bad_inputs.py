@@ -79,13 +79,25 @@ def random_bytes(tmp_path_factory) -> dict[str, Path]:
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("bad-tiny")
-    return write_dataset(root, 6, 1, FlightConfig(width=160, height=120, min_range=1.5,
-                                                  max_range=3))  # fmt: skip
+    return write_dataset(
+        root, 6, 1, FlightConfig(width=160, height=120, min_range=1.5, max_range=3)
+    )
 
 
 def _commands(random_bytes: dict[str, Path], tiny: Path, dataset: Path):
-    train = ["train", "--data", str(tiny), "--epochs", "1", "--batch", "2", "--img", "128",
-             "--workers", "0"]  # fmt: skip
+    train = [
+        "train",
+        "--data",
+        str(tiny),
+        "--epochs",
+        "1",
+        "--batch",
+        "2",
+        "--img",
+        "128",
+        "--workers",
+        "0",
+    ]
     return [
         (["label", str(random_bytes[".bag"]), "--out", str(dataset)], "cannot read as a ROS bag"),
         (["label", str(random_bytes[".png"]), "--out", str(dataset)], "not an image OpenCV can"),
@@ -143,12 +155,25 @@ def test_a_checkpoint_that_runs_code_when_unpickled_is_refused(tmp_path, tiny, m
     marker.unlink()  # so a refusal below is the loaders' doing
     monkeypatch.chdir(tmp_path)
     for args in (
-        ["train", "--data", str(tiny), "--epochs", "1", "--batch", "2", "--img", "128",
-         "--workers", "0", "--weights", str(evil)],
+        [
+            "train",
+            "--data",
+            str(tiny),
+            "--epochs",
+            "1",
+            "--batch",
+            "2",
+            "--img",
+            "128",
+            "--workers",
+            "0",
+            "--weights",
+            str(evil),
+        ],
         ["eval", "--weights", str(evil), "--data", str(tiny), "--img", "160x128"],
         ["export", "--weights", str(evil)],
         ["detect", str(tiny.parent / "images" / "val"), "--weights", str(evil)],
-    ):  # fmt: skip
+    ):
         result = runner.invoke(cli.app, args)
         assert result.exit_code == 1, args
         assert str(evil) in one_line_error(result.output)
@@ -191,8 +216,9 @@ def test_an_image_folder_with_a_text_file(tmp_path, flight):
         cv2.imwrite(str(folder / f"frame_{k:03d}.png"), image)
     (folder / "README.txt").write_text("flight notes\n")
     (folder / "frame_040.png").write_text("not an image\n")
-    result = runner.invoke(cli.app, ["label", str(folder), "--fps", "10", "--out",
-                                     str(tmp_path / "ds")])  # fmt: skip
+    result = runner.invoke(
+        cli.app, ["label", str(folder), "--fps", "10", "--out", str(tmp_path / "ds")]
+    )
     assert result.exit_code == 0, result.output
     assert "frame_040.png: corrupt frame skipped" in result.output
     rows = (tmp_path / "ds" / "report" / "frames.csv").read_text().splitlines()
@@ -221,8 +247,21 @@ def test_a_malformed_label_file_is_named_with_its_line(kind, tmp_path, monkeypat
     else:
         bad.write_text(text)
     monkeypatch.chdir(tmp_path)
-    args = ["train", "--data", str(data), "--epochs", "1", "--batch", "2", "--img", "128",
-            "--workers", "0", "--name", "r"]  # fmt: skip
+    args = [
+        "train",
+        "--data",
+        str(data),
+        "--epochs",
+        "1",
+        "--batch",
+        "2",
+        "--img",
+        "128",
+        "--workers",
+        "0",
+        "--name",
+        "r",
+    ]
     result = runner.invoke(cli.app, args)
     assert result.exit_code == 1
     line = one_line_error(result.output)
@@ -272,14 +311,16 @@ def test_a_dataset_yaml_leading_outside_its_dataset(tmp_path):
 
 def _mount_tmpfs(target: Path, options: str) -> bool:
     target.mkdir(parents=True, exist_ok=True)
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(target)],
-                          capture_output=True)  # fmt: skip
+    done = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(target)], capture_output=True
+    )
     return done.returncode == 0
 
 
 def _vswarm(args: list[str]) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "vswarm_train", *args], capture_output=True,
-                          text=True, timeout=300)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "vswarm_train", *args], capture_output=True, text=True, timeout=300
+    )
 
 
 def test_an_output_folder_on_a_read_only_file_system(tmp_path, flight):

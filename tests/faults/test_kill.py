@@ -98,8 +98,9 @@ LABEL_CASES = [
 
 
 @pytest.mark.parametrize("seed", [1, 2])
-@pytest.mark.parametrize(("case", "point", "window", "count", "overwrite"), LABEL_CASES,
-                         ids=[c[0] for c in LABEL_CASES])  # fmt: skip
+@pytest.mark.parametrize(
+    ("case", "point", "window", "count", "overwrite"), LABEL_CASES, ids=[c[0] for c in LABEL_CASES]
+)
 def test_label_killed_then_run_again(
     tmp_path, flights, reference, seed, case, point, window, count, overwrite
 ):
@@ -119,25 +120,43 @@ def test_label_killed_then_run_again(
     assert all(p.name in warnings for p in left), (left, again.stderr)
     assert litter(out) == []
     state = dataset_state(out)
-    expected = reference if count == 2 else {
-        "train": ["images/f0"], "val": [], "flights": {"f0": reference["flights"]["f0"]}
-    }  # fmt: skip
+    expected = (
+        reference
+        if count == 2
+        else {"train": ["images/f0"], "val": [], "flights": {"f0": reference["flights"]["f0"]}}
+    )
     assert state == expected
 
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("kill-tiny")
-    return write_dataset(root, 10, 2, FlightConfig(width=160, height=120, min_range=1.5,
-                                                   max_range=3))  # fmt: skip
+    return write_dataset(
+        root, 10, 2, FlightConfig(width=160, height=120, min_range=1.5, max_range=3)
+    )
 
 
 EPOCHS = 3
 
 
 def train_args(data: Path) -> list[str]:
-    return ["train", "--data", str(data), "--epochs", str(EPOCHS), "--batch", "4", "--img",
-            "128", "--workers", "0", "--name", "k", "--hyp-set", "warmup_iterations=2"]  # fmt: skip
+    return [
+        "train",
+        "--data",
+        str(data),
+        "--epochs",
+        str(EPOCHS),
+        "--batch",
+        "4",
+        "--img",
+        "128",
+        "--workers",
+        "0",
+        "--name",
+        "k",
+        "--hyp-set",
+        "warmup_iterations=2",
+    ]
 
 
 def results(run: Path) -> list[dict[str, str]]:
@@ -169,8 +188,9 @@ TRAIN_CASES = [
 ]
 
 
-@pytest.mark.parametrize(("case", "point", "window", "resumes_at"), TRAIN_CASES,
-                         ids=[c[0] for c in TRAIN_CASES])  # fmt: skip
+@pytest.mark.parametrize(
+    ("case", "point", "window", "resumes_at"), TRAIN_CASES, ids=[c[0] for c in TRAIN_CASES]
+)
 def test_train_killed_then_resumed(tmp_path, tiny, straight, case, point, window, resumes_at):
     """Killed mid-epoch or while a checkpoint is written, ``--resume`` starts after the last
     complete checkpoint (from the first epoch if there is none yet), removes and names the

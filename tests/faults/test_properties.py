@@ -14,16 +14,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vswarm_train.data import (
-    AugmentConfig,
-    PlainResize,
-    into_padded,
-    mosaic,
-    photometric,
-    stride_multiple,
-)
+from vswarm_train.augment import AugmentConfig, mosaic, photometric
+from vswarm_train.boxes import BoxXYXY
+from vswarm_train.data import PlainResize
 from vswarm_train.formats import (
-    BoxXYXY,
     coco_document,
     labelme_document,
     read_labelme,
@@ -31,6 +25,7 @@ from vswarm_train.formats import (
     write_yolo,
 )
 from vswarm_train.nms import _nms
+from vswarm_train.sizes import into_padded, stride_multiple
 
 pytestmark = pytest.mark.faults
 EXAMPLES = settings(max_examples=60, deadline=None)

@@ -12,13 +12,8 @@ from pathlib import Path
 import pytest
 
 from vswarm_train.checkpoints import load_checkpoint
-from vswarm_train.formats import (
-    FormatError,
-    read_data_yaml,
-    remove_stale_temporaries,
-    stale_temporaries,
-    write_data_yaml,
-)
+from vswarm_train.files import remove_stale_temporaries, stale_temporaries
+from vswarm_train.formats import FormatError, read_data_yaml, write_data_yaml
 from vswarm_train.label.dataset import flight_paths, recover_dataset
 from vswarm_train.synth import FlightConfig, write_dataset
 from vswarm_train.train import Hyp, TrainConfig, train
@@ -91,8 +86,9 @@ def test_recover_dataset_removes_what_a_killed_labeller_half_wrote(tmp_path, dea
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("rec-tiny")
-    return write_dataset(root, 10, 2, FlightConfig(width=160, height=120, min_range=1.5,
-                                                   max_range=3))  # fmt: skip
+    return write_dataset(
+        root, 10, 2, FlightConfig(width=160, height=120, min_range=1.5, max_range=3)
+    )
 
 
 def _stopped_after(tiny: Path, tmp_path: Path, epochs_done: int) -> Path:
@@ -102,8 +98,7 @@ def _stopped_after(tiny: Path, tmp_path: Path, epochs_done: int) -> Path:
         if message.startswith(f"epoch {epochs_done}/"):
             signal.raise_signal(signal.SIGINT)
 
-    cfg = TrainConfig(data=tiny, epochs=3, batch=4, img=128, workers=0, project=tmp_path,
-                      name="r")  # fmt: skip
+    cfg = TrainConfig(data=tiny, epochs=3, batch=4, img=128, workers=0, project=tmp_path, name="r")
     return train(cfg, Hyp(warmup_iterations=2), log=stop).run_dir
 
 
@@ -116,7 +111,7 @@ def test_resume_falls_back_on_the_checkpoint_before_an_unreadable_last_pt(tiny, 
     assert load_checkpoint(run / "weights" / "last.prev.pt")["epoch"] == 0
     last.write_bytes(last.read_bytes()[: last.stat().st_size // 2])
     said: list[str] = []
-    done = train(TrainConfig(resume=run, workers=0), Hyp(), log=said.append)
+    done = train(TrainConfig(resume=run, workers=0), log=said.append)
     warnings = [m for m in said if m.startswith("warning:")]
     assert len(warnings) == 1 and "\n" not in warnings[0]
     assert f"{last}: not a checkpoint" in warnings[0]
@@ -128,9 +123,15 @@ def test_resume_falls_back_on_the_checkpoint_before_an_unreadable_last_pt(tiny, 
 
 
 def test_resume_with_no_readable_checkpoint_names_last_pt(tiny, tmp_path):
+    """The run's only checkpoint cut short: the error names it, says it cannot resume and what
+    to do instead (train again, or from the best.pt beside it)."""
     run = _stopped_after(tiny, tmp_path, 1)
     last = run / "weights" / "last.pt"
     last.write_bytes(b"cut")
     assert not (run / "weights" / "last.prev.pt").exists()  # one epoch: nothing before it
-    with pytest.raises(FormatError, match=r"last\.pt: not a checkpoint of plain tensors"):
-        train(TrainConfig(resume=run, workers=0), Hyp())
+    with pytest.raises(FormatError, match=r"last\.pt: not a checkpoint of plain tensors") as e:
+        train(TrainConfig(resume=run, workers=0))
+    assert "only checkpoint, cut short or damaged" in str(e.value)
+    assert f"train it again, or from its best weights: `weights` {run / 'weights' / 'best.pt'}" in (
+        str(e.value)
+    )

@@ -105,10 +105,15 @@ def test_real_clip_labelled_and_scored():
     assert result.image_size == (640, 512)
     fit = calibrate([result], [truth])
     assert fit.iou_after > fit.iou_before
-    labels = {f"frame_{i:06d}": [fit.size_map.apply(d.raw_box)] for i, _, d in result.decisions
-              if d.labelled}  # fmt: skip
-    norm = {k: [b.__class__(b.x1 / 640, b.y1 / 512, b.x2 / 640, b.y2 / 512) for b in v]
-            for k, v in labels.items()}  # fmt: skip
+    labels = {
+        f"frame_{i:06d}": [fit.size_map.apply(d.raw_box)]
+        for i, _, d in result.decisions
+        if d.labelled
+    }
+    norm = {
+        k: [b.__class__(b.x1 / 640, b.y1 / 512, b.x2 / 640, b.y2 / 512) for b in v]
+        for k, v in labels.items()
+    }
     c = compare_labels(norm, truth)
     assert c.precision >= 0.95 and c.recall >= 0.6
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vswarm_train.formats import BoxXYXY
+from vswarm_train.boxes import BoxXYXY
 from vswarm_train.label.blobs import choose_blob, continuity, find_blobs, widen_to_contrast
 from vswarm_train.label.config import LabelConfig, Skip
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vswarm_train.formats import BoxXYXY
+from vswarm_train.boxes import BoxXYXY
 from vswarm_train.label.blobs import touches
 from vswarm_train.label.clutter import clear_cells, clutter_cells, reclaim
 from vswarm_train.label.config import LabelConfig

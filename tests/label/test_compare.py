@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from vswarm_train.formats import BoxXYXY, labelme_document, write_json, write_yolo
+from vswarm_train.boxes import BoxXYXY
+from vswarm_train.formats import labelme_document, write_json, write_yolo
 from vswarm_train.label.compare import compare_labels, load_labels
 
 
@@ -42,10 +43,18 @@ def test_labelme_against_yolo(tmp_path):
 
 
 def test_truth_json_in_view_only(tmp_path):
-    write_json(tmp_path / "truth.json", {"width": 100, "height": 100, "frames": [
-        {"index": 0, "box_xyxy": [0, 0, 10, 10], "in_view": False},
-        {"index": 1, "box_xyxy": [20, 20, 30, 30], "in_view": True},
-        {"index": 2, "box_xyxy": None, "in_view": False}]})  # fmt: skip
+    write_json(
+        tmp_path / "truth.json",
+        {
+            "width": 100,
+            "height": 100,
+            "frames": [
+                {"index": 0, "box_xyxy": [0, 0, 10, 10], "in_view": False},
+                {"index": 1, "box_xyxy": [20, 20, 30, 30], "in_view": True},
+                {"index": 2, "box_xyxy": None, "in_view": False},
+            ],
+        },
+    )
     assert set(load_labels(tmp_path / "truth.json")) == {
         "frame_000000",
         "frame_000001",

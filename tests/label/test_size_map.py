@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from vswarm_train.formats import BoxXYXY
+from vswarm_train.boxes import BoxXYXY
 from vswarm_train.label.size_map import SizeMap, fit_size_map
 
 

@@ -53,8 +53,11 @@ def _image_msg(ts, kind, img, sec, encoding="mono8", ros1=False):
     Image = ts.types["sensor_msgs/msg/Image"]
     Header = ts.types["std_msgs/msg/Header"]
     Time = ts.types["builtin_interfaces/msg/Time"]
-    header = Header(seq=0, stamp=Time(sec=sec, nanosec=0), frame_id="cam") if ros1 else Header(
-        stamp=Time(sec=sec, nanosec=0), frame_id="cam")  # fmt: skip
+    header = (
+        Header(seq=0, stamp=Time(sec=sec, nanosec=0), frame_id="cam")
+        if ros1
+        else Header(stamp=Time(sec=sec, nanosec=0), frame_id="cam")
+    )
     if kind == "compressed":
         msg_t = ts.types["sensor_msgs/msg/CompressedImage"]
         data = np.frombuffer(cv2.imencode(".png", img)[1].tobytes(), np.uint8)
@@ -66,8 +69,9 @@ def _image_msg(ts, kind, img, sec, encoding="mono8", ros1=False):
     h, w = img.shape[:2]
     step = img.strides[0]
     data = np.frombuffer(img.tobytes(), np.uint8)
-    msg = Image(header=header, height=h, width=w, encoding=encoding, is_bigendian=0, step=step,
-                data=data)  # fmt: skip
+    msg = Image(
+        header=header, height=h, width=w, encoding=encoding, is_bigendian=0, step=step, data=data
+    )
     return msg, Image.__msgtype__
 
 

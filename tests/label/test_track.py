@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vswarm_train.formats import BoxXYXY
+from vswarm_train.boxes import BoxXYXY
 from vswarm_train.label.config import LabelConfig
 from vswarm_train.label.track import walker_parts
 

@@ -19,18 +19,12 @@ from typing import TypeVar
 
 import numpy as np
 
+from ..boxes import BoxXYXY
 from ..errors import SettingsError, VswarmError
 from ..faults import kill_point
-from ..formats import (
-    BoxXYXY,
-    atomic_write_text,
-    coco_document,
-    encode_image,
-    format_yolo_line,
-    labelme_document,
-    write_file,
-    write_json,
-)
+from ..files import atomic_write_text, write_file
+from ..formats import coco_document, format_yolo_line, labelme_document, write_json
+from ..media import encode_image
 from ..runs import staged_folder
 from .compare import load_labels
 from .config import Decision, LabelConfig
@@ -166,7 +160,7 @@ def label_flight(
 
 
 # ---------------------------------------------------------------------------------------------
-# The dataset YAML, split by flight
+# The labeller over one source
 
 
 def decide_frames(
@@ -240,6 +234,10 @@ class Calibration:
     iou_after: float
 
 
+# ---------------------------------------------------------------------------------------------
+# Calibration: a size map from hand-corrected frames
+
+
 def calibrate(
     results: Sequence[FlightResult], references: Sequence[dict[str, list[BoxXYXY]]]
 ) -> Calibration:
@@ -301,6 +299,10 @@ def calibrate_sources(
         report = (lambda d, s=s: on_progress(s.name, d, len(s))) if on_progress else None
         results.append(run_labeller(s, cfg, progress=report))
     return calibrate(results, refs)
+
+
+# ---------------------------------------------------------------------------------------------
+# The dataset, split by flight
 
 
 def label_dataset(

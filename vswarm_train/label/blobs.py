@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..formats import BoxXYXY
+from ..boxes import BoxXYXY
 from .config import LabelConfig, Skip
 
 
@@ -75,12 +75,17 @@ def find_blobs(
             Blob(
                 dilated_area=float(area),
                 foreground_px=int(count[k]),
-                box=BoxXYXY(float(x_min[k] + x0), float(y_min[k] + y0),
-                            float(x_max[k] + 1 + x0), float(y_max[k] + 1 + y0)),
-                dilated_box=BoxXYXY(float(bx + x0), float(by + y0),
-                                    float(bx + bw + x0), float(by + bh + y0)),
+                box=BoxXYXY(
+                    float(x_min[k] + x0),
+                    float(y_min[k] + y0),
+                    float(x_max[k] + 1 + x0),
+                    float(y_max[k] + 1 + y0),
+                ),
+                dilated_box=BoxXYXY(
+                    float(bx + x0), float(by + y0), float(bx + bw + x0), float(by + bh + y0)
+                ),
             )
-        )  # fmt: skip
+        )
     blobs.sort(key=lambda b: b.dilated_area, reverse=True)
     return blobs
 
@@ -179,11 +184,15 @@ def choose_blob(
         # Comparable in dilated area *and* in foreground pixels: dilation inflates a speck of
         # noise to a blob of 2 * iterations^2 px, so dilated areas alone call specks rivals.
         second, r = blobs[1], cfg.ambiguity_ratio
-        if (second.dilated_area >= r * best.dilated_area
-                and second.foreground_px >= r * best.foreground_px):  # fmt: skip
-            followers = [] if previous is None else [
-                blob for blob in (best, second) if not continuity(blob.box, previous, cfg)
-            ]  # fmt: skip
+        if (
+            second.dilated_area >= r * best.dilated_area
+            and second.foreground_px >= r * best.foreground_px
+        ):
+            followers = (
+                []
+                if previous is None
+                else [blob for blob in (best, second) if not continuity(blob.box, previous, cfg)]
+            )
             if len(followers) != 1:
                 return None, Skip.AMBIGUOUS
             best = followers[0]
@@ -226,5 +235,9 @@ def widen_to_contrast(
     _, labels = cv2.connectedComponents(region, connectivity=8)
     keep = np.unique(labels[max(0, sy0) : sy1, max(0, sx0) : sx1])
     ys, xs = np.nonzero(np.isin(labels, keep[keep > 0]))
-    return BoxXYXY(float(xs.min() + x0 + ox), float(ys.min() + y0 + oy),
-                   float(xs.max() + 1 + x0 + ox), float(ys.max() + 1 + y0 + oy))  # fmt: skip
+    return BoxXYXY(
+        float(xs.min() + x0 + ox),
+        float(ys.min() + y0 + oy),
+        float(xs.max() + 1 + x0 + ox),
+        float(ys.max() + 1 + y0 + oy),
+    )

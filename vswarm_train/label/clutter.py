@@ -15,7 +15,7 @@ from collections import deque
 import cv2
 import numpy as np
 
-from ..formats import BoxXYXY
+from ..boxes import BoxXYXY
 from .blobs import touches, widen_to_contrast
 from .config import LabelConfig
 
@@ -154,8 +154,9 @@ class ClutterWindow:
         near the start it is cut short, and its counts are scaled to a full window.
         """
         full = 2 * self.lookahead + 1
-        while (self.frames and self.frames[0][0] < index - self.lookahead
-               and len(self.frames) > full):  # fmt: skip
+        while (
+            self.frames and self.frames[0][0] < index - self.lookahead and len(self.frames) > full
+        ):
             _, counts, busy_px = self.frames.popleft()
             self.sums -= counts
             self.pixel_busy[busy_px] -= 1

@@ -14,7 +14,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..formats import BoxXYXY, FormatError, read_json, read_labelme, read_yolo
+from ..boxes import BoxXYXY
+from ..formats import FormatError, read_json, read_labelme, read_yolo
 
 Labels = dict[str, list[BoxXYXY]]  # frame stem -> normalised xyxy boxes
 

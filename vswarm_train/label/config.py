@@ -13,7 +13,8 @@ from enum import Enum
 from pathlib import Path
 from typing import Any
 
-from ..formats import BoxXYXY, FormatError, read_yaml, write_yaml
+from ..boxes import BoxXYXY
+from ..formats import FormatError, read_yaml, write_yaml
 from ..settings import check_settings, load_settings, setting
 from .size_map import SizeMap
 
@@ -131,22 +132,51 @@ class LabelConfig:
         check_settings(
             "labeller settings",
             self,
-            at_least_one=("history", "every", "min_foreground_px", "track_gap_frames",
-                          "max_size_change", "max_frames"),
-            positive=("dist2_threshold", "max_height_ratio", "max_jump", "clutter_onsets",
-                      "clutter_share", "history_seconds"),
-            non_negative=("dilate_iterations", "min_area", "extent_threshold", "min_box_px",
-                          "min_fill", "border_margin", "size_slack_px", "clutter_seconds",
-                          "warmup_frames", "prime_seconds"),
+            at_least_one=(
+                "history",
+                "every",
+                "min_foreground_px",
+                "track_gap_frames",
+                "max_size_change",
+                "max_frames",
+            ),
+            positive=(
+                "dist2_threshold",
+                "max_height_ratio",
+                "max_jump",
+                "clutter_onsets",
+                "clutter_share",
+                "history_seconds",
+            ),
+            non_negative=(
+                "dilate_iterations",
+                "min_area",
+                "extent_threshold",
+                "min_box_px",
+                "min_fill",
+                "border_margin",
+                "size_slack_px",
+                "clutter_seconds",
+                "warmup_frames",
+                "prime_seconds",
+            ),
             probability=("clutter_pixel_share", "clutter_pixel_block"),
-            unit=("shadow_threshold", "max_area", "ambiguity_ratio", "max_foreground",
-                  "clutter_spill"),
+            unit=(
+                "shadow_threshold",
+                "max_area",
+                "ambiguity_ratio",
+                "max_foreground",
+                "clutter_spill",
+            ),
             problems=[
                 *(["min_area must be below max_area"] if self.min_area >= self.max_area else ()),
-                *(["clutter_pixel_block must be at least clutter_pixel_share"]
-                  if self.clutter_pixel_block < self.clutter_pixel_share else ()),
+                *(
+                    ["clutter_pixel_block must be at least clutter_pixel_share"]
+                    if self.clutter_pixel_block < self.clutter_pixel_share
+                    else ()
+                ),
             ],
-        )  # fmt: skip
+        )
 
     def save(self, path, size_map: SizeMap | None = None, fps: float | None = None) -> None:
         """Write every setting (and the size map, if one was applied) as YAML, with ``fps``, the

@@ -24,7 +24,8 @@ from pathlib import Path
 
 from ..errors import VswarmError
 from ..faults import kill_point
-from ..formats import read_data_yaml, stale_temporaries, write_data_yaml
+from ..files import stale_temporaries
+from ..formats import read_data_yaml, write_data_yaml
 
 LAYOUT_FOLDERS = ("images", "labels", "labelme")
 

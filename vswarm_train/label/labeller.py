@@ -65,14 +65,24 @@ from .track import Track, confirmed, follow_into_clutter, walker_parts
 # The stage that emits each skip reason (the report's ``stage`` column), as in the table above.
 STAGE_OF_SKIP = {
     Skip.FLOOD: "flood_test",
-    **dict.fromkeys((Skip.NO_BLOB, Skip.SCATTERED, Skip.UPRIGHT, Skip.TOO_SMALL, Skip.TOO_LARGE,
-                     Skip.AMBIGUOUS, Skip.BORDER), "choice"),
+    **dict.fromkeys(
+        (
+            Skip.NO_BLOB,
+            Skip.SCATTERED,
+            Skip.UPRIGHT,
+            Skip.TOO_SMALL,
+            Skip.TOO_LARGE,
+            Skip.AMBIGUOUS,
+            Skip.BORDER,
+        ),
+        "choice",
+    ),
     Skip.CLUTTER: "reclaim",
     Skip.JUMP: "continuity",
     Skip.SIZE_CHANGE: "continuity",
     Skip.WARMUP: "warmup",
     Skip.UNCONFIRMED: "track",
-}  # fmt: skip
+}
 
 
 @dataclass(frozen=True)
@@ -120,8 +130,11 @@ def judge(
         mask = np.where(walking, np.uint8(0), mask)
     fg = np.where(mask == 255, np.uint8(255), np.uint8(0))
     blobs = find_blobs(fg, cfg.dilate_iterations, mask, a.origin) if fg.size else []
-    walkers += [b.box for b in blobs if b.foreground_px >= cfg.min_foreground_px
-                and shape_reason(b, cfg) == Skip.UPRIGHT]  # fmt: skip
+    walkers += [
+        b.box
+        for b in blobs
+        if b.foreground_px >= cfg.min_foreground_px and shape_reason(b, cfg) == Skip.UPRIGHT
+    ]
     recent = a.index - track.previous_index <= cfg.track_gap_frames
     previous = track.previous_box if recent else None
     blob, reason = choose_blob(blobs, w, h, cfg, previous)
@@ -138,8 +151,9 @@ def judge(
     if best is not None and (cleared is None or not touches(best.box, a.origin, cleared)):
         open_box = best.box
     if blob is None and cleared is not None and previous is not None:
-        found = follow_into_clutter(mask, uncleared, cleared, a.origin, a.shape, share,
-                                    previous, open_box, cfg)  # fmt: skip
+        found = follow_into_clutter(
+            mask, uncleared, cleared, a.origin, a.shape, share, previous, open_box, cfg
+        )
         blob, best, reason = (found, found, "") if found else (blob, best, reason)
     followed = blob is not None and previous is not None
     length = track.length + 1 if followed else int(blob is not None)
@@ -160,8 +174,15 @@ def reclaimed(
     pixels in cleared cells stay cleared, so a box does not grow into the edge of foliage."""
     if cfg.clutter_pixel_share == 0:
         return None, Skip.CLUTTER
-    box = reclaim(blob.box, origin, cleared, share, cfg.clutter_pixel_share,
-                  cfg.clutter_pixel_block, grow_reach(cfg))  # fmt: skip
+    box = reclaim(
+        blob.box,
+        origin,
+        cleared,
+        share,
+        cfg.clutter_pixel_share,
+        cfg.clutter_pixel_block,
+        grow_reach(cfg),
+    )
     return (None, Skip.CLUTTER) if box is None else (dataclasses.replace(blob, box=box), "")
 
 
@@ -179,8 +200,9 @@ def finalise(
         return Decision("skipped", Skip.WARMUP, None)
     if j.blob is None:
         return Decision("skipped", j.reason, None)
-    if cfg.confirm_track and not confirmed(j.track_length, j.had_previous, j.blob.box, next_box,
-                                           cfg):  # fmt: skip
+    if cfg.confirm_track and not confirmed(
+        j.track_length, j.had_previous, j.blob.box, next_box, cfg
+    ):
         return Decision("skipped", Skip.UNCONFIRMED, None)
     raw = j.blob.box
     if j.contrast is not None:

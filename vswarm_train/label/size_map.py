@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..formats import BoxXYXY, FormatError, read_yaml, write_yaml
+from ..boxes import BoxXYXY
+from ..formats import FormatError, read_yaml, write_yaml
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,6 @@ import numpy as np
 from ..errors import VswarmError
 from ..formats import IMAGE_SUFFIXES
 
-VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".mpg", ".mpeg", ".webm", ".wmv")
 BAG_SUFFIXES = (".bag", ".db3", ".mcap")
 IMAGE_MSGTYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 

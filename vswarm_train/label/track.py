@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..formats import BoxXYXY
+from ..boxes import BoxXYXY
 from .blobs import (
     Blob,
     choose_blob,
@@ -71,14 +71,22 @@ def walker_parts(
     for k in range(1, n):
         if fg_count[k] < cfg.min_foreground_px:
             continue
-        box = BoxXYXY(float(x_min[k] + ox), float(y_min[k] + oy),
-                      float(x_max[k] + 1 + ox), float(y_max[k] + 1 + oy))  # fmt: skip
+        box = BoxXYXY(
+            float(x_min[k] + ox),
+            float(y_min[k] + oy),
+            float(x_max[k] + 1 + ox),
+            float(y_max[k] + 1 + oy),
+        )
         if not is_upright(box, cfg):
             continue
         for walker in walkers:
             pad = WALKER_REACH * math.hypot(walker.width, walker.height) + 2
-            if (box.x1 < walker.x2 + pad and walker.x1 - pad < box.x2
-                    and box.y1 < walker.y2 + pad and walker.y1 - pad < box.y2):  # fmt: skip
+            if (
+                box.x1 < walker.x2 + pad
+                and walker.x1 - pad < box.x2
+                and box.y1 < walker.y2 + pad
+                and walker.y1 - pad < box.y2
+            ):
                 drop[k] = True
                 boxes.append(box)
                 break
