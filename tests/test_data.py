@@ -8,18 +8,10 @@ import cv2
 import numpy as np
 import pytest
 
-from vswarm_train.data import (
-    AugmentConfig,
-    YoloDataset,
-    collate,
-    label_path,
-    load_split,
-    mosaic,
-    multiscale_sizes,
-    paste_drones,
-    to_input,
-)
+from vswarm_train.augment import AugmentConfig, mosaic, paste_drones
+from vswarm_train.data import YoloDataset, collate, label_path, load_split, to_input
 from vswarm_train.formats import FormatError, write_data_yaml
+from vswarm_train.sizes import multiscale_sizes
 
 
 def test_multiscale_sizes():
@@ -41,8 +33,12 @@ def test_mosaic_keeps_boxes_on_their_pixels(scale):
         x1, y1, x2, y2 = 20 + 10 * k, 30, 70 + 10 * k, 80
         img[y1:y2, x1:x2] = 250
         images.append(img)
-        labels.append(np.array([[0, (x1 + x2) / 2 / 160, (y1 + y2) / 2 / 120, (x2 - x1) / 160,
-                                 (y2 - y1) / 120]], np.float32))  # fmt: skip
+        labels.append(
+            np.array(
+                [[0, (x1 + x2) / 2 / 160, (y1 + y2) / 2 / 120, (x2 - x1) / 160, (y2 - y1) / 120]],
+                np.float32,
+            )
+        )
     for _ in range(5):
         out, lab = mosaic(images, labels, 128, rng, AugmentConfig(scale=scale))
         assert out.shape == (128, 128)
@@ -171,8 +167,9 @@ def test_training_samples_get_pasted_drones_the_same_each_time(tmp_path):
     write_data_yaml(tmp_path / "data.yaml", tmp_path, ["images/f"], ["images/f"])
     split = load_split(tmp_path / "data.yaml", "train")
     plain = YoloDataset(split, 64, AugmentConfig(mosaic=False, flip_lr=0, brightness=0))
-    pasted = YoloDataset(split, 64, AugmentConfig(mosaic=False, flip_lr=0, brightness=0,
-                                                  copy_paste=2))  # fmt: skip
+    pasted = YoloDataset(
+        split, 64, AugmentConfig(mosaic=False, flip_lr=0, brightness=0, copy_paste=2)
+    )
     counts = [len(pasted[i][1]) for i in range(3) for _ in range(2)]
     assert [len(plain[i][1]) for i in range(3)] == [1, 1, 1]
     assert max(counts) == 3 and min(counts) >= 2

@@ -1,54 +1,25 @@
-"""Datasets from a YOLO dataset YAML: label checks, mosaic, jitter, multi-scale, collate.
+"""Datasets from a YOLO dataset YAML: splits and their label checks, the training and
+validation datasets, collate.
 
 Reference §4. Images are read as grayscale (the flight stack replicates gray to 3 channels) and
-kept uint8 with one channel through augmentation; ``to_input`` makes the float (N, 3, H, W)
-tensor in [0, 1] on the device. Labels are rows [class, cx, cy, w, h], normalised cxcywh; a
-batch's targets are rows [image index, class, cx, cy, w, h].
+kept uint8 with one channel through augmentation (``augment``); ``to_input`` makes the float
+(N, 3, H, W) tensor in [0, 1] on the device. Labels are rows [class, cx, cy, w, h], normalised
+cxcywh; a batch's targets are rows [image index, class, cx, cy, w, h].
 """
 
 from __future__ import annotations
 
-import math
 import random
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import albumentations as A
 import cv2
 import numpy as np
 import torch
-from torch.nn import functional as F
 
-from .formats import (
-    IMAGE_SUFFIXES,
-    BoxXYXY,
-    FormatError,
-    read_data_yaml,
-    read_yolo,
-    resolve_inside,
-)
-
-PAD_VALUE = 114  # mosaic canvas and letterbox fill (the authors' grey)
-
-
-@dataclass
-class AugmentConfig:
-    """Training augmentation (reference §4); validation uses none."""
-
-    mosaic: bool = True  # every training sample is a mosaic of four
-    brightness: float = 0.36  # gain 1 + U(-b, b): the original HSV jitter on gray
-    flip_lr: float = 0.5  # probability of a horizontal flip
-    # each mosaic tile's long side is size * U(1 - scale, 1 + scale): drones at other sizes than
-    # the frames hold (Ultralytics' scale); 0: every tile at the training size
-    scale: float = 0.0
-    # drones pasted into each sample, each cut out (its labelled box) of a random training image,
-    # scaled as a mosaic tile would be, and put where it covers no other box: each drone seen
-    # against the backgrounds of other clips; 0: none
-    copy_paste: int = 0
-    min_box_px: float = 4.0  # a mosaic box must stay wider and taller than this, px
-    min_box_area_kept: float = 0.2  # and keep more than this share of its area
-    max_box_aspect: float = 10.0  # and stay less elongated than this
+from .augment import AugmentConfig, mosaic, paste_drones, photometric
+from .formats import IMAGE_SUFFIXES, FormatError, read_data_yaml, read_yolo, resolve_inside
+from .sizes import PAD_VALUE, flight_input, into_padded, letterbox
 
 
 @dataclass
@@ -120,215 +91,6 @@ def read_gray(path: Path) -> np.ndarray:
     if image is None:
         raise FormatError(f"{path}: cannot decode the image")
     return image
-
-
-def resize_long_side(image: np.ndarray, size: int) -> np.ndarray:
-    h, w = image.shape[:2]
-    scale = size / max(h, w)
-    if scale == 1:
-        return image
-    interp = cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
-    return cv2.resize(
-        image, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=interp
-    )
-
-
-def scale_jitter(rng: random.Random, scale: float) -> float:
-    """The size factor U(1 - scale, 1 + scale) of a mosaic tile or a pasted drone; 1 (no draw)
-    with scale 0."""
-    return rng.uniform(1 - scale, 1 + scale) if scale else 1.0
-
-
-def mosaic(
-    images: Sequence[np.ndarray],
-    labels: Sequence[np.ndarray],
-    size: int,
-    rng: random.Random,
-    cfg: AugmentConfig,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Four images around a random centre on a 2s x 2s canvas; the central s x s is kept.
-
-    Each image is resized so its long side is ``size`` (times U(1 - scale, 1 + scale) with
-    ``cfg.scale``: a tile larger than the canvas quarter is cut) and placed top-left, top-right,
-    bottom-left, bottom-right of the centre (xc, yc) ~ U[0.5 s, 1.5 s]. Boxes are moved with
-    their image, clipped to the crop, and kept if wider and taller than ``min_box_px``, keeping
-    more than ``min_box_area_kept`` of their area and an aspect ratio under ``max_box_aspect``.
-    Returns the s x s image and its labels [class, cx, cy, w, h] normalised to it.
-    """
-    s = size
-    canvas = np.full((2 * s, 2 * s), PAD_VALUE, np.uint8)
-    xc, yc = (int(rng.uniform(0.5 * s, 1.5 * s)) for _ in range(2))
-    boxes = []
-    for k, (image, lab) in enumerate(zip(images, labels, strict=True)):
-        side = round(s * scale_jitter(rng, cfg.scale))
-        img = resize_long_side(image, min(max(side, 8), 2 * s))
-        h, w = img.shape
-        if k == 0:  # top-left: its bottom-right corner at the centre
-            x1a, y1a, x2a, y2a = max(xc - w, 0), max(yc - h, 0), xc, yc
-            x1b, y1b = w - (x2a - x1a), h - (y2a - y1a)
-        elif k == 1:  # top-right
-            x1a, y1a, x2a, y2a = xc, max(yc - h, 0), min(xc + w, 2 * s), yc
-            x1b, y1b = 0, h - (y2a - y1a)
-        elif k == 2:  # bottom-left
-            x1a, y1a, x2a, y2a = max(xc - w, 0), yc, xc, min(2 * s, yc + h)
-            x1b, y1b = w - (x2a - x1a), 0
-        else:  # bottom-right
-            x1a, y1a, x2a, y2a = xc, yc, min(xc + w, 2 * s), min(2 * s, yc + h)
-            x1b, y1b = 0, 0
-        canvas[y1a:y2a, x1a:x2a] = img[y1b : y1b + (y2a - y1a), x1b : x1b + (x2a - x1a)]
-        if len(lab):
-            dx, dy = x1a - x1b, y1a - y1b  # image pixel -> canvas pixel
-            xyxy = np.stack(
-                [
-                    (lab[:, 1] - lab[:, 3] / 2) * w + dx,
-                    (lab[:, 2] - lab[:, 4] / 2) * h + dy,
-                    (lab[:, 1] + lab[:, 3] / 2) * w + dx,
-                    (lab[:, 2] + lab[:, 4] / 2) * h + dy,
-                ],
-                1,
-            )
-            boxes.append(np.concatenate([lab[:, :1], xyxy], 1))
-    off = s // 2
-    out = canvas[off : off + s, off : off + s].copy()
-    if not boxes:
-        return out, np.zeros((0, 5), np.float32)
-    b = np.concatenate(boxes)
-    b[:, 1:] -= off
-    before = (b[:, 3] - b[:, 1]) * (b[:, 4] - b[:, 2])
-    b[:, 1:] = b[:, 1:].clip(0, s)
-    w_, h_ = b[:, 3] - b[:, 1], b[:, 4] - b[:, 2]
-    aspect = np.maximum(w_ / (h_ + 1e-16), h_ / (w_ + 1e-16))
-    keep = (
-        (w_ > cfg.min_box_px)
-        & (h_ > cfg.min_box_px)
-        & (w_ * h_ / (before + 1e-16) > cfg.min_box_area_kept)
-        & (aspect < cfg.max_box_aspect)
-    )
-    b = b[keep]
-    cxcywh = np.stack(
-        [(b[:, 1] + b[:, 3]) / 2, (b[:, 2] + b[:, 4]) / 2, b[:, 3] - b[:, 1], b[:, 4] - b[:, 2]], 1
-    )
-    return out, np.concatenate([b[:, :1], cxcywh / s], 1).astype(np.float32)
-
-
-# A pasted box brings only its drone: the pixels that differ from the box's own background (the
-# median of its border) by more than PASTE_LOW grey levels, fully from PASTE_HIGH; the rest shows
-# the sample through, so no rectangle of another clip's sky marks where a drone was put. A box
-# none of whose pixels is fully drone is not pasted (a label on nothing to see). On the Halmstad
-# hand boxes, drawn loose around the drone, these weights cover a median 7 % of a box (10 and 30
-# grey levels, 5 %: more of the drones' fainter pixels left behind).
-PASTE_LOW, PASTE_HIGH = 6.0, 18.0
-
-
-def drone_mask(patch: np.ndarray) -> np.ndarray:
-    """(h, w) float weights in [0, 1]: how much of each pixel of ``patch`` is drone."""
-    ring = np.concatenate([patch[0], patch[-1], patch[:, 0], patch[:, -1]]).astype(np.float32)
-    away = np.abs(patch.astype(np.float32) - np.median(ring))
-    return np.clip((away - PASTE_LOW) / (PASTE_HIGH - PASTE_LOW), 0.0, 1.0)
-
-
-def paste_drones(
-    image: np.ndarray,
-    labels: np.ndarray,
-    donors: Sequence[tuple[np.ndarray, np.ndarray]],
-    size: int,
-    rng: random.Random,
-    cfg: AugmentConfig,
-    tries: int = 10,
-) -> tuple[np.ndarray, np.ndarray]:
-    """``image`` with one drone of each donor (image, labels [class, cx, cy, w, h] normalised)
-    pasted in, and ``labels`` (normalised to ``image``) with their boxes appended.
-
-    The donor's box (a random one of its labels; a donor without any gives nothing) is cut out,
-    resized by the factor that makes the donor's long side ``size`` times U(1 - scale,
-    1 + scale) (as ``mosaic`` resizes a tile), and put at a random place where it overlaps no
-    box of ``image``, old or pasted (``tries`` draws, else left out), its drone's pixels
-    (``drone_mask``) blended in. Boxes narrower or lower than ``min_box_px`` once resized, and
-    boxes with no pixel fully drone, are left out. Returns a new image; ``image`` is left as it
-    is.
-    """
-    out, h, w = image.copy(), *image.shape
-    boxes = [BoxXYXY.from_yolo(*lab[1:5], w, h) for lab in labels]  # pixel corners
-    added = []
-    for donor, donor_labels in donors:
-        if not len(donor_labels):
-            continue
-        cls, *cxcywh = donor_labels[rng.randrange(len(donor_labels))]
-        dh, dw = donor.shape
-        cut = BoxXYXY.from_yolo(*cxcywh, dw, dh).clip(dw, dh)
-        x1, y1, x2, y2 = int(cut.x1), int(cut.y1), math.ceil(cut.x2), math.ceil(cut.y2)
-        factor = size / max(dh, dw) * scale_jitter(rng, cfg.scale)
-        pw, ph = round((x2 - x1) * factor), round((y2 - y1) * factor)
-        if pw <= cfg.min_box_px or ph <= cfg.min_box_px or pw >= w or ph >= h:
-            continue
-        for _ in range(tries):
-            px, py = rng.randrange(w - pw + 1), rng.randrange(h - ph + 1)
-            box = BoxXYXY(px, py, px + pw, py + ph)
-            if all(box.iou(b) == 0 for b in boxes):
-                break
-        else:
-            continue
-        interp = cv2.INTER_AREA if factor < 1 else cv2.INTER_LINEAR
-        patch = cv2.resize(donor[y1:y2, x1:x2], (pw, ph), interpolation=interp)
-        alpha = drone_mask(patch)
-        if alpha.max() < 1:
-            continue
-        region = out[py : py + ph, px : px + pw]
-        region[:] = np.rint(alpha * patch + (1 - alpha) * region).astype(np.uint8)
-        boxes.append(box)
-        added.append([cls, (px + pw / 2) / w, (py + ph / 2) / h, pw / w, ph / h])
-    if not added:
-        return out, labels
-    return out, np.concatenate([labels, np.asarray(added, np.float32)]).astype(np.float32)
-
-
-def photometric(cfg: AugmentConfig) -> A.Compose:
-    """Brightness gain 1 + U(-b, b) and a horizontal flip (boxes follow), via albumentations."""
-    return A.Compose(
-        [
-            A.HorizontalFlip(p=cfg.flip_lr),
-            A.ColorJitter(
-                brightness=(1 - cfg.brightness, 1 + cfg.brightness),
-                contrast=(1, 1),
-                saturation=(1, 1),
-                hue=(0, 0),
-                p=1.0,
-            ),
-        ],
-        bbox_params=A.BboxParams(format="yolo", label_fields=["classes"], clip=True),
-    )
-
-
-def stride_multiple(side: int, stride: int = 32) -> int:
-    """The smallest multiple of ``stride`` >= ``side``: YOLOv3-tiny's two scales only align
-    at the route when the input is a multiple of 32."""
-    return math.ceil(side / stride) * stride
-
-
-def pad_to_stride(image: np.ndarray, stride: int = 32) -> np.ndarray:
-    """Pad right and bottom with ``PAD_VALUE`` to multiples of ``stride``."""
-    h, w = image.shape
-    out = np.full((stride_multiple(h, stride), stride_multiple(w, stride)), PAD_VALUE, np.uint8)
-    out[:h, :w] = image
-    return out
-
-
-def into_padded(labels: np.ndarray, inner: tuple[int, int], outer: tuple[int, int]) -> np.ndarray:
-    """Labels normalised to an image of (h, w) ``inner`` that fills the top-left corner of one of
-    ``outer``, normalised to ``outer`` instead."""
-    lab = labels.copy()
-    lab[:, [1, 3]] *= inner[1] / outer[1]
-    lab[:, [2, 4]] *= inner[0] / outer[0]
-    return lab
-
-
-def letterbox(image: np.ndarray, size: int, stride: int = 32) -> tuple[np.ndarray, tuple[int, int]]:
-    """Resize the long side to ``size``, pad right and bottom to multiples of ``stride``.
-
-    Returns the padded image and the (height, width) of the resized image inside it.
-    """
-    img = resize_long_side(image, size)
-    return pad_to_stride(img, stride), img.shape
 
 
 class YoloDataset(torch.utils.data.Dataset):
@@ -432,41 +194,11 @@ def to_input(images: torch.Tensor, device: torch.device | str) -> torch.Tensor:
     return x.expand(-1, 3, -1, -1).contiguous()
 
 
-def multiscale_sizes(base: int, stride: int = 32, factor: float = 1.5) -> list[int]:
-    """Multiples of ``stride`` in [base / factor, base * factor] (reference §4)."""
-    lo, hi = math.ceil(base / factor / stride), math.floor(base * factor / stride)
-    return [k * stride for k in range(max(1, lo), hi + 1)]
-
-
-def rescale_batch(x: torch.Tensor, size: int, stride: int = 32) -> torch.Tensor:
-    """Resize a batch so its long side is ``size``, aspect kept (bilinear), both sides rounded
-    to multiples of ``stride``; normalised labels need no change."""
-    h, w = x.shape[-2:]
-    scale = size / max(h, w)
-    new = (
-        max(stride, round(h * scale / stride) * stride),
-        max(stride, round(w * scale / stride) * stride),
-    )
-    if new == (h, w):
-        return x
-    return F.interpolate(x, size=new, mode="bilinear", align_corners=False)
-
-
 def seed_worker(worker_id: int) -> None:
     """DataLoader worker seeding: each worker's numpy/random streams from torch's seed."""
     seed = torch.initial_seed() % 2**32
     np.random.seed(seed)
     random.seed(seed)
-
-
-def flight_input(gray: np.ndarray, width: int, height: int) -> np.ndarray:
-    """A gray frame stretched to (``width``, ``height``) as the flight stack feeds its model,
-    padded right and bottom to multiples of 32 (320x240 runs as 320x256).
-
-    Bilinear, because the flight stack's ``YoloDetector.detect_multi`` calls ``cv.resize``
-    with OpenCV's default interpolation: the pixels scored here are the ones flown with.
-    """
-    return pad_to_stride(cv2.resize(gray, (width, height), interpolation=cv2.INTER_LINEAR))
 
 
 class PlainResize(torch.utils.data.Dataset):

@@ -23,17 +23,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .boxes import BoxXYXY
 from .camera import Camera, point_at
 from .errors import OutputExistsError
-from .formats import (
-    BoxXYXY,
-    atomic_write_bytes,
-    encode_image,
-    open_video_writer,
-    write_data_yaml,
-    write_json,
-    write_yolo,
-)
+from .files import atomic_write_bytes
+from .formats import write_data_yaml, write_json, write_yolo
+from .media import encode_image, open_video_writer
 from .settings import check_settings, setting
 
 TRUTH_ALPHA = 0.15  # opacity above which a drone pixel can count as visible in the truth box
