@@ -23,7 +23,7 @@ warmup_iterations: 100   # ... nor 500 batches
 warmup_max_fraction: 0.1 # and at most a tenth of the run, as the paper's setting
 warmup_bias_lr: 0.1      # as the paper
 warmup_momentum: 0.9     # as the paper (AdamW keeps its betas; SGD only)
-giou: 3.54               # as the paper: 64.3 * k_bal, k_bal = 0.055
+box: 3.54                # as the paper: 64.3 * k_bal, k_bal = 0.055
 obj: 64.3                # as the paper
 anchor_iou: 0.2          # as the paper (measured on real clips, 0.1: AP@0.5 0.795, recall 0.658)
 nominal_batch: 16        # an update every 16 images, not 64: four times the updates per epoch

@@ -9,14 +9,19 @@ from pathlib import Path
 import pytest
 import torch
 
+from vswarm_train.augment import AugmentConfig
 from vswarm_train.darknet import build_model
-from vswarm_train.data import AugmentConfig
 from vswarm_train.schedule import (
     ModelEMA,
+    accumulation,
     cosine_lr_factor,
     ema_settings,
+    get_lr,
+    get_momentum,
+    group,
     make_optimizer,
     mosaic_at,
+    set_schedule,
     warmup_iterations,
 )
 from vswarm_train.train import Hyp
@@ -55,6 +60,7 @@ def test_optimizer_groups():
     """Weight decay on conv weights only; BN weights and all biases without."""
     model = build_model(CFG)
     opt = make_optimizer(model, Hyp())
+    assert [g["name"] for g in opt.param_groups] == ["bn", "weights", "biases"]
     bn, conv, bias = (g["params"] for g in opt.param_groups)
     assert [g["weight_decay"] for g in opt.param_groups] == [0, 5e-4, 0]
     assert len(conv) == 13 and len(bias) == 11 * 1 + 2 and len(bn) == 11
@@ -73,8 +79,33 @@ def test_adamw_keeps_the_groups():
 def test_close_mosaic_turns_mosaic_off_for_the_last_epochs():
     """close_mosaic 3 of 10 epochs: mosaic in epochs 0..6, whole frames in 7..9; never with
     mosaic off; the other augmentation settings untouched."""
-    augment = AugmentConfig(brightness=0.2)
-    on = [mosaic_at(augment, Hyp(close_mosaic=3), e, 10).mosaic for e in range(10)]
+    augment = AugmentConfig(brightness=0.2, close_mosaic=3)
+    on = [mosaic_at(augment, e, 10).mosaic for e in range(10)]
     assert on == [True] * 7 + [False] * 3
-    assert not any(mosaic_at(augment, Hyp(mosaic=False), e, 10).mosaic for e in range(10))
-    assert mosaic_at(augment, Hyp(close_mosaic=3), 9, 10).brightness == 0.2
+    off = AugmentConfig(mosaic=False)
+    assert not any(mosaic_at(off, e, 10).mosaic for e in range(10))
+    assert mosaic_at(augment, 9, 10).brightness == 0.2
+
+
+def test_learning_rate_of_an_iteration_hand_worked():
+    """The paper's settings (lr0 0.01, lrf 0.05, warm-up from 0.1 for the biases, from 0 for
+    the rest), a 100-iteration warm-up, 10 epochs. Iteration 50 of epoch 0: half-way, the
+    cosine at 0.01: weights 0.005, biases 0.1 + 0.5 (0.01 - 0.1) = 0.055. Iteration 100: the
+    warm-up's end, both 0.01. Iteration 300 of epoch 5: lr0 (0.05 + 0.95 (1 + cos(pi/2)) / 2)
+    = 0.01 x 0.525 = 0.00525 for every group. SGD momentum: 0.9 + 0.5 (0.937 - 0.9) = 0.9185
+    half-way, 0.937 from the end of the warm-up on; accumulation of 64 / 16 rises from 1 to 4
+    (1 + 0.5 x 3 = 2.5, rounded to 2: Python rounds halves to even)."""
+    hyp = Hyp()
+    assert get_lr("weights", 50, 0, 10, 100, hyp) == pytest.approx(0.005)
+    assert get_lr("biases", 50, 0, 10, 100, hyp) == pytest.approx(0.055)
+    assert get_lr("bn", 100, 0, 10, 100, hyp) == pytest.approx(0.01)
+    assert get_lr("biases", 100, 0, 10, 100, hyp) == pytest.approx(0.01)
+    for name in ("bn", "weights", "biases"):
+        assert get_lr(name, 300, 5, 10, 100, hyp) == pytest.approx(0.00525)
+    assert get_momentum(50, 100, hyp) == pytest.approx(0.9185)
+    assert get_momentum(500, 100, hyp) == pytest.approx(0.937)
+    assert [accumulation(i, 100, 64, 16) for i in (0, 50, 100, 900)] == [1, 2, 4, 4]
+    opt = make_optimizer(build_model(CFG), hyp)
+    set_schedule(opt, 50, 0, 10, 100, hyp)
+    assert [g["lr"] for g in opt.param_groups] == pytest.approx([0.005, 0.005, 0.055])
+    assert group(opt, "biases")["momentum"] == pytest.approx(0.9185)

@@ -75,7 +75,7 @@ def test_resume_equals_uninterrupted(tiny_data, tmp_path, hyp):
     b = train(_cfg(tiny_data, tmp_path, "b", epochs=3), hyp, log=stop_after_first)
     assert b.last_epoch["epoch"] == 0
     assert load_checkpoint(b.run_dir / "weights" / "last.pt")["epoch"] == 0
-    c = train(TrainConfig(resume=b.run_dir, workers=0), Hyp())
+    c = train(TrainConfig(resume=b.run_dir, workers=0))
     assert c.run_dir == b.run_dir
 
     def rows(run):
@@ -94,21 +94,57 @@ def test_resume_equals_uninterrupted(tiny_data, tmp_path, hyp):
         assert torch.allclose(v.float(), wc["ema"][k].float(), atol=1e-5), k
 
 
+def test_resume_reads_a_run_written_before_the_box_loss_was_renamed(tiny_data, tmp_path):
+    """A run from before "giou" became "box": its checkpoint's hyp has `giou`, its hyp.yaml
+    too, its results.csv the column train/giou_loss, its optimiser groups no names. Resumed, it
+    trains on with its own box gain (2.5, not the default 3.54) and rewrites results.csv with
+    train/box_loss, the old epoch's value kept under the new name."""
+    stopped = _cfg(tiny_data, tmp_path, "old", epochs=2)
+
+    def stop_after_first(message: str) -> None:
+        if message.startswith("epoch 1/"):
+            signal.raise_signal(signal.SIGINT)
+
+    run = train(stopped, Hyp(warmup_iterations=2, box=2.5), log=stop_after_first).run_dir
+    last = run / "weights" / "last.pt"
+    state = load_checkpoint(last)
+    state["hyp"]["giou"] = state["hyp"].pop("box")
+    for g in state["optimizer"]["param_groups"]:
+        del g["name"]
+    state["scheduler"] = {"last_epoch": 1}  # written then, read no more
+    torch.save(state, last)
+    (run / "weights" / "last.prev.pt").unlink(missing_ok=True)
+    doc = yaml.safe_load((run / "hyp.yaml").read_text())
+    doc["giou"] = doc.pop("box")
+    (run / "hyp.yaml").write_text(yaml.safe_dump(doc))
+    results = run / "results.csv"
+    old_box = next(csv.DictReader(results.open()))["train/box_loss"]
+    results.write_text(results.read_text().replace("train/box_loss", "train/giou_loss"))
+    assert Hyp.load(run / "hyp.yaml").box == 2.5
+    done = train(TrainConfig(resume=run, workers=0))
+    assert done.last_epoch["epoch"] == 1
+    assert load_checkpoint(last)["hyp"]["box"] == 2.5
+    rows = list(csv.DictReader(results.open()))
+    assert [r["epoch"] for r in rows] == ["0", "1"]
+    assert rows[0]["train/box_loss"] == old_box and "train/giou_loss" not in rows[0]
+
+
 @pytest.mark.parametrize(("target", "ratios"), [("giou", [0, 0.5, 1, 1]), ("one", [0] * 4)])
-def test_objectness_target_giou_ramps_in_and_one_stays(tiny_data, tmp_path, monkeypatch,
-                                                       target, ratios):  # fmt: skip
+def test_objectness_target_giou_ramps_in_and_one_stays(
+    tiny_data, tmp_path, monkeypatch, target, ratios
+):
     """Two epochs of two batches (8 images, batch 4) with a 2-batch warm-up: the GIoU target's
     share is ni / 2 at batch ni = 0, 1, 2, 3: 0, 0.5, 1, 1; with obj_target "one" it is 0
     throughout, so positives aim at objectness 1."""
-    import vswarm_train.train as train_module
+    import vswarm_train.loss as loss_module
 
     seen = []
 
-    def recording(*args, giou_ratio, **kwargs):
+    def recording(heads, layer_targets, cfg, giou_ratio, obj_balance):
         seen.append(giou_ratio)
-        return compute_loss(*args, giou_ratio=giou_ratio, **kwargs)
+        return compute_loss(heads, layer_targets, cfg, giou_ratio, obj_balance)
 
-    monkeypatch.setattr(train_module, "compute_loss", recording)
+    monkeypatch.setattr(loss_module, "compute_loss", recording)
     hyp = Hyp(warmup_iterations=2, warmup_epochs=0, warmup_max_fraction=1.0, obj_target=target)
     train(_cfg(tiny_data, tmp_path, target, epochs=2), hyp)
     assert seen == ratios
@@ -130,7 +166,7 @@ def test_resume_from_another_directory(tiny_data, tmp_path, monkeypatch):
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     monkeypatch.chdir(elsewhere)
-    done = train(TrainConfig(resume=run.resolve(), workers=0), Hyp())
+    done = train(TrainConfig(resume=run.resolve(), workers=0))
     assert done.last_epoch["epoch"] == 1 and done.run_dir == run.resolve()
 
 
@@ -242,6 +278,6 @@ def test_ddp_two_cpu_processes(tiny_data, tmp_path):
     state = load_checkpoint(run / "weights" / "last.pt")
     assert state["epoch"] == 0 and len(state["ema"]) == 70
     with open(run / "results.csv") as f:
-        ddp_giou = float(next(csv.DictReader(f))["train/giou_loss"])
+        ddp_box = float(next(csv.DictReader(f))["train/box_loss"])
     single = train(_cfg(tiny_data, tmp_path, "single", epochs=1), Hyp())
-    assert ddp_giou == pytest.approx(single.last_epoch["train/giou_loss"], rel=0.15)
+    assert ddp_box == pytest.approx(single.last_epoch["train/box_loss"], rel=0.15)

@@ -14,18 +14,13 @@ from pathlib import Path
 import torch
 
 from .darknet import load_tensor_file
-from .formats import (
-    FormatError,
-    atomic_write_bytes,
-    remove_stale_temporaries,
-    write_yaml,
-)
-from .runs import run_folder
-from .schedule import ModelEMA
+from .files import atomic_write_bytes, remove_stale_temporaries
+from .formats import FormatError, write_yaml
+from .schedule import GROUPS, ModelEMA
 from .train_config import Hyp, TrainConfig
 
 
-def checkpoint_state(epoch, model, ema, optimizer, scheduler, iteration, best, hyp, cfg) -> dict:
+def checkpoint_state(epoch, model, ema, optimizer, iteration, best, hyp, cfg) -> dict:
     """Everything a resume needs; tensors and plain types only (loads with weights_only)."""
     return {
         "epoch": epoch,  # last completed epoch
@@ -35,7 +30,6 @@ def checkpoint_state(epoch, model, ema, optimizer, scheduler, iteration, best, h
         "ema": ema.model.state_dict(),
         "ema_updates": ema.updates,
         "optimizer": optimizer.state_dict(),
-        "scheduler": scheduler.state_dict(),
         "torch_rng": torch.get_rng_state(),
         "hyp": dataclasses.asdict(hyp),
         "cfg": str(cfg.cfg),
@@ -89,7 +83,12 @@ def load_resume_checkpoint(run_dir: Path, log: Callable[[str], None]) -> dict | 
     except FormatError as e:
         previous = previous_checkpoint(last)
         if not previous.exists():
-            raise
+            best = run_dir / "weights" / "best.pt"
+            keep = f", or from its best weights: `weights` {best}" if best.exists() else ""
+            raise FormatError(
+                f"{e}. It is the run's only checkpoint, cut short or damaged, so the run "
+                f"cannot resume: train it again{keep}"
+            ) from e
         state = load_checkpoint(previous)
         log(f"warning: {e}; resuming from {previous} (epoch {state['epoch'] + 1}) instead")
         return state
@@ -115,14 +114,14 @@ def resume_state(
     state = load_resume_checkpoint(run_dir, log)
     if state is None:
         return None, Hyp.load(run_dir / "hyp.yaml")
-    return state, Hyp(**state["hyp"])
+    return state, Hyp.from_saved(state["hyp"])
 
 
 def new_run_folder(cfg: TrainConfig, hyp: Hyp, log: Callable[[str], None]) -> Path:
     """``runs/train/<name>`` (``<name>2``... unless ``exist_ok``) with ``args.yaml`` and
     ``hyp.yaml``: made once the model, its weights and the data have loaded, so a bad input
     leaves no run behind."""
-    run_dir = run_folder(cfg.project, cfg.name, cfg.exist_ok)
+    run_dir = cfg.run_dir()
     remove_run_litter(run_dir, log)
     (run_dir / "weights").mkdir(parents=True, exist_ok=True)
     args = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
@@ -135,15 +134,17 @@ def new_run_folder(cfg: TrainConfig, hyp: Hyp, log: Callable[[str], None]) -> Pa
     return run_dir
 
 
-def restore(
-    state: dict, model, ema: ModelEMA | None, optimizer, scheduler
-) -> tuple[int, int, float]:
-    """Load a checkpoint's full state; returns (first epoch to run, iteration, best AP@0.5)."""
+def restore(state: dict, model, ema: ModelEMA | None, optimizer) -> tuple[int, int, float]:
+    """Load a checkpoint's full state; returns (first epoch to run, iteration, best AP@0.5).
+
+    The learning rate is not state: ``schedule.get_lr`` computes it from the iteration (a
+    checkpoint's "scheduler", written before, is not read)."""
     model.load_state_dict(state["model"])
     if ema is not None:
         ema.model.load_state_dict(state["ema"])
         ema.updates = state["ema_updates"]
     optimizer.load_state_dict(state["optimizer"])
-    scheduler.load_state_dict(state["scheduler"])
+    for g, name in zip(optimizer.param_groups, GROUPS, strict=True):
+        g["name"] = name  # an older checkpoint's groups had no names; the order is the same
     torch.set_rng_state(state["torch_rng"])
     return state["epoch"] + 1, state["iteration"], state["best_fitness"]

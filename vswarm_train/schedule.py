@@ -1,17 +1,84 @@
-"""How the weights move: the optimiser and its parameter groups, the cosine learning rate, the
-warm-up, the model EMA and the epoch at which mosaic stops (reference §3-§4)."""
+"""How the weights move: the schedule's settings, the optimiser and its named parameter groups,
+the one learning-rate function of an iteration (warm-up, then cosine), the model EMA and the epoch
+at which mosaic stops (reference §3-§4)."""
 
 from __future__ import annotations
 
 import copy
 import dataclasses
 import math
+from dataclasses import dataclass
 
 import torch
 from torch import nn
 
-from .data import AugmentConfig
-from .train_config import Hyp
+from .augment import AugmentConfig
+from .settings import check_settings, setting
+
+OPTIMIZERS = ("sgd", "adamw")
+GROUPS = ("bn", "weights", "biases")  # the optimiser's parameter groups, by name
+
+
+@dataclass
+class ScheduleConfig:
+    """The optimiser, learning rate, warm-up and EMA; the defaults are the paper's
+    (``configs/paper.yaml`` states them, a test holds the two equal)."""
+
+    optimizer: str = setting(
+        "sgd", "sgd (paper: Nesterov) or adamw (beta1 = momentum; try lr0 0.002, momentum 0.9)"
+    )
+    lr0: float = setting(0.01, "initial learning rate (paper: 0.01, SGD)")
+    lrf: float = setting(
+        0.05, "final learning rate as a share of lr0, cosine per epoch (paper: 0.0005 / 0.01)"
+    )
+    momentum: float = setting(0.937, "SGD Nesterov momentum, or AdamW's beta1 (paper: 0.937)")
+    weight_decay: float = setting(
+        5e-4, "on convolution weights only (paper: 5e-4; the authors' code had 4.84e-4)"
+    )
+    warmup_epochs: float = setting(
+        3.0, "epochs: warm-up lasts max(warmup_epochs, warmup_iterations) batches (paper: 3)"
+    )
+    warmup_iterations: int = setting(500, "batches: the warm-up's least length (paper: 500)")
+    warmup_max_fraction: float = setting(
+        0.1, "but at most this share of the run: short runs on small sets still learn"
+    )
+    warmup_bias_lr: float = setting(
+        0.1, "the bias group's learning rate at the warm-up's start; the others start at 0"
+    )
+    warmup_momentum: float = setting(0.9, "SGD momentum at the warm-up's start, rising to momentum")
+    nominal_batch: int = setting(
+        64, "images: gradients accumulate to this many per optimiser step (paper: 64)"
+    )
+    ema_decay: float = setting(0.9999, "EMA decay d(u) = ema_decay (1 - exp(-u / ramp))")
+    ema_ramp: float = setting(
+        2000.0, "updates: the EMA's ramp, at most ema_ramp_max_fraction of the run's updates"
+    )
+    ema_ramp_max_fraction: float = setting(
+        0.17, "= 2000 / ~11,900 updates of the paper's run, which it leaves unchanged"
+    )
+    ema_window_max_fraction: float = setting(
+        0.05, "the EMA averages over at most this share of the run: short runs still learn"
+    )
+
+    def rules(self) -> dict:
+        """This concern's range checks, as ``check_settings`` takes them."""
+        bad = self.optimizer not in OPTIMIZERS
+        return {
+            "at_least_one": ("nominal_batch",),
+            "positive": ("lr0", "ema_ramp"),
+            "non_negative": (
+                "weight_decay",
+                "warmup_epochs",
+                "warmup_iterations",
+                "warmup_bias_lr",
+            ),
+            "unit": ("lrf", "ema_ramp_max_fraction", "ema_window_max_fraction"),
+            "probability": ("momentum", "warmup_momentum", "warmup_max_fraction", "ema_decay"),
+            "problems": [f"optimizer must be one of {OPTIMIZERS}"] if bad else [],
+        }
+
+    def __post_init__(self) -> None:
+        check_settings("schedule settings", self, **self.rules())
 
 
 def cosine_lr_factor(epoch: float, epochs: int, lrf: float) -> float:
@@ -19,8 +86,41 @@ def cosine_lr_factor(epoch: float, epochs: int, lrf: float) -> float:
     return lrf + (1 - lrf) * (1 + math.cos(math.pi * epoch / epochs)) / 2
 
 
-def make_optimizer(model: nn.Module, hyp: Hyp) -> torch.optim.Optimizer:
-    """Three groups: BN weights (no decay), conv weights (decay), biases.
+def get_lr(group: str, iteration: int, epoch: int, epochs: int, warmup: int, cfg) -> float:
+    """The learning rate of parameter group ``group`` at global ``iteration`` (batches so far)
+    in ``epoch``, the one place the learning rate is set: cosine per epoch, lr0 x
+    ``cosine_lr_factor``; during the first ``warmup`` iterations a linear ramp to it, from
+    ``warmup_bias_lr`` for the biases and from 0 for the others."""
+    lr = cfg.lr0 * cosine_lr_factor(epoch, epochs, cfg.lrf)
+    if iteration > warmup:
+        return lr
+    start = cfg.warmup_bias_lr if group == "biases" else 0.0
+    return start + iteration / warmup * (lr - start)
+
+
+def get_momentum(iteration: int, warmup: int, cfg) -> float:
+    """SGD momentum: from ``warmup_momentum`` to ``momentum`` over the warm-up, then held."""
+    x = min(iteration / warmup, 1.0)
+    return cfg.warmup_momentum + x * (cfg.momentum - cfg.warmup_momentum)
+
+
+def accumulation(iteration: int, warmup: int, nominal_batch: int, batch: int) -> int:
+    """Batches summed into one optimiser step at ``iteration``: ``nominal_batch / batch``,
+    rising linearly from 1 over the warm-up (short first steps while the heads settle)."""
+    x = min(iteration / warmup, 1.0)
+    return max(1, round(1 + x * (nominal_batch / batch - 1)))
+
+
+def set_schedule(optimizer, iteration: int, epoch: int, epochs: int, warmup: int, cfg) -> None:
+    """Each group's learning rate (``get_lr``) and, for SGD, momentum at this iteration."""
+    for g in optimizer.param_groups:
+        g["lr"] = get_lr(g["name"], iteration, epoch, epochs, warmup, cfg)
+        if "momentum" in g and iteration <= warmup:  # SGD; AdamW keeps its betas
+            g["momentum"] = get_momentum(iteration, warmup, cfg)
+
+
+def make_optimizer(model: nn.Module, cfg: ScheduleConfig) -> torch.optim.Optimizer:
+    """Three groups, named ``GROUPS``: BN weights (no decay), conv weights (decay), biases.
 
     SGD Nesterov (the paper), or AdamW with beta1 = ``momentum`` (Ultralytics' choice for
     short runs, where a few dozen SGD steps barely move the weights).
@@ -33,13 +133,19 @@ def make_optimizer(model: nn.Module, hyp: Hyp) -> torch.optim.Optimizer:
             bn.append(p)
         else:
             weights.append(p)
-    if hyp.optimizer == "adamw":
-        opt = torch.optim.AdamW(bn, lr=hyp.lr0, betas=(hyp.momentum, 0.999), weight_decay=0.0)
-    else:
-        opt = torch.optim.SGD(bn, lr=hyp.lr0, momentum=hyp.momentum, nesterov=True)
-    opt.add_param_group({"params": weights, "weight_decay": hyp.weight_decay})
-    opt.add_param_group({"params": biases})
-    return opt
+    groups = [
+        {"params": bn, "name": "bn", "weight_decay": 0.0},
+        {"params": weights, "name": "weights", "weight_decay": cfg.weight_decay},
+        {"params": biases, "name": "biases", "weight_decay": 0.0},
+    ]
+    if cfg.optimizer == "adamw":
+        return torch.optim.AdamW(groups, lr=cfg.lr0, betas=(cfg.momentum, 0.999), weight_decay=0.0)
+    return torch.optim.SGD(groups, lr=cfg.lr0, momentum=cfg.momentum, nesterov=True)
+
+
+def group(optimizer: torch.optim.Optimizer, name: str) -> dict:
+    """The parameter group called ``name`` (one of ``GROUPS``)."""
+    return next(g for g in optimizer.param_groups if g["name"] == name)
 
 
 class ModelEMA:
@@ -72,7 +178,7 @@ class ModelEMA:
                 v.copy_(current[k])
 
 
-def ema_settings(hyp: Hyp, updates: float) -> tuple[float, float]:
+def ema_settings(cfg: ScheduleConfig, updates: float) -> tuple[float, float]:
     """(ramp, max_decay) for a run of ``updates`` optimiser steps.
 
     The paper's run (about 11,900 updates) keeps ramp 2000 and is never capped; a run of a few
@@ -80,18 +186,20 @@ def ema_settings(hyp: Hyp, updates: float) -> tuple[float, float]:
     ``ema_window_max_fraction`` of them, so its EMA follows the training instead of staying
     near the initial weights.
     """
-    ramp = max(1.0, min(hyp.ema_ramp, hyp.ema_ramp_max_fraction * updates))
-    window = max(2.0, hyp.ema_window_max_fraction * updates)
+    ramp = max(1.0, min(cfg.ema_ramp, cfg.ema_ramp_max_fraction * updates))
+    window = max(2.0, cfg.ema_window_max_fraction * updates)
     return ramp, 1.0 - 1.0 / window
 
 
-def mosaic_at(augment: AugmentConfig, hyp: Hyp, epoch: int, epochs: int) -> AugmentConfig:
+def mosaic_at(augment: AugmentConfig, epoch: int, epochs: int) -> AugmentConfig:
     """``augment`` with mosaic on for ``epoch`` (0-based) unless it is one of the last
     ``close_mosaic`` epochs, which see whole frames as the validation does (Ultralytics)."""
-    return dataclasses.replace(augment, mosaic=hyp.mosaic and epoch < epochs - hyp.close_mosaic)
+    return dataclasses.replace(
+        augment, mosaic=augment.mosaic and epoch < epochs - augment.close_mosaic
+    )
 
 
-def warmup_iterations(hyp: Hyp, batches_per_epoch: int, epochs: int) -> int:
+def warmup_iterations(cfg: ScheduleConfig, batches_per_epoch: int, epochs: int) -> int:
     """max(warmup_epochs x batches, warmup_iterations), bounded to a share of the run."""
-    nominal = max(round(hyp.warmup_epochs * batches_per_epoch), hyp.warmup_iterations)
-    return max(1, min(nominal, round(hyp.warmup_max_fraction * batches_per_epoch * epochs)))
+    nominal = max(round(cfg.warmup_epochs * batches_per_epoch), cfg.warmup_iterations)
+    return max(1, min(nominal, round(cfg.warmup_max_fraction * batches_per_epoch * epochs)))

@@ -61,6 +61,16 @@ def check_settings(
         raise SettingsError(f"{what}: {details}")
 
 
+def merge_rules(rule_sets: Iterable[dict]) -> dict:
+    """One ``check_settings`` keyword set from several (each concern's ``rules()``): the field
+    names of each kind of rule, and the problems, put together."""
+    merged: dict[str, tuple] = {}
+    for rules in rule_sets:
+        for kind, names in rules.items():
+            merged[kind] = (*merged.get(kind, ()), *names)
+    return merged
+
+
 def setting(default: Any, help: str) -> Any:
     """A dataclass field with its default and its help, written once: ``vswarm ... --help`` and
     the YAML loaders read the help from here (``setting_help``)."""
@@ -105,17 +115,22 @@ def load_settings(
     *,
     section: str | None = None,
     what: str = "settings",
+    renamed: Mapping[str, str] | None = None,
 ) -> ConfigT:
     """A settings dataclass from a YAML file (its ``section`` mapping, if named), then
     ``overrides`` (``KEY=VALUE`` text from the command line, each value parsed as a YAML scalar),
     each value checked against its field's type and then by the class's own ``check_settings``.
 
-    A file may start from another (``base: NAME.yaml``, see ``_settings_doc``).
+    A file may start from another (``base: NAME.yaml``, see ``_settings_doc``); a key of
+    ``renamed`` in the file is read as its new name (a file written before the rename).
     Every settings class is loaded this way, so ``vswarm label --settings F --set k=v`` and
     ``vswarm train --hyp F --hyp-set k=v`` mean the same thing. Raises FormatError naming the file
     (or "overrides") and the key.
     """
     doc, where = _settings_doc(path, section) if path else ({}, {})
+    for old, new in (renamed or {}).items():
+        if old in doc and new not in doc:
+            doc[new], where[new] = doc.pop(old), where.pop(old)
     for key, text in (overrides or {}).items():
         try:
             doc[key] = yaml.safe_load(text)

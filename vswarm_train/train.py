@@ -8,6 +8,7 @@ results.csv, results.png, labels.png, weights/last.pt, weights/best.pt, train_ba
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import math
@@ -15,7 +16,7 @@ import os
 import random
 import signal
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -29,40 +30,32 @@ from torch.utils.data.distributed import DistributedSampler
 
 from .checkpoints import checkpoint_state, new_run_folder, restore, resume_state, save_checkpoint
 from .darknet import build_model, load_weights_into
-from .data import (
-    AugmentConfig,
-    YoloDataset,
-    collate,
-    load_split,
-    multiscale_sizes,
-    rescale_batch,
-    seed_worker,
-    to_input,
-)
+from .data import YoloDataset, collate, load_split, seed_worker, to_input
 from .errors import SettingsError
 from .evaluate import evaluate
 from .faults import kill_point
-from .formats import (
-    FormatError,
-    atomic_write_bytes,
-)
-from .loss import build_targets, compute_loss
+from .files import atomic_write_bytes
+from .formats import FormatError
+from .loss import YoloLoss
 from .metrics import Metrics
 from .plots import batch_sheet, histogram_panels, line_panels
 from .schedule import (
     ModelEMA,
-    cosine_lr_factor,
+    accumulation,
     ema_settings,
+    group,
     make_optimizer,
     mosaic_at,
+    set_schedule,
     warmup_iterations,
 )
+from .sizes import multiscale_sizes, rescale_batch
 from .train_config import Hyp, TrainConfig, resumed_config
 
 RESULTS_COLUMNS = [
     "epoch",
     "time",
-    "train/giou_loss",
+    "train/box_loss",
     "train/obj_loss",
     "lr",
     "val/AP50",
@@ -70,127 +63,92 @@ RESULTS_COLUMNS = [
     "val/P",
     "val/R",
 ]
+OLD_COLUMNS = {"train/giou_loss": "train/box_loss"}  # a results.csv written before the rename
 
 
-# ---------------------------------------------------------------------------------------------
-# Schedule, optimiser, EMA
+@dataclass(frozen=True)
+class Plan:
+    """What every epoch of one run shares: its hyperparameters and length, the warm-up, the
+    global batch, the base size, the processes, and where the updates go (EMA, AMP scaler)."""
 
-
-# ---------------------------------------------------------------------------------------------
-# One epoch
+    hyp: Hyp
+    epochs: int
+    warmup: int  # iterations (batches) of warm-up
+    batch: int  # images per iteration over all processes
+    size: int  # px, the base training size
+    device: torch.device
+    world: int = 1  # processes of a distributed run
+    ema: ModelEMA | None = None  # on the main process only
+    scaler: torch.amp.GradScaler | None = None  # CUDA mixed precision
 
 
 def train_one_epoch(
     model: nn.Module,
+    loss_fn: YoloLoss,
     optimizer: torch.optim.Optimizer,
     loader,
-    *,
-    ema: ModelEMA | None,
-    device: torch.device,
     epoch: int,
-    epochs: int,
-    hyp: Hyp,
-    base_size: int,
-    iteration0: int,
-    warmup_iters: int,
-    stop: Callable[[], bool] = lambda: False,
-    world: int = 1,
-    scaler: torch.amp.GradScaler | None = None,
+    iteration: int,
+    plan: Plan,
     on_batch: Callable[[int, int, float, float], None] | None = None,
+    stop: Callable[[], object] = lambda: False,
 ) -> dict:
-    """One pass; returns mean losses, learning rate, images/s and the next global iteration.
-
-    ``model`` may be wrapped in DistributedDataParallel (``world`` processes, each with its own
-    share of the batch; ``ema`` is None but on rank 0); ``scaler`` turns on CUDA mixed precision;
-    ``on_batch(done, total, giou, obj)`` reports progress.
-    """
+    """One pass from global ``iteration``; returns mean losses, learning rate, images/s, the
+    share of time spent waiting for data and the next iteration. ``model`` may be wrapped in
+    DistributedDataParallel; ``on_batch(done, total, box, obj)`` reports progress; the pass
+    ends early once ``stop()`` is true (a signal asked the run to stop)."""
     model.train()
     core = model.module if hasattr(model, "module") else model
-    batch_size = loader.batch_size * world  # the global batch
-    accumulate = max(round(hyp.nominal_batch / batch_size), 1)
-    sizes = multiscale_sizes(base_size)
-    size_rng = random.Random(epoch)
-    size = base_size
-    lr_now = hyp.lr0 * cosine_lr_factor(epoch, epochs, hyp.lrf)
-    totals, count, seen, t0 = np.zeros(2), 0, 0, time.perf_counter()
-    ni = iteration0
+    hyp, device, scaler = plan.hyp, plan.device, plan.scaler
+    sizes, size_rng, size = multiscale_sizes(plan.size), random.Random(epoch), plan.size
+    totals, count, seen, waited = np.zeros(2), 0, 0, 0.0
+    t0 = fetched = time.perf_counter()
     optimizer.zero_grad()
-    waited, fetched = 0.0, time.perf_counter()  # time spent waiting for the loader
     for images, targets, _, _ in loader:
         waited += time.perf_counter() - fetched
-        if ni <= warmup_iters:  # linear warm-up of lr, momentum and accumulation
-            x = ni / warmup_iters
-            accumulate = max(1, round(1 + x * (hyp.nominal_batch / batch_size - 1)))
-            for j, g in enumerate(optimizer.param_groups):
-                start = hyp.warmup_bias_lr if j == 2 else 0.0
-                g["lr"] = start + x * (lr_now - start)
-                if "momentum" in g:  # SGD; AdamW keeps its betas
-                    g["momentum"] = hyp.warmup_momentum + x * (hyp.momentum - hyp.warmup_momentum)
-        x_in = to_input(images, device)
-        if hyp.multiscale:
-            x_in = rescale_batch(x_in, size)
+        set_schedule(optimizer, iteration, epoch, plan.epochs, plan.warmup, hyp)
+        accumulate = accumulation(iteration, plan.warmup, hyp.nominal_batch, plan.batch)
+        x = to_input(images, device)
+        x = rescale_batch(x, size) if hyp.multiscale else x
         with torch.autocast(device.type, dtype=torch.float16, enabled=scaler is not None):
-            heads = model(x_in)
-        heads = [h.float() for h in heads]
-        layers = core.yolo_layers
-        lt = build_targets(
-            targets.to(device),
-            [h.shape[2:4] for h in heads],
-            [y.anchors for y in layers],
-            [y.stride for y in layers],
-            hyp.anchor_iou,
-            hyp.near_cells,
-        )
-        # The GIoU objectness target ramps in from 1 over the warm-up; "one" keeps it at 1.
-        ratio = min(1.0, ni / warmup_iters) if hyp.obj_target == "giou" else 0.0
-        finest = min(y.stride for y in layers)
-        balance = [hyp.obj_fine if y.stride == finest else 1.0 for y in layers]
-        parts = compute_loss(
-            heads, lt, hyp.giou, hyp.obj, giou_ratio=ratio, obj_balance=balance,
-            ignore_iou=hyp.obj_ignore, box_loss=hyp.box_loss,
-        )  # fmt: skip
+            heads = model(x)
+        warmed = min(1.0, iteration / plan.warmup)
+        parts = loss_fn([h.float() for h in heads], targets.to(device), warmed)
         if not torch.isfinite(parts.total):
-            raise FloatingPointError(f"epoch {epoch}, iteration {ni}: loss is {float(parts.total)}")
+            raise FloatingPointError(
+                f"epoch {epoch}, iteration {iteration}: loss is {float(parts.total)}"
+            )
         # DDP averages gradients over processes: scale by the global share of the nominal batch.
-        scaled = parts.total * len(images) * world / hyp.nominal_batch
+        scaled = parts.total * len(images) * plan.world / hyp.nominal_batch
         (scaler.scale(scaled) if scaler else scaled).backward()
-        ni += 1
-        if ni % accumulate == 0:
+        iteration += 1
+        if iteration % accumulate == 0:
             if scaler:
                 scaler.step(optimizer)
                 scaler.update()
             else:
                 optimizer.step()
             optimizer.zero_grad()
-            if ema is not None:
-                ema.update(core)
-            if hyp.multiscale:
-                size = size_rng.choice(sizes)
-        totals += (parts.giou, parts.obj)
-        count += 1
-        seen += len(images)
+            if plan.ema is not None:
+                plan.ema.update(core)
+            size = size_rng.choice(sizes) if hyp.multiscale else size
+        totals += (parts.box, parts.obj)
+        count, seen = count + 1, seen + len(images)
         if on_batch:
             on_batch(count, len(loader), totals[0] / count, totals[1] / count)
         kill_point("train.batch")
         fetched = time.perf_counter()
         if stop():
             break
+    wall = max(time.perf_counter() - t0, 1e-9)
     return {
-        "giou": totals[0] / max(count, 1),
+        "box": totals[0] / max(count, 1),
         "obj": totals[1] / max(count, 1),
-        "lr": optimizer.param_groups[1]["lr"],
-        "images_per_s": seen / (time.perf_counter() - t0),
-        "data_share": waited / max(time.perf_counter() - t0, 1e-9),
-        "iteration": ni,
+        "lr": group(optimizer, "weights")["lr"],
+        "images_per_s": seen / wall,
+        "data_share": waited / wall,
+        "iteration": iteration,
     }
-
-
-# ---------------------------------------------------------------------------------------------
-# Checkpoints
-
-
-# ---------------------------------------------------------------------------------------------
-# The run
 
 
 def distributed_setup(requested: str) -> tuple[int, int, torch.device]:
@@ -213,31 +171,66 @@ def distributed_setup(requested: str) -> tuple[int, int, torch.device]:
 def make_datasets(
     cfg: TrainConfig, hyp: Hyp, classes: int, log: Callable[[str], None]
 ) -> tuple[YoloDataset, YoloDataset]:
-    """Training (augmented) and validation (letterboxed) datasets, labels checked (each label
-    file skipped with ``skip_bad`` is logged)."""
+    """Training (augmented by ``hyp``, an ``AugmentConfig``) and validation (letterboxed)
+    datasets, labels checked (each label file skipped with ``skip_bad`` is logged)."""
     train_split = load_split(Path(cfg.data), "train", cfg.skip_bad, classes)
     val_split = load_split(Path(cfg.data), "val", cfg.skip_bad, classes)
     for problem in train_split.bad + val_split.bad:
         log(f"warning: skipped {problem}")
     if not train_split.images:
         raise FormatError(f"{cfg.data}: the train split holds no images")
-    augment = AugmentConfig(
-        mosaic=hyp.mosaic,
-        brightness=hyp.brightness,
-        flip_lr=hyp.flip_lr,
-        scale=hyp.scale,
-        copy_paste=hyp.copy_paste,
-    )
-    return YoloDataset(train_split, cfg.img, augment, cfg.cache), YoloDataset(
-        val_split, cfg.img, None, cfg.cache
-    )
+    train_ds = YoloDataset(train_split, cfg.img, hyp, cfg.cache)
+    return train_ds, YoloDataset(val_split, cfg.img, None, cfg.cache)
+
+
+def load_model(cfg: TrainConfig, resuming: bool, device: torch.device, log) -> nn.Module:
+    """The network of ``cfg.cfg`` on ``device``, from ``cfg.weights`` unless resuming (the
+    checkpoint then fills it)."""
+    model = build_model(cfg.cfg).to(device)
+    if cfg.weights and not resuming:
+        log(f"weights: {cfg.weights}: {load_weights_into(model, Path(cfg.weights), str(cfg.cfg))}")
+    return model
+
+
+def make_plan(cfg: TrainConfig, hyp: Hyp, model, images: int, world: int, device, main) -> Plan:
+    """The run's warm-up length, EMA (its ramp fitted to the run's updates) and AMP scaler."""
+    batches = math.ceil(images / cfg.batch)
+    updates = batches * cfg.epochs / max(round(hyp.nominal_batch / cfg.batch), 1)
+    ema = ModelEMA(model, hyp.ema_decay, *ema_settings(hyp, updates)) if main else None
+    scaler = torch.amp.GradScaler("cuda") if device.type == "cuda" else None
+    warmup = warmup_iterations(hyp, batches, cfg.epochs)
+    return Plan(hyp, cfg.epochs, warmup, cfg.batch, cfg.img, device, world, ema, scaler)
+
+
+def epoch_loader(train_ds: YoloDataset, hyp: Hyp, cfg: TrainConfig, epoch: int, rank, world):
+    """The epoch's shuffled loader, its augmentation set for the epoch (mosaic closed for the
+    last ``close_mosaic``): seeded by the run's seed and the epoch, so a resumed run sees the
+    batches an uninterrupted one would; shared out over the processes of a distributed run."""
+    train_ds.set_epoch(epoch)
+    train_ds.augment = mosaic_at(hyp, epoch, cfg.epochs)
+    args = loader_args(cfg, world)
+    if world > 1:
+        sampler = DistributedSampler(train_ds, world, rank, shuffle=True, seed=cfg.seed)
+        sampler.set_epoch(epoch)
+        return torch.utils.data.DataLoader(train_ds, sampler=sampler, **args)
+    generator = torch.Generator().manual_seed(cfg.seed * 1000 + epoch)
+    return torch.utils.data.DataLoader(train_ds, shuffle=True, generator=generator, **args)
+
+
+def loader_args(cfg: TrainConfig, world: int) -> dict:
+    return {
+        "batch_size": cfg.batch // world,
+        "num_workers": cfg.workers,
+        "collate_fn": collate,
+        "worker_init_fn": seed_worker,
+    }
 
 
 def epoch_row(epoch: int, seconds: float, stats: dict, m: Metrics | None) -> dict:
     row = {
         "epoch": epoch,
         "time": round(seconds, 2),
-        "train/giou_loss": stats["giou"],
+        "train/box_loss": stats["box"],
         "train/obj_loss": stats["obj"],
         "lr": stats["lr"],
     }
@@ -246,6 +239,18 @@ def epoch_row(epoch: int, seconds: float, stats: dict, m: Metrics | None) -> dic
             {"val/AP50": m.ap50, "val/AP50-95": m.ap, "val/P": m.precision, "val/R": m.recall}
         )
     return row
+
+
+def save_epoch(run_dir: Path, state: dict, m: Metrics | None, improved: bool) -> None:
+    """best.pt (when this epoch's AP@0.5 is the best yet) and last.pt of a finished epoch.
+
+    best.pt first: a run killed between the two resumes from the last.pt before, whose best
+    fitness does not yet count this epoch, so best.pt is never owed."""
+    if m:  # vswarm export recommends this threshold for the weights it validated
+        state["best_f1"] = m.best_f1.as_dict()
+    if improved:
+        save_checkpoint(run_dir / "weights" / "best.pt", state)
+    save_checkpoint(run_dir / "weights" / "last.pt", state, keep_previous=True)
 
 
 @dataclass(frozen=True)
@@ -258,18 +263,21 @@ class TrainResult:
 
 def train(
     cfg: TrainConfig,
-    hyp: Hyp,
+    hyp: Hyp | None = None,
     *,
     log: Callable[[str], None] | None = None,
     on_batch: Callable[[int, int, int, float, float], None] | None = None,
 ) -> TrainResult:
     """Train; returns the run folder and the last epoch's row of results.csv.
 
-    ``log`` gets each line a run reports (the epochs, warnings; None: nothing); ``on_batch``
-    (epoch, batches done, batches in the epoch, mean giou, mean obj) drives a progress bar.
-    Under ``torchrun`` every process runs this; ``cfg.batch`` is the global batch, and only
-    rank 0 logs, validates and writes files.
+    ``hyp``: the hyperparameters (a recipe's, ``Hyp.load``); a resumed run (``cfg.resume``)
+    takes its own and must not be given any. ``log`` gets each line a run reports (the epochs,
+    warnings; None: nothing); ``on_batch`` (epoch, batches done, batches in the epoch, mean box
+    loss, mean obj loss) drives a progress bar. Under ``torchrun`` every process runs this;
+    ``cfg.batch`` is the global batch, and only rank 0 logs, validates and writes files.
     """
+    if (hyp is None) == (cfg.resume is None):
+        raise SettingsError("give hyperparameters, or `resume` a run (which has its own), not both")
     if cfg.resume:
         cfg = resumed_config(cfg)
     rank, world, device = distributed_setup(cfg.device)
@@ -279,120 +287,92 @@ def train(
         raise SettingsError(f"`batch` {cfg.batch} does not divide over {world} processes")
     torch.manual_seed(cfg.seed)
     resumed, hyp = resume_state(cfg, main, log) if cfg.resume else (None, hyp)
-    model = build_model(cfg.cfg).to(device)
-    if cfg.weights and not resumed:
-        log(f"weights: {cfg.weights}: {load_weights_into(model, Path(cfg.weights), str(cfg.cfg))}")
+    model = load_model(cfg, resumed is not None, device, log)
     train_ds, val_ds = make_datasets(cfg, hyp, model.yolo_layers[0].no - 5, log)
     if cfg.resume:
         run_dir: Path | None = Path(cfg.resume)
     else:  # only the main process of a distributed run writes
         run_dir = new_run_folder(cfg, hyp, log) if main else None
-    loader_args = {
-        "batch_size": cfg.batch // world,
-        "num_workers": cfg.workers,
-        "collate_fn": collate,
-        "worker_init_fn": seed_worker,
-    }
-    val_loader = torch.utils.data.DataLoader(val_ds, shuffle=False, **loader_args)
+    val_loader = torch.utils.data.DataLoader(val_ds, shuffle=False, **loader_args(cfg, world))
     optimizer = make_optimizer(model, hyp)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(
-        optimizer, lambda e: cosine_lr_factor(e, cfg.epochs, hyp.lrf)
-    )
-    batches = math.ceil(len(train_ds) / cfg.batch)
-    updates = batches * cfg.epochs / max(round(hyp.nominal_batch / cfg.batch), 1)
-    ema = ModelEMA(model, hyp.ema_decay, *ema_settings(hyp, updates)) if main else None
-    warmup = warmup_iterations(hyp, batches, cfg.epochs)
+    plan = make_plan(cfg, hyp, model, len(train_ds), world, device, main)
+    loss_fn = YoloLoss(model, hyp)
     start, iteration, best = 0, 0, -1.0
     if resumed:
-        start, iteration, best = restore(resumed, model, ema, optimizer, scheduler)
+        start, iteration, best = restore(resumed, model, plan.ema, optimizer)
         log(f"resuming {run_dir} at epoch {start + 1}")
-    net = (
-        DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
-        if world > 1
-        else model
-    )
-    sampler = (
-        DistributedSampler(train_ds, world, rank, shuffle=True, seed=cfg.seed)
-        if world > 1
-        else None
-    )
-    scaler = torch.amp.GradScaler("cuda") if device.type == "cuda" else None
-    interrupted: list[int] = []  # signal handlers append; the loop stops at the next batch
-    previous = {
-        s: signal.signal(s, lambda *_: interrupted.append(1))
-        for s in (signal.SIGINT, signal.SIGTERM)
-    }
+    net = distributed(model, device, world)
     row: dict = {}
-    try:
+    with interruptible(world) as interrupted:
         for epoch in range(start, cfg.epochs):
             if interrupted:  # between epochs: last.pt already holds the finished one
                 break
-            train_ds.set_epoch(epoch)
-            train_ds.augment = mosaic_at(train_ds.augment, hyp, epoch, cfg.epochs)
-            if sampler:
-                sampler.set_epoch(epoch)
-                loader = torch.utils.data.DataLoader(train_ds, sampler=sampler, **loader_args)
-            else:
-                generator = torch.Generator().manual_seed(cfg.seed * 1000 + epoch)
-                loader = torch.utils.data.DataLoader(
-                    train_ds, shuffle=True, generator=generator, **loader_args
-                )
+            loader = epoch_loader(train_ds, hyp, cfg, epoch, rank, world)
             t0 = time.time()
+            bar = partial(on_batch, epoch) if on_batch and main else None
+            stop = lambda: bool(interrupted)  # noqa: E731
             stats = train_one_epoch(
-                net,
-                optimizer,
-                loader,
-                ema=ema,
-                device=device,
-                epoch=epoch,
-                epochs=cfg.epochs,
-                hyp=hyp,
-                base_size=cfg.img,
-                iteration0=iteration,
-                warmup_iters=warmup,
-                stop=lambda: bool(interrupted),
-                world=world,
-                scaler=scaler,
-                on_batch=partial(on_batch, epoch) if on_batch and main else None,
+                net, loss_fn, optimizer, loader, epoch, iteration, plan, bar, stop
             )
             iteration = stats["iteration"]
-            scheduler.step()
             if not main:
                 continue
             if epoch == 0:
-                images, targets, _, _ = next(iter(loader))
-                batch_sheet(run_dir / "train_batch0.jpg", images.numpy(), targets.numpy())
-                plot_labels(run_dir / "labels.png", train_ds.split.labels)
+                draw_training_data(run_dir, loader, train_ds)
             last = epoch + 1 == cfg.epochs
             validate = (
                 not interrupted and len(val_ds) and (last or (epoch + 1) % cfg.val_every == 0)
             )
-            m = evaluate(ema.model, val_loader, device) if validate else None
+            m = evaluate(plan.ema.model, val_loader, device) if validate else None
             row = epoch_row(epoch, time.time() - t0, stats, m)
             if not interrupted:
                 append_results(run_dir / "results.csv", row)
                 plot_results(run_dir / "results.csv", run_dir / "results.png")
             fitness = m.ap50 if m else -1.0
             state = checkpoint_state(
-                epoch, model, ema, optimizer, scheduler, iteration, max(best, fitness), hyp, cfg
+                epoch, model, plan.ema, optimizer, iteration, max(best, fitness), hyp, cfg
             )
-            if m:  # vswarm export recommends this threshold for the weights it validated
-                state["best_f1"] = m.best_f1.as_dict()
-            # best.pt first: a run killed between the two resumes from the last.pt before, whose
-            # best fitness does not yet count this epoch, so best.pt is never owed.
-            if fitness > best:
-                best = fitness
-                save_checkpoint(run_dir / "weights" / "best.pt", state)
-            save_checkpoint(run_dir / "weights" / "last.pt", state, keep_previous=True)
+            save_epoch(run_dir, state, m, fitness > best)
+            best = max(best, fitness)
             log(format_epoch(row, cfg.epochs, stats["images_per_s"] * world, stats["data_share"]))
+    if interrupted:
+        log(f"interrupted: last.pt holds the state; continue with `resume` {run_dir}")
+    return TrainResult(run_dir, row)
+
+
+def distributed(model: nn.Module, device: torch.device, world: int) -> nn.Module:
+    """``model`` wrapped in DistributedDataParallel under ``torchrun``, else itself."""
+    if world == 1:
+        return model
+    return DistributedDataParallel(
+        model, device_ids=[device.index] if device.type == "cuda" else None
+    )
+
+
+@contextlib.contextmanager
+def interruptible(world: int) -> Iterator[list[int]]:
+    """A list that SIGINT and SIGTERM append to while the block runs (the loop stops at the next
+    batch, with its state saved); afterwards the handlers are restored and a distributed run's
+    process group is closed."""
+    interrupted: list[int] = []
+    previous = {
+        s: signal.signal(s, lambda *_: interrupted.append(1))
+        for s in (signal.SIGINT, signal.SIGTERM)
+    }
+    try:
+        yield interrupted
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
         if world > 1:
             dist.destroy_process_group()
-    if interrupted:
-        log(f"interrupted: last.pt holds the state; continue with `resume` {run_dir}")
-    return TrainResult(run_dir, row)
+
+
+def draw_training_data(run_dir: Path, loader, train_ds: YoloDataset) -> None:
+    """train_batch0.jpg (a batch as the network sees it) and labels.png (the boxes' spread)."""
+    images, targets, _, _ = next(iter(loader))
+    batch_sheet(run_dir / "train_batch0.jpg", images.numpy(), targets.numpy())
+    plot_labels(run_dir / "labels.png", train_ds.split.labels)
 
 
 def format_epoch(m: dict, epochs: int, images_per_s: float, data_share: float = 0.0) -> str:
@@ -403,7 +383,7 @@ def format_epoch(m: dict, epochs: int, images_per_s: float, data_share: float = 
         else ""
     )
     return (
-        f"epoch {m['epoch'] + 1}/{epochs}  giou {m['train/giou_loss']:.4f}  "
+        f"epoch {m['epoch'] + 1}/{epochs}  box {m['train/box_loss']:.4f}  "
         f"obj {m['train/obj_loss']:.4f}  "
         f"lr {m['lr']:.5f}  {images_per_s:.1f} img/s  waiting for data {data_share:.0%}{val}"
     )
@@ -412,6 +392,7 @@ def format_epoch(m: dict, epochs: int, images_per_s: float, data_share: float = 
 def append_results(path: Path, row: dict) -> None:
     """Append one row to results.csv (header on first write), atomically rewritten."""
     rows = list(csv.DictReader(path.open())) if path.exists() else []
+    rows = [{OLD_COLUMNS.get(k, k): v for k, v in r.items()} for r in rows]
     rows = [r for r in rows if int(r["epoch"]) < row["epoch"]]  # a resume rewrites later rows
     rows.append({k: row.get(k, "") for k in RESULTS_COLUMNS})
     out = io.StringIO()

@@ -6,88 +6,47 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
-from .formats import (
-    FormatError,
-    read_yaml,
-)
-from .loss import BOX_LOSSES
-from .settings import check_settings, load_settings, setting
+from .augment import AugmentConfig
+from .formats import FormatError, read_yaml
+from .loss import LossConfig
+from .runs import RunOutput
+from .schedule import ScheduleConfig
+from .settings import check_settings, load_settings, merge_rules, setting
 from .shipped import MODEL_CFG
 
-OPTIMIZERS = ("sgd", "adamw")
-OBJ_TARGETS = ("giou", "one")  # objectness target at positives: the box's GIoU (paper), or 1
+# Hyperparameters renamed since a run wrote its hyp.yaml: a resume reads the old name as the new.
+RENAMED = {"giou": "box"}
 
 
 @dataclass
-class Hyp:
-    """Hyperparameters; ``configs/paper.yaml`` documents each with the paper's value,
-    ``configs/short.yaml`` with the short-run recipe's (``recipes``)."""
-
-    lr0: float = 0.01
-    lrf: float = 0.05
-    momentum: float = 0.937
-    weight_decay: float = 5e-4
-    warmup_epochs: float = 3.0
-    warmup_iterations: int = 500
-    warmup_max_fraction: float = 0.1
-    warmup_bias_lr: float = 0.1
-    warmup_momentum: float = 0.9
-    giou: float = 3.54
-    obj: float = 64.3
-    anchor_iou: float = 0.2
-    nominal_batch: int = 64
-    ema_decay: float = 0.9999
-    ema_ramp: float = 2000.0
-    ema_ramp_max_fraction: float = 0.17
-    ema_window_max_fraction: float = 0.05
-    mosaic: bool = True
-    close_mosaic: int = 0
-    brightness: float = 0.36
-    flip_lr: float = 0.5
-    scale: float = 0.0
-    multiscale: bool = True
-    optimizer: str = "sgd"
-    obj_target: str = "giou"
-    obj_fine: float = 1.0
-    obj_ignore: float = 1.0
-    near_cells: float = 0.0
-    copy_paste: int = 0
-    box_loss: str = "giou"
+class Hyp(AugmentConfig, LossConfig, ScheduleConfig):
+    """Hyperparameters: the schedule's, the loss's and the augmentation's settings in one flat
+    set of keys (a recipe file, ``--hyp-set KEY=VALUE``), each field written once in its
+    concern's dataclass with default and help; the defaults are the paper's. ``vswarm train
+    settings`` lists them; ``configs/<recipe>.yaml`` sets them (``recipes``)."""
 
     def __post_init__(self) -> None:
-        check_settings(
-            "hyperparameters",
-            self,
-            at_least_one=("nominal_batch",),
-            positive=("lr0", "ema_ramp"),
-            non_negative=("weight_decay", "warmup_epochs", "warmup_iterations", "warmup_bias_lr",
-                          "giou", "obj", "brightness", "close_mosaic", "obj_fine", "copy_paste"),
-            unit=("lrf", "anchor_iou", "obj_ignore", "ema_ramp_max_fraction",
-                  "ema_window_max_fraction"),
-            probability=("momentum", "warmup_momentum", "warmup_max_fraction", "ema_decay",
-                         "flip_lr", "scale"),
-            problems=[
-                *([f"optimizer must be one of {OPTIMIZERS}"]
-                  if self.optimizer not in OPTIMIZERS else []),
-                *([f"obj_target must be one of {OBJ_TARGETS}"]
-                  if self.obj_target not in OBJ_TARGETS else []),
-                *([f"box_loss must be one of {BOX_LOSSES}"]
-                  if self.box_loss not in BOX_LOSSES else []),
-                *(["near_cells must be in [0, 0.5]"]
-                  if not 0 <= self.near_cells <= 0.5 else []),
-            ],
-        )  # fmt: skip
+        rules = merge_rules(c.rules(self) for c in (ScheduleConfig, LossConfig, AugmentConfig))
+        check_settings("hyperparameters", self, **rules)
 
     @classmethod
     def load(cls, path: Path | None, overrides: dict[str, str] | None = None) -> Hyp:
         """From a YAML file (None: the defaults), then ``overrides`` (``KEY=VALUE`` text)."""
-        return load_settings(cls, path, overrides, what="hyperparameters")
+        return load_settings(cls, path, overrides, what="hyperparameters", renamed=RENAMED)
+
+    @classmethod
+    def from_saved(cls, values: dict) -> Hyp:
+        """The hyperparameters a checkpoint recorded (``dataclasses.asdict``), old names too."""
+        return cls(**{RENAMED.get(k, k): v for k, v in values.items()})
 
 
 @dataclass
-class TrainConfig:
+class TrainConfig(RunOutput):
     """What to train on and where to write; no hyperparameters here (see ``Hyp``)."""
+
+    TASK: ClassVar[str] = "train"
 
     data: Path | None = setting(None, "dataset YAML (path/train/val/names); a resume keeps its own")
     cfg: Path = setting(MODEL_CFG, "Darknet model cfg")
@@ -96,13 +55,14 @@ class TrainConfig:
     )
     epochs: int = setting(77, "epochs (paper: 77)")
     batch: int = setting(64, "images per iteration, accumulated to the recipe's nominal batch")
-    img: int = setting(512, "px, base training size (square mosaics) and validation long side")
+    img: int = setting(
+        512,
+        "px, the long side: base training size (square mosaics) and validation long side "
+        "(WIDTHxHEIGHT: its long side)",
+    )
     device: str = setting("cpu", "cpu, cuda or cuda:N")
     workers: int = setting(2, "data-loading worker processes")
     cache: bool = setting(False, "keep decoded images in RAM")
-    project: Path = setting(Path("runs/train"), "folder of the runs")
-    name: str = setting("exp", "run folder under the project")
-    exist_ok: bool = setting(False, "reuse an existing NAME instead of NAME2, NAME3...")
     resume: Path | None = setting(
         None, "a run folder to continue from weights/last.pt, with its own settings (args.yaml)"
     )
