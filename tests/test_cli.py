@@ -9,12 +9,13 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from vswarm_train import cli
+from vswarm_train import cli, cli_label
+from vswarm_train.boxes import BoxXYXY
 from vswarm_train.detect import DetectResult
-from vswarm_train.errors import VswarmError
+from vswarm_train.errors import SettingsError, VswarmError
 from vswarm_train.evaluate import EvalReport
 from vswarm_train.export import ExportResult
-from vswarm_train.formats import BoxXYXY, write_yaml
+from vswarm_train.formats import write_yaml
 from vswarm_train.label.config import Decision, LabelConfig
 from vswarm_train.label.report import FlightResult
 from vswarm_train.label.size_map import SizeMap
@@ -51,7 +52,7 @@ def test_label_passes_config_to_the_library(monkeypatch, tmp_path):
         result.frames_read = 4
         return [result]
 
-    monkeypatch.setattr(cli, "label_dataset", fake_label_dataset)
+    monkeypatch.setattr(cli_label, "label_dataset", fake_label_dataset)
     args = [
         "label",
         "a.mp4",
@@ -84,7 +85,7 @@ def test_missing_source_is_a_one_line_error(tmp_path):
 
 
 def test_nothing_labelled_exits_non_zero(monkeypatch, tmp_path):
-    monkeypatch.setattr(cli, "label_dataset", lambda *a, **k: [FlightResult("x")])
+    monkeypatch.setattr(cli_label, "label_dataset", lambda *a, **k: [FlightResult("x")])
     result = runner.invoke(cli.app, ["label", "x.mp4", "--out", str(tmp_path)])
     assert result.exit_code == 1 and "no frame was labelled" in result.output
 
@@ -98,7 +99,7 @@ def test_label_summary_names_every_flight_and_reason(monkeypatch, tmp_path):
         result.decisions = [(0, 0.0, Decision("labelled", "", BoxXYXY(0, 0, 9, 9)))]
         result.decisions += [(i, 0.0, Decision("skipped", r, None)) for i, r in enumerate(reasons)]
         flights.append(result)
-    monkeypatch.setattr(cli, "label_dataset", lambda *a, **k: flights)
+    monkeypatch.setattr(cli_label, "label_dataset", lambda *a, **k: flights)
     result = CliRunner(env={"COLUMNS": "80"}).invoke(
         cli.app, ["label", "x.mp4", "--out", str(tmp_path)]
     )
@@ -125,7 +126,9 @@ def test_every_label_setting_can_be_set(monkeypatch, tmp_path):
     """Each LabelConfig field, given as --set KEY=VALUE with a non-default value, reaches the
     library; a settings file comes first, --set after it, a flag last."""
     seen = {}
-    monkeypatch.setattr(cli, "label_dataset", lambda s, o, cfg, **k: seen.update(cfg=cfg) or [])
+    monkeypatch.setattr(
+        cli_label, "label_dataset", lambda s, o, cfg, **k: seen.update(cfg=cfg) or []
+    )
     args = ["label", "a.mp4", "--out", str(tmp_path)]
     expected = {}
     for field in dataclasses.fields(LabelConfig):
@@ -247,7 +250,7 @@ def test_calibrate_fits_with_the_settings_the_flight_was_labelled_with(monkeypat
         seen.update(sources=sources, references=references, cfg=cfg, **kwargs)
         raise VswarmError("stop here")
 
-    monkeypatch.setattr(cli, "calibrate_sources", fake_calibrate_sources)
+    monkeypatch.setattr(cli_label, "calibrate_sources", fake_calibrate_sources)
     args = ["label", "calibrate", "a.mp4", "--reference", "ref", "--out", str(tmp_path / "m")]
     args += ["--settings", str(tmp_path / "flight.yaml"), "--set", "dilate_iterations=7"]
     result = runner.invoke(cli.app, args)
@@ -278,7 +281,7 @@ def test_calibrate_reads_an_image_folder_at_the_frame_rate_it_was_labelled_at(
         seen["fps"] = fps
         raise VswarmError("stop here")
 
-    monkeypatch.setattr(cli, "calibrate_sources", fake_calibrate_sources)
+    monkeypatch.setattr(cli_label, "calibrate_sources", fake_calibrate_sources)
     args = ["label", "calibrate", "frames", "--reference", "ref", "--out", str(tmp_path / "m")]
     result = runner.invoke(cli.app, [*args, "--fps", "10"])
     assert result.exit_code == 1 and "stop here" in result.output
@@ -336,10 +339,11 @@ def test_train_resume_needs_only_the_run_folder(monkeypatch, tmp_path):
     write_yaml(run / "args.yaml", {"data": "d.yaml", "epochs": 5, "batch": 16, "img": 320})
     seen = {}
     monkeypatch.setattr(
-        cli, "train_run", lambda c, h, **k: seen.update(c=c) or TrainResult(run, {})
+        cli, "train_run", lambda c, h, **k: seen.update(c=c, h=h) or TrainResult(run, {})
     )
     result = runner.invoke(cli.app, ["train", "--resume", str(run), "--workers", "1"])
     assert result.exit_code == 0, result.output
+    assert seen["h"] is None  # the run's own hyp.yaml, not hyperparameters the CLI made up
     c = seen["c"]
     assert (c.resume, c.data, c.epochs, c.batch, c.img, c.workers) == (
         run,
@@ -385,6 +389,25 @@ def test_train_recipe_auto_counts_the_run(monkeypatch, tmp_path):
         bad.exit_code == 1
         and "recipe must be one of ('auto', 'paper', 'short', 'scratch')" in bad.output
     )
+
+
+def test_train_settings_lists_every_hyperparameter_with_each_recipe():
+    """`vswarm train settings`: a row per Hyp field with the paper's, short's and scratch's
+    value and the field's help; `vswarm train --help` is the training options' help and names
+    it."""
+    result = runner.invoke(cli.app, ["train", "settings"], env={"COLUMNS": "400"})
+    assert result.exit_code == 0, result.output
+    rows = {
+        line.split("│")[1].strip(): line
+        for line in result.output.splitlines()
+        if line.startswith("│")
+    }
+    assert set(rows) == {f.name for f in dataclasses.fields(cli.Hyp)}
+    cells = [c.strip() for c in rows["copy_paste"].split("│")[2:5]]
+    assert cells == ["0", "2", "6"]  # paper, short, scratch
+    assert "objectness loss gain (paper: 64.3)" in rows["obj"]
+    help_text = runner.invoke(cli.app, ["train", "--help"], env={"COLUMNS": "200"}).output
+    assert "--hyp-set" in help_text and "vswarm train settings" in help_text
 
 
 def test_train_unknown_hyperparameter_is_an_error():
@@ -483,7 +506,8 @@ def test_detect_passes_its_options(monkeypatch, tmp_path):
 
     def fake(sources, weights, cfg, dcfg, *, source_names, on_frames, on_warning):
         seen.update(sources=sources, weights=weights, dcfg=dcfg, names=source_names)
-        return DetectResult(tmp_path, [SourceSummary("clip", frames=8, detections=3, seconds=2.0)])
+        summary = SourceSummary("clip", frames=8, detections=3, seconds=2.0)
+        return DetectResult(tmp_path, [summary], (320, 240))
 
     monkeypatch.setattr(cli, "run_detect", fake)
     args = ["detect", "a.mp4", "frames/", "--weights", "best.onnx", "--conf", "0.4"]
@@ -507,6 +531,50 @@ def test_detect_passes_its_options(monkeypatch, tmp_path):
     assert (d.project, d.name, d.save_media) == (tmp_path, "out", False)
     assert seen["names"] == ["left", "right"]
     assert "4.0 frames/s" in result.output  # 8 frames in 2 s, from --show-fps
+
+
+def test_img_is_a_long_side_or_a_size_in_every_command(monkeypatch, tmp_path):
+    """`--img N` is the long side everywhere: eval, detect and export pass it on for the
+    library to fit to the data's aspect; train trains at it; `--img WxH` is that size (train
+    takes its long side and says so). Anything else is a one-line error naming both forms."""
+    from vswarm_train.detect import SourceSummary
+
+    seen = {}
+
+    def fake_eval(weights, data, cfg, ecfg, *, on_batch):
+        seen["eval"] = ecfg
+        raise SettingsError("stop here")
+
+    def fake_detect(sources, weights, cfg, dcfg, **kwargs):
+        seen["detect"] = dcfg
+        return DetectResult(tmp_path, [SourceSummary("clip", frames=1)], (416, 320))
+
+    def fake_export(weights, cfg, ecfg, *, log):
+        seen["export"] = ecfg
+        return ExportResult(tmp_path, {})
+
+    def fake_train(config, hyp, *, log, on_batch):
+        seen["train"] = config
+        return TrainResult(tmp_path, {})
+
+    for name, fake in (
+        ("run_eval", fake_eval),
+        ("run_detect", fake_detect),
+        ("run_export", fake_export),
+        ("train_run", fake_train),
+    ):
+        monkeypatch.setattr(cli, name, fake)
+    runner.invoke(cli.app, ["eval", "--weights", "w.pt", "--data", "d.yaml", "--img", "416"])
+    assert seen["eval"].long_side == 416
+    out = runner.invoke(cli.app, ["detect", "a.mp4", "--weights", "w.pt", "--img", "416"])
+    assert seen["detect"].long_side == 416 and "input 416x320" in out.output
+    runner.invoke(cli.app, ["export", "--weights", "w.pt", "--img", "512"])
+    assert seen["export"].long_side == 512
+    args = ["train", "--data", "d.yaml", "--recipe", "paper", "--img", "416x320"]
+    out = runner.invoke(cli.app, args)
+    assert seen["train"].img == 416 and "--img 416x320: training at 416" in out.output
+    bad = runner.invoke(cli.app, ["eval", "--weights", "w.pt", "--data", "d.yaml", "--img", "big"])
+    assert bad.exit_code != 0 and "neither N nor WIDTHxHEIGHT" in bad.output
 
 
 def test_detect_bad_source_is_one_line(tmp_path):

@@ -177,8 +177,9 @@ def test_detect_with_a_camera_localises_every_detection(tmp_path, weights):
     video = write_flight(tmp_path / "flight", FlightConfig(frames=4, width=160, height=120), 0)
     camera = tmp_path / "flight" / "camera.yaml"
     small = {"conf": 0.005, "width": 128, "height": 96, "project": tmp_path / "runs"}
-    dcfg = DetectConfig(**small, name="d", camera=camera, drone_size=0.4, range_model="paper",
-                        save_media=False)  # fmt: skip
+    dcfg = DetectConfig(
+        **small, name="d", camera=camera, drone_size=0.4, range_model="paper", save_media=False
+    )
     out = run_detect([video], weights, CFG, dcfg).run_dir
     lines = [json.loads(line) for line in (out / "detections.jsonl").read_text().splitlines()]
     assert sum(len(r["boxes_xyxy_px"]) for r in lines) > 0

@@ -191,3 +191,16 @@ def test_eval_without_predictions_scores_zero(tmp_path):
     )
     assert r.metrics["AP50"] == 0.0 and r.metrics["P"] == 0.0
     assert json.loads((r.run_dir / "predictions.json").read_text()) == []
+
+
+def test_eval_at_a_long_side_takes_the_data_aspect(tmp_path):
+    """`--img 128` on 320x240 frames: the short side 128 x 240 / 320 = 96 (a multiple of 32
+    already); metrics.json says the input and how it was found."""
+    from vswarm_train.evaluate import EvalConfig, run_eval
+    from vswarm_train.synth import FlightConfig, write_dataset
+
+    data = write_dataset(tmp_path / "ds", 10, 2, FlightConfig(width=320, height=240))
+    cfg = EvalConfig(long_side=128, project=tmp_path / "ev", previews=0)
+    r = run_eval(_random_checkpoint(tmp_path / "w.pt"), data, CFG, cfg, **QUIET)
+    assert r.metrics["input"] == "128x96"
+    assert r.metrics["input_from"] == "long side 128 at the data's 320x240"

@@ -77,8 +77,13 @@ def test_readme_blocks_are_found():
     programs = {argv[0] for argv, r in commands if not r}
     assert {"make", "torchrun", "vswarm", "rosparam"} <= programs
     assert tiny(["vswarm", "train", "--img", "320", "--epochs", "6"]) == [
-        "vswarm", "train", "--img", "64", "--epochs", "1"
-    ]  # fmt: skip
+        "vswarm",
+        "train",
+        "--img",
+        "64",
+        "--epochs",
+        "1",
+    ]
 
 
 def test_readme_walk_runs(tmp_path, monkeypatch):

@@ -1,6 +1,8 @@
 """The ``vswarm`` command line: each command parses its options, calls one library function and
-prints what it returns (``terminal``). An option's help is its setting's (``settings.setting``),
-written once on the dataclass field; any labeller setting is ``--set KEY=VALUE``.
+prints what it returns (``terminal``); the footage commands (synth, label, dataset) are in
+``cli_label``. An option's help is its setting's (``settings.setting``), written once on the
+dataclass field; any labeller setting is ``--set KEY=VALUE``, any hyperparameter
+``--hyp-set KEY=VALUE``.
 """
 
 from __future__ import annotations
@@ -13,18 +15,14 @@ import typer
 
 from . import options as o
 from . import terminal as show
+from .cli_label import dataset_app, label_app, synth
 from .detect import DetectConfig, detect_source_boxes, run_detect
 from .errors import SettingsError
 from .evaluate import EvalConfig, run_eval
 from .export import FORMATS, ExportConfig, check_formats
 from .export import export as run_export
-from .label.autolabel import calibrate_sources, label_dataset
-from .label.compare import compare_labels, load_labels
-from .label.config import LabelConfig, labelled_fps
-from .label.size_map import SizeMap
 from .localize import LocalizeConfig, read_detections, run_localize
-from .recipes import run_hyperparameters
-from .synth import FlightConfig, write_dataset, write_flights
+from .recipes import RECIPES, recipe_file, run_hyperparameters
 from .train import train as train_run
 from .train_config import Hyp, TrainConfig, resumed_config
 
@@ -35,13 +33,13 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-label_app = typer.Typer(
-    cls=o.DefaultCommandGroup,
-    help="Autolabel footage into a YOLO dataset (vswarm label SOURCE... --out DATASET); calibrate.",
-    no_args_is_help=True,
+train_app = typer.Typer(
+    cls=o.RunHelpGroup,
+    help="Train a detector (vswarm train --data DATA.yaml ...); list the hyperparameters.",
 )
-dataset_app = typer.Typer(help="Inspect and compare label sets.", no_args_is_help=True)
+app.command()(synth)
 app.add_typer(label_app, name="label")
+app.add_typer(train_app, name="train")
 app.add_typer(dataset_app, name="dataset")
 
 
@@ -53,141 +51,7 @@ def quiet_ffmpeg() -> None:
     os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
 
 
-@app.command()
-def synth(
-    out: Annotated[Path, typer.Argument(help="Output folder (one sub-folder per flight).")],
-    flights: Annotated[int, typer.Option(min=1, help="Number of flights.")] = 1,
-    frames: Annotated[int, o.opt(FlightConfig, "frames")] = FlightConfig.frames,
-    seed: Annotated[int, typer.Option(help="Random seed; flight k uses seed + k.")] = 0,
-    size: Annotated[str, typer.Option(help="Frame size WIDTHxHEIGHT in px.")] = "720x540",
-    fps: Annotated[float, o.opt(FlightConfig, "fps")] = FlightConfig.fps,
-    drone_size: Annotated[float, o.opt(FlightConfig, "drone_size")] = FlightConfig.drone_size,
-    min_range: Annotated[float, o.opt(FlightConfig, "min_range")] = FlightConfig.min_range,
-    max_range: Annotated[float, o.opt(FlightConfig, "max_range")] = FlightConfig.max_range,
-    distractors: Annotated[bool, o.opt(FlightConfig, "distractors")] = False,
-    dataset: Annotated[
-        bool, typer.Option(help="Write a YOLO dataset straight from truth instead of flights.")
-    ] = False,
-    images: Annotated[int, typer.Option(min=1, help="Images in --dataset mode.")] = 200,
-    overwrite: Annotated[bool, typer.Option(help="Replace existing flights.")] = False,
-) -> None:
-    """Synthesise tripod flights (video, camera.yaml, truth.json) or a YOLO dataset."""
-    w, h = o.parse_size(size)
-    cfg = FlightConfig(frames=frames, fps=fps, width=w, height=h, drone_size=drone_size,
-                       min_range=min_range, max_range=max_range,
-                       distractors=distractors)  # fmt: skip
-    with show.progress_bars() as progress:
-        bars = show.Bars(progress, "images" if dataset else "frames")
-        if dataset:
-            done = iter(range(1, images + 1))
-            report = lambda: bars("dataset", next(done), images)  # noqa: E731
-            path = write_dataset(out, images, seed, cfg, progress=report, overwrite=overwrite)
-            show.console.print(f"dataset: {path}")
-            return
-        videos = write_flights(out, flights, cfg, seed, overwrite=overwrite, progress=bars)
-    for video in videos:
-        show.console.print(f"flight: {video}")
-
-
-@label_app.command("run")
-def label_run(
-    sources: Annotated[
-        list[Path], typer.Argument(help="Videos, image folders or ROS1/ROS2 bags; one flight each.")
-    ],
-    out: Annotated[Path, typer.Option("--out", "-o", help="Dataset folder to write or extend.")],
-    settings_file: o.SettingsOpt = None,
-    set_: o.SetOpt = None,
-    history: o.HistoryOpt = None,
-    every: o.EveryOpt = None,
-    max_frames: o.MaxFramesOpt = None,
-    size_map: Annotated[
-        Path | None, typer.Option(help="Size map YAML from `vswarm label calibrate`.")
-    ] = None,
-    val_flights: Annotated[
-        str, typer.Option(help="Comma-separated flight names for the val split.")
-    ] = "",
-    val_fraction: Annotated[
-        float, typer.Option(help="Share of flights for val when --val-flights is not given.")
-    ] = 0.0,
-    name: Annotated[
-        list[str] | None, typer.Option(help="Flight name per source (default: file name).")
-    ] = None,
-    topic: o.TopicOpt = None,
-    fps: o.FpsOpt = None,
-    overwrite: Annotated[bool, typer.Option(help="Replace flights that exist already.")] = False,
-) -> None:
-    """Label tripod footage by background subtraction into a YOLO dataset."""
-    cfg = o.label_settings(settings_file, set_, history=history, every=every, max_frames=max_frames)
-    with show.progress_bars() as progress:
-        results = label_dataset(
-            sources, out, cfg, size_map=SizeMap.load(size_map) if size_map else None,
-            names=name or (), topic=topic, fps=fps, overwrite=overwrite,
-            val_flights=[v for v in val_flights.split(",") if v], val_fraction=val_fraction,
-            on_progress=show.Bars(progress), on_warning=show.warn,
-        )  # fmt: skip
-    show.console.print(show.label_table(results))
-    show.console.print(f"dataset: {out / 'data.yaml'}   contact sheets: {out}/report/<flight>.png")
-    if sum(r.labelled for r in results) == 0:
-        raise o.fail("no frame was labelled")
-
-
-@label_app.command("settings")
-def label_settings_command() -> None:
-    """Every labeller setting with its default and meaning (set one with --set KEY=VALUE)."""
-    show.console.print(show.settings_table(LabelConfig, "labeller settings"))
-
-
-@label_app.command("calibrate")
-def label_calibrate(
-    sources: Annotated[list[Path], typer.Argument(help="Footage, as for `vswarm label`.")],
-    reference: Annotated[
-        list[Path],
-        typer.Option(help="YOLO or LabelMe folder of hand boxes, one per source (repeat)."),
-    ],
-    out: Annotated[Path, typer.Option("--out", "-o", help="Size map YAML to write.")],
-    settings_file: o.SettingsOpt = None,
-    set_: o.SetOpt = None,
-    history: o.HistoryOpt = None,
-    every: o.EveryOpt = None,
-    max_frames: o.MaxFramesOpt = None,
-    topic: o.TopicOpt = None,
-    fps: o.LabelledFpsOpt = None,
-) -> None:
-    """Fit a linear size map (w = a*raw + b, h likewise) from hand-corrected frames.
-
-    Fit with the settings the flights are labelled with (--settings): the raw boxes depend on them.
-    """
-    cfg = o.label_settings(settings_file, set_, history=history, every=every, max_frames=max_frames)
-    if fps is None and settings_file:
-        fps = labelled_fps(settings_file)
-    with show.progress_bars() as progress:
-        fit = calibrate_sources(
-            sources, reference, cfg, topic=topic, fps=fps, on_progress=show.Bars(progress)
-        )
-    fit.size_map.save(out, fit.pairs, fit.iou_before, fit.iou_after)
-    show.console.print(show.calibration_text(fit) + f"\nwritten: {out}")
-
-
-@dataset_app.command("compare")
-def dataset_compare(
-    pred: Annotated[Path, typer.Argument(help="Labels to judge: YOLO or LabelMe folder.")],
-    ref: Annotated[Path, typer.Argument(help="Reference: YOLO/LabelMe folder or truth.json.")],
-    iou: Annotated[float, typer.Option(help="IoU at which a label matches.")] = 0.5,
-    worst: Annotated[int, typer.Option(help="How many of the worst frames to list.")] = 10,
-    in_view_only: Annotated[
-        bool, typer.Option(help="truth.json: leave out frames where the drone is cut off.")
-    ] = False,
-) -> None:
-    """Recall, precision and mean IoU of one label set against another."""
-    c = compare_labels(load_labels(pred), load_labels(ref, in_view_only), iou, worst)
-    show.console.print(show.compare_table(c, f"{pred.name} vs {ref.name}"))
-    if c.worst:
-        show.console.print(
-            "worst labels (frame, IoU): " + ", ".join(f"{s} {v:.2f}" for s, v in c.worst)
-        )
-
-
-@app.command()
+@train_app.command("run")
 def train(
     data: Annotated[Path | None, o.opt(TrainConfig, "data")] = None,
     cfg: o.ModelCfgOpt = TrainConfig.cfg,
@@ -197,7 +61,7 @@ def train(
     weights: Annotated[Path | None, o.opt(TrainConfig, "weights")] = None,
     epochs: Annotated[int, o.opt(TrainConfig, "epochs")] = TrainConfig.epochs,
     batch: Annotated[int, o.opt(TrainConfig, "batch")] = TrainConfig.batch,
-    img: Annotated[int, o.opt(TrainConfig, "img")] = TrainConfig.img,
+    img: Annotated[str, o.opt(TrainConfig, "img")] = str(TrainConfig.img),
     device: Annotated[str, o.opt(TrainConfig, "device")] = TrainConfig.device,
     workers: Annotated[int, o.opt(TrainConfig, "workers")] = TrainConfig.workers,
     cache: Annotated[bool, o.opt(TrainConfig, "cache")] = False,
@@ -208,14 +72,35 @@ def train(
     skip_bad: Annotated[bool, o.opt(TrainConfig, "skip_bad")] = False,
     seed: Annotated[int, o.opt(TrainConfig, "seed")] = TrainConfig.seed,
 ) -> None:
-    """Train YOLOv3-tiny (the paper's recipe, or a short-run one); writes runs/train/NAME/."""
+    """Train YOLOv3-tiny (the paper's recipe, or a short-run one); writes runs/train/NAME/.
+
+    `vswarm train settings` lists every hyperparameter of --hyp-set with each recipe's value.
+    """
     overrides = o.key_values(hyp_set, "--hyp-set")
-    config = TrainConfig(data=data, cfg=cfg, weights=weights, epochs=epochs, batch=batch, img=img,
-                         device=device, workers=workers, cache=cache, name=name,
-                         exist_ok=exist_ok, resume=resume, val_every=val_every,
-                         skip_bad=skip_bad, seed=seed)  # fmt: skip
-    if resume:  # the run's own settings and hyp.yaml, as the library will use them
-        config, hyperparameters = resumed_config(config), Hyp()
+    size = o.parse_img(img)
+    long_side = size.get("long_side") or max(size["width"], size["height"])
+    if "width" in size:
+        show.console.print(f"--img {img}: training at {long_side}, its long side")
+    config = TrainConfig(
+        data=data,
+        cfg=cfg,
+        weights=weights,
+        epochs=epochs,
+        batch=batch,
+        img=long_side,
+        device=device,
+        workers=workers,
+        cache=cache,
+        name=name,
+        exist_ok=exist_ok,
+        resume=resume,
+        val_every=val_every,
+        skip_bad=skip_bad,
+        seed=seed,
+    )
+    hyperparameters = None  # a resumed run trains with its own args.yaml and hyp.yaml
+    if resume:  # its batch, for the progress bar's images/s
+        config = resumed_config(config)
     else:
         hyperparameters, why = run_hyperparameters(
             recipe,
@@ -227,10 +112,22 @@ def train(
         )
         show.console.print(why)
     with show.progress_bars() as progress:
-        result = train_run(config, hyperparameters, log=show.console.print,
-                           on_batch=show.EpochBar(progress, config.batch))  # fmt: skip
+        result = train_run(
+            config,
+            hyperparameters,
+            log=show.console.print,
+            on_batch=show.EpochBar(progress, config.batch),
+        )
     if result.run_dir:  # None on the other processes of a distributed run
         show.console.print(f"run: {result.run_dir}")
+
+
+@train_app.command("settings")
+def train_settings_command() -> None:
+    """Every hyperparameter (--hyp-set KEY=VALUE) with the paper's value (the default), each
+    recipe's and its meaning."""
+    presets = {name: Hyp.load(recipe_file(name)) for name in RECIPES[1:]}
+    show.console.print(show.hyp_table(Hyp, presets))
 
 
 @app.command("eval")
@@ -252,11 +149,19 @@ def eval_command(
     exist_ok: o.ExistOkOpt = False,
 ) -> None:
     """AP@0.5, AP@.5:.95 and P/R/F1 at the deployment thresholds; optional size sweep."""
-    w, h = o.parse_size(img)
     sweep = tuple(o.parse_size(t) for t in sizes.split(",") if t.strip())
-    ecfg = EvalConfig(split=split, width=w, height=h, batch=batch, conf=conf, iou=iou,
-                      sizes=sweep, device=device, runtime=runtime, name=name,
-                      exist_ok=exist_ok)  # fmt: skip
+    ecfg = EvalConfig(
+        split=split,
+        **o.parse_img(img),
+        batch=batch,
+        conf=conf,
+        iou=iou,
+        sizes=sweep,
+        device=device,
+        runtime=runtime,
+        name=name,
+        exist_ok=exist_ok,
+    )
     with show.progress_bars() as progress:
         report = run_eval(weights, data, cfg, ecfg, on_batch=show.Bars(progress, "batches"))
     show.console.print(show.eval_table(report.metrics))
@@ -298,19 +203,39 @@ def detect(
 ) -> None:
     """Detect drones in footage: annotated images or video, YOLO txt with scores, JSON lines
     (with --camera, each detection's range, azimuth, elevation and position too)."""
-    w, h = o.parse_size(img)
-    dcfg = DetectConfig(conf=conf, iou=iou, width=w, height=h, batch=batch, device=device,
-                        runtime=runtime, topic=topic, save_media=save_media,
-                        project=out.parent if out else DetectConfig.project,
-                        name=out.name if out else name, exist_ok=exist_ok, camera=camera,
-                        drone_size=drone_size, range_model=range_model)  # fmt: skip
+    dcfg = DetectConfig(
+        conf=conf,
+        iou=iou,
+        **o.parse_img(img),
+        batch=batch,
+        device=device,
+        runtime=runtime,
+        topic=topic,
+        save_media=save_media,
+        project=out.parent if out else DetectConfig.project,
+        name=out.name if out else name,
+        exist_ok=exist_ok,
+        camera=camera,
+        drone_size=drone_size,
+        range_model=range_model,
+    )
     with show.progress_bars() as progress:
-        result = run_detect(sources, weights, cfg, dcfg, source_names=source_name,
-                            on_frames=show.Bars(progress), on_warning=show.warn)  # fmt: skip
+        result = run_detect(
+            sources,
+            weights,
+            cfg,
+            dcfg,
+            source_names=source_name,
+            on_frames=show.Bars(progress),
+            on_warning=show.warn,
+        )
     show.console.print(show.detect_table(result.sources, conf, iou))
     if show_fps:
         show.console.print(show.detect_speed(result.sources, batch, runtime, device))
-    show.console.print(f"detect: {result.run_dir} (detections.jsonl, labels/, annotated output)")
+    w, h = result.input_size
+    show.console.print(
+        f"detect: {result.run_dir} (detections.jsonl, labels/, annotated output); input {w}x{h}"
+    )
 
 
 @app.command()
@@ -340,10 +265,10 @@ def localize(
     writes errors.csv, summary.json, noise.yaml (the tracker's R) and box plots."""
     if (weights is None) == (detections is None):
         raise SettingsError("give exactly one of `weights` and `detections`")
-    lcfg = LocalizeConfig(drone_size=drone_size, range_model=range_model, bin_m=bin_m,
-                          name=name, exist_ok=exist_ok)  # fmt: skip
-    w, h = o.parse_size(img)
-    dcfg = DetectConfig(conf=conf, iou=iou, width=w, height=h, device=device)
+    lcfg = LocalizeConfig(
+        drone_size=drone_size, range_model=range_model, bin_m=bin_m, name=name, exist_ok=exist_ok
+    )
+    dcfg = DetectConfig(conf=conf, iou=iou, **o.parse_img(img), device=device)
     if weights is not None:
         with show.progress_bars() as progress:
             found = detect_source_boxes(source, weights, cfg, dcfg, on_frames=show.Bars(progress))
@@ -367,7 +292,7 @@ def export(
     cfg: o.ModelCfgOpt = TrainConfig.cfg,
     formats: Annotated[str, o.opt(ExportConfig, "formats")] = ",".join(FORMATS),
     img: Annotated[
-        str, typer.Option(help="Input WIDTHxHEIGHT, px (flight stack: 512x384).")
+        str, typer.Option(help=f"{o.IMG_HELP}; N at the flight stack's 4:3 (512x384).")
     ] = "512x384",
     batch: Annotated[int, o.opt(ExportConfig, "batch")] = ExportConfig.batch,
     opset: Annotated[int, o.opt(ExportConfig, "opset")] = ExportConfig.opset,
@@ -378,10 +303,17 @@ def export(
     exist_ok: o.ExistOkOpt = False,
 ) -> None:
     """Export flight-stack .pt + .cfg, ONNX, Darknet and TorchScript, each verified."""
-    w, h = o.parse_size(img)
-    ecfg = ExportConfig(formats=check_formats(formats), height=h, width=w, batch=batch,
-                        opset=opset, half=half, dynamic=dynamic, confidence=conf, name=name,
-                        exist_ok=exist_ok)  # fmt: skip
+    ecfg = ExportConfig(
+        formats=check_formats(formats),
+        **o.parse_img(img),
+        batch=batch,
+        opset=opset,
+        half=half,
+        dynamic=dynamic,
+        confidence=conf,
+        name=name,
+        exist_ok=exist_ok,
+    )
     result = run_export(weights, cfg, ecfg, log=show.console.print)
     show.console.print(f"export: {result.run_dir} (manifest.json lists every file)")
 

@@ -20,7 +20,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from .formats import FormatError, atomic_write_bytes, atomic_write_text
+from .files import atomic_write_bytes
+from .formats import FormatError
 from .model import Darknet
 
 Block = dict[str, str]
@@ -62,10 +63,6 @@ def cfg_text(blocks: list[Block]) -> str:
         out += [f"{k}={v}" for k, v in block.items() if k != "type"]
         out.append("")
     return "\n".join(out)
-
-
-def write_cfg(path: Path, blocks: list[Block]) -> None:
-    atomic_write_text(path, cfg_text(blocks))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -272,8 +269,11 @@ def load_tensor_file(path: Path) -> Any:
         raise FormatError(f"{path}: file not found") from None
     except Exception as e:
         lines = [line.strip() for line in str(e).splitlines() if line.strip()]
-        reason = [line.removeprefix("WeightsUnpickler error: ") for line in lines
-                  if not line.startswith(_TORCH_BOILERPLATE)]  # fmt: skip
+        reason = [
+            line.removeprefix("WeightsUnpickler error: ")
+            for line in lines
+            if not line.startswith(_TORCH_BOILERPLATE)
+        ]
         detail = "; ".join(r for r in reason if r) or type(e).__name__
         raise FormatError(
             f"{path}: not a checkpoint of plain tensors, not loaded ({detail})"

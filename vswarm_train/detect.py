@@ -10,7 +10,7 @@ resize, [0, 1]) and the deployment thresholds. The run folder ``runs/detect/<nam
   to the original frame (an empty file: nothing detected);
 - ``detections.jsonl``: one line per frame ``{source, frame, time, boxes_xyxy_px, scores}``,
   boxes in original pixels; with a camera, per box also ``range_m``, ``azimuth_deg``,
-  ``elevation_deg`` and ``position_m`` (camera frame, metres) by ``localize.localize_boxes``.
+  ``elevation_deg`` and ``position_m`` (camera frame, metres) by ``ranging.localize_boxes``.
 
 The folder is assembled in a ``runs.staged_folder`` (so files inside are written plainly) and
 moved into place when every source is done.
@@ -24,47 +24,43 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import cv2
 import numpy as np
 import torch
 
+from .boxes import BoxXYXY
 from .camera import Camera
-from .data import flight_input, to_input
-from .formats import (
-    BoxXYXY,
-    FormatError,
-    encode_image,
-    format_yolo_line,
-    open_video_writer,
-)
+from .data import to_input
+from .formats import FormatError, format_yolo_line
 from .label.sources import FolderSource, Frame, FrameSource, open_source
+from .media import encode_image, open_video_writer
 from .nms import postprocess
 from .plots import draw_scored_boxes
 from .ranging import RANGE_MODELS, localization_fields, localize_boxes
-from .runs import run_folder, staged_folder
+from .runs import RunOutput, staged_folder
 from .runtime import make_predictor
 from .settings import check_settings, setting
+from .sizes import LONG_SIDE_HELP, flight_input, with_input_of
 from .thresholds import DEPLOY_CONF, DEPLOY_IOU
 
 
 @dataclass
-class DetectConfig:
+class DetectConfig(RunOutput):
+    TASK: ClassVar[str] = "detect"
+
     conf: float = setting(DEPLOY_CONF, "confidence threshold (deployment: 0.5)")
     iou: float = setting(DEPLOY_IOU, "NMS IoU (deployment: 0.6)")
     width: int = setting(512, "px, input width (plain resize, as onboard)")
     height: int = setting(384, "px, input height")
+    long_side: int | None = setting(None, LONG_SIDE_HELP)
     batch: int = setting(4, "frames per forward pass (one per camera onboard)")
     device: str = setting("cpu", "cpu, cuda or cuda:N")
     runtime: str = setting("pytorch", "pytorch or onnxruntime (a .pt is exported to ONNX first)")
     topic: str | None = setting(None, "image topic of a ROS bag")
     save_media: bool = setting(
         True, "write annotated images or video (labels and JSON lines always)"
-    )
-    project: Path = setting(Path("runs/detect"), "folder of the runs")
-    name: str = setting("exp", "run folder under the project")
-    exist_ok: bool = setting(
-        False, "write into an existing NAME, replacing it, instead of NAME2, NAME3..."
     )
     camera: Path | None = setting(
         None, "Kalibr camera.yaml of the footage: adds range and bearing to each detection"
@@ -83,6 +79,7 @@ class DetectConfig:
             "detection settings",
             self,
             at_least_one=("batch", "width", "height"),
+            stride=("long_side",),
             probability=("conf",),
             unit=("iou",),
             positive=("drone_size",),
@@ -228,8 +225,16 @@ def detect_source(
 def detector(weights: Path, cfg: Path, dcfg: DetectConfig, tmp: Path):
     """``weights`` as a batch -> decoded rows function at the detection settings' size, runtime,
     device and batch (a temporary ONNX file, for onnxruntime, goes in ``tmp``)."""
-    return make_predictor(weights, cfg, width=dcfg.width, height=dcfg.height, tmp=tmp,
-                          runtime=dcfg.runtime, device=dcfg.device, batch=dcfg.batch)  # fmt: skip
+    return make_predictor(
+        weights,
+        cfg,
+        width=dcfg.width,
+        height=dcfg.height,
+        tmp=tmp,
+        runtime=dcfg.runtime,
+        device=dcfg.device,
+        batch=dcfg.batch,
+    )
 
 
 def check_camera_fits(camera: Camera, path: Path | None, source: str, width: int, height: int):
@@ -251,6 +256,7 @@ def detect_source_boxes(
     """Per frame index of one source, its (k, 5) detections [x1, y1, x2, y2 px, score], kept in
     memory (nothing written): what ``vswarm localize --weights`` measures."""
     opened = open_source(Path(source), topic=dcfg.topic, same_size=False)
+    dcfg = sized_to_source(dcfg, opened)
     out: dict[int, np.ndarray] = {}
     with tempfile.TemporaryDirectory(prefix="vswarm-detect-") as tmp:
         predict = detector(weights, cfg, dcfg, Path(tmp))
@@ -263,12 +269,25 @@ def detect_source_boxes(
     return out
 
 
+def sized_to_source(dcfg: DetectConfig, source) -> DetectConfig:
+    """``dcfg`` with its input fitted to the source's first frame where it names a long side
+    (``data.with_input_of``)."""
+    if dcfg.long_side is None:
+        return dcfg
+    first = next(iter(source.frames()), None)
+    if first is None:
+        raise FormatError(f"{source.path}: no frame to take the input's aspect from")
+    h, w = first.image.shape[:2]
+    return with_input_of(dcfg, w, h)
+
+
 @dataclass(frozen=True)
 class DetectResult:
     """What ``run_detect`` returns."""
 
     run_dir: Path  # runs/detect/<name>
     sources: list[SourceSummary]  # one per source, in order
+    input_size: tuple[int, int]  # (width, height) of the model's input
 
 
 def run_detect(
@@ -307,7 +326,8 @@ def run_detect(
     for source in opened:
         source.on_warning = on_warning
     camera = Camera.load(dcfg.camera) if dcfg.camera is not None else None
-    final = run_folder(dcfg.project, dcfg.name, dcfg.exist_ok)
+    dcfg = sized_to_source(dcfg, opened[0])  # one model input for every source
+    final = dcfg.run_dir()
     with staged_folder(final) as tmp:
         predict = detector(weights, cfg, dcfg, tmp)
         with open(tmp / "detections.jsonl", "w") as jsonl:
@@ -316,4 +336,4 @@ def run_detect(
             ]
         for leftover in tmp.glob("*.onnx"):  # the runtime's temporary export
             leftover.unlink()
-    return DetectResult(final, summaries)
+    return DetectResult(final, summaries, (dcfg.width, dcfg.height))

@@ -9,18 +9,16 @@ import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
+import cv2
 import numpy as np
 import torch
 
-from .data import (
-    PlainResize,
-    collate,
-    load_split,
-    stride_multiple,
-    to_input,
-)
-from .formats import BoxXYXY, atomic_write_text, write_json
+from .boxes import BoxXYXY
+from .data import PlainResize, collate, load_split, to_input
+from .files import atomic_write_text
+from .formats import write_json
 from .metrics import (
     F1_GRID,
     Metrics,
@@ -33,9 +31,10 @@ from .metrics import (
 )
 from .nms import COCO_MAX_DETS, postprocess
 from .plots import batch_sheet, xy_chart
-from .runs import run_folder, staged_folder
+from .runs import RunOutput, staged_folder
 from .runtime import EvalError, latency_ms, make_predictor
 from .settings import check_settings, setting
+from .sizes import LONG_SIDE_HELP, stride_multiple, with_input_of
 from .thresholds import DEPLOY_CONF, DEPLOY_IOU, EVAL_CONF, EVAL_IOU, PREVIEW_CONF
 
 
@@ -119,18 +118,26 @@ def evaluate_split(
     deploy = operating_point(*matched, DEPLOY_CONF)
     points = [operating_point(*matched, c) for c in F1_GRID]
     metrics = Metrics(
-        ap50, ap, deploy.precision, deploy.recall, len(truth), matched[2],
+        ap50,
+        ap,
+        deploy.precision,
+        deploy.recall,
+        len(truth),
+        matched[2],
         best_f1_point(points, deploy),
-    )  # fmt: skip
+    )
     f1_curve = np.array([(q.confidence, q.f1) for q in points])
     return SplitScores(metrics, results, pr_curve(ev), f1_curve, kept)
 
 
 @dataclass
-class EvalConfig:
+class EvalConfig(RunOutput):
+    TASK: ClassVar[str] = "eval"
+
     split: str = setting("val", "val or test")
     width: int = setting(512, "px, input width (plain resize; the flight stack: 512)")
     height: int = setting(384, "px, input height (the flight stack: 384)")
+    long_side: int | None = setting(None, LONG_SIDE_HELP)
     batch: int = setting(4, "images per batch (one per camera onboard)")
     conf: float = setting(EVAL_CONF, "confidence threshold for AP")
     iou: float = setting(EVAL_IOU, "NMS IoU for AP")
@@ -142,11 +149,6 @@ class EvalConfig:
         "pytorch", "pytorch or onnxruntime (a .pt is exported to ONNX for each input size)"
     )
     previews: int = setting(3, "val_batch<k>_pred.jpg sheets to draw")
-    project: Path = setting(Path("runs/eval"), "folder of the runs")
-    name: str = setting("exp", "run folder under the project")
-    exist_ok: bool = setting(
-        False, "write into an existing NAME, replacing it, instead of NAME2, NAME3..."
-    )
 
     def __post_init__(self) -> None:
         bad = any(w < 1 or h < 1 for w, h in self.sizes)
@@ -154,11 +156,24 @@ class EvalConfig:
             "evaluation settings",
             self,
             at_least_one=("batch", "width", "height"),
+            stride=("long_side",),
             probability=("conf",),
             unit=("iou",),
             non_negative=("previews",),
             problems=["sizes must be positive (width, height) pairs"] if bad else (),
         )
+
+
+def sized_to_data(ecfg: EvalConfig, first_image: Path) -> tuple[EvalConfig, str | None]:
+    """``ecfg`` with its input fitted to the aspect of the split's first image where it names a
+    long side (``sizes.with_input_of``), and how the size was found (None: as given)."""
+    if ecfg.long_side is None:
+        return ecfg, None
+    first = cv2.imread(str(first_image), cv2.IMREAD_GRAYSCALE)
+    if first is None:
+        raise EvalError(f"{first_image}: not an image OpenCV reads")
+    h, w = first.shape
+    return with_input_of(ecfg, w, h), f"long side {ecfg.long_side} at the data's {w}x{h}"
 
 
 @dataclass(frozen=True)
@@ -191,6 +206,10 @@ def run_eval(
     weights = Path(weights)
     runtime = "onnxruntime" if weights.suffix == ".onnx" else ecfg.runtime
     ecfg = dataclasses.replace(ecfg, runtime=runtime)
+    split = load_split(Path(data), ecfg.split, num_classes=1)
+    if not split.images:
+        raise EvalError(f"{data}: the {ecfg.split} split has no images")
+    ecfg, sized_from = sized_to_data(ecfg, split.images[0])
     main_input = (stride_multiple(ecfg.height), stride_multiple(ecfg.width))
     for w, h in ecfg.sizes if weights.suffix == ".onnx" else ():
         if (stride_multiple(h), stride_multiple(w)) != main_input:
@@ -198,10 +217,7 @@ def run_eval(
                 f"{weights}: an ONNX file has one input size, so it cannot sweep {w}x{h}; "
                 "sweep with the .pt and `runtime` onnxruntime"
             )
-    split = load_split(Path(data), ecfg.split, num_classes=1)
-    if not split.images:
-        raise EvalError(f"{data}: the {ecfg.split} split has no images")
-    out = run_folder(ecfg.project, ecfg.name, ecfg.exist_ok)
+    out = ecfg.run_dir()
 
     def score(width: int, height: int, tmp: Path, previews: int = 0):
         predict = make_predictor(
@@ -235,6 +251,7 @@ def run_eval(
             "weights": str(weights),
             "split": ecfg.split,
             "input": f"{ecfg.width}x{ecfg.height}",
+            **({"input_from": sized_from} if sized_from else {}),
             "conf": ecfg.conf,
             "nms_iou": ecfg.iou,
             "deploy": {"confidence": DEPLOY_CONF, "nms_iou": DEPLOY_IOU},

@@ -23,6 +23,7 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -38,10 +39,12 @@ from .darknet import (
     save_darknet_weights,
 )
 from .errors import VswarmError
-from .formats import FormatError, atomic_write_bytes, atomic_write_text, write_json
-from .runs import run_folder, staged_folder
+from .files import atomic_write_bytes, atomic_write_text
+from .formats import FormatError, write_json
+from .runs import RunOutput, staged_folder
 from .runtime import write_onnx
 from .settings import check_settings, setting
+from .sizes import LONG_SIDE_HELP, with_input_of
 from .thresholds import DEPLOY_CONF, DEPLOY_IOU
 
 FORMATS = ("vswarm", "onnx", "darknet", "torchscript")
@@ -86,10 +89,13 @@ class ExportError(VswarmError, RuntimeError):
 
 
 @dataclass
-class ExportConfig:
+class ExportConfig(RunOutput):
+    TASK: ClassVar[str] = "export"
+
     formats: tuple[str, ...] = setting(FORMATS, "vswarm, onnx, darknet, torchscript")
     height: int = setting(384, "px, input height (flight stack: 384)")
     width: int = setting(512, "px, input width (flight stack: 512)")
+    long_side: int | None = setting(None, LONG_SIDE_HELP)
     batch: int = setting(4, "fixed batch (one image per camera)")
     opset: int = setting(11, "ONNX opset (TensorRT 7 parses <= 11)")
     half: bool = setting(False, "ONNX with FP16 weights, FP32 input and output")
@@ -99,22 +105,20 @@ class ExportConfig:
         "confidence_threshold to fly with (default: the F1-best one of the training run's "
         "validation, else 0.5)",
     )
-    project: Path = setting(Path("runs/export"), "folder of the runs")
-    name: str = setting("exp", "run folder under the project")
-    exist_ok: bool = setting(
-        False, "write into an existing NAME, replacing it, instead of NAME2, NAME3..."
-    )
 
     def __post_init__(self) -> None:
         check_settings(
             "export settings",
             self,
             at_least_one=("batch", "opset"),
-            stride=("width", "height"),
+            stride=("width", "height", "long_side"),
             problems=["confidence must lie in [0, 1]"]
             if self.confidence is not None and not 0 <= self.confidence <= 1
             else (),
         )
+
+
+FLIGHT_STACK_ASPECT = (4, 3)  # its cameras' 512x384 input: the aspect `--img N` exports at
 
 
 def _sha256(path: Path) -> str:
@@ -175,6 +179,9 @@ def export(
     thresholds to fly with (``recommended_thresholds``). ``log`` gets a line per file verified
     (None: nothing)."""
     log = log or (lambda _: None)
+    if ecfg.long_side is not None:
+        ecfg = with_input_of(ecfg, *FLIGHT_STACK_ASPECT)
+        log(f"input {ecfg.width}x{ecfg.height}: the long side at the flight stack's aspect, 4:3")
     unknown = [f for f in ecfg.formats if f not in FORMATS]
     if unknown:
         raise ExportError(f"unknown format {unknown[0]!r} (choose from {', '.join(FORMATS)})")
@@ -209,10 +216,11 @@ def export(
         "deploy": thresholds,
         "files": [],
     }
-    final = run_folder(ecfg.project, ecfg.name, ecfg.exist_ok)
+    final = ecfg.run_dir()
     with staged_folder(final) as tmp:
         for fmt in ecfg.formats:
-            entries = EXPORTERS[fmt](model, fused, blocks, x, reference, reference_fused, tmp, ecfg)
+            job = ExportJob(model, fused, blocks, x, reference, reference_fused, tmp, ecfg)
+            entries = EXPORTERS[fmt](job)
             for e in entries:
                 log(f"{fmt}: {e['file']} verified, largest difference {e['max_difference']:.2e}")
             if fmt == "torchscript":
@@ -229,12 +237,34 @@ def export(
     return ExportResult(final, manifest)
 
 
+@dataclass(frozen=True)
+class ExportJob:
+    """What every exporter works from: the model as loaded and BN-fused, its cfg blocks, the
+    check input and both models' outputs on it, the folder to write into and the settings."""
+
+    model: nn.Module
+    fused: nn.Module
+    blocks: list
+    x: torch.Tensor  # the check input, (batch, 3, height, width)
+    reference: np.ndarray  # model(x)
+    reference_fused: np.ndarray  # fused(x)
+    folder: Path
+    settings: ExportConfig
+
+
 def _check(fmt: str, diff: float, limit: float) -> None:
     if not diff < limit:
         raise ExportError(f"{fmt}: outputs differ from PyTorch by {diff:.3g} (limit {limit:g})")
 
 
-def _vswarm(model, fused, blocks, x, reference, reference_fused, tmp: Path, ecfg) -> list[dict]:
+def _vswarm(job: ExportJob) -> list[dict]:
+    model, blocks, x, reference_fused, tmp = (
+        job.model,
+        job.blocks,
+        job.x,
+        job.reference_fused,
+        job.folder,
+    )
     state = {
         k: v.detach().float() if v.is_floating_point() else v for k, v in model.state_dict().items()
     }
@@ -291,11 +321,12 @@ def fold_shape_arithmetic(path: Path):
     return graph
 
 
-def _onnx(model, fused, blocks, x, reference, reference_fused, tmp: Path, ecfg) -> list[dict]:
+def _onnx(job: ExportJob) -> list[dict]:
     import onnx
     import onnxruntime
 
-    path = tmp / "yolov3_tiny.onnx"
+    fused, x, reference_fused, ecfg = job.fused, job.x, job.reference_fused, job.settings
+    path = job.folder / "yolov3_tiny.onnx"
     net = _Half(copy.deepcopy(fused)) if ecfg.half else fused
     write_onnx(net, x, path, ecfg.opset, ecfg.dynamic)
     # Not for --half: folding would cast the FP16 weights back to FP32 constants.
@@ -329,7 +360,8 @@ def _onnx(model, fused, blocks, x, reference, reference_fused, tmp: Path, ecfg) 
     ]
 
 
-def _darknet(model, fused, blocks, x, reference, reference_fused, tmp: Path, ecfg) -> list[dict]:
+def _darknet(job: ExportJob) -> list[dict]:
+    model, blocks, x, reference, tmp = job.model, job.blocks, job.x, job.reference, job.folder
     save_darknet_weights(model, tmp / "yolov3_tiny.weights")
     cfg_path = tmp / "yolov3_tiny.cfg"
     if not cfg_path.exists():
@@ -342,21 +374,19 @@ def _darknet(model, fused, blocks, x, reference, reference_fused, tmp: Path, ecf
         diff = output_difference(check.eval()(x).numpy(), reference)
     _check("darknet", diff, FP32_TOLERANCE)
     entries = [{"format": "darknet", "file": "yolov3_tiny.weights", "max_difference": diff}]
-    if "vswarm" not in ecfg.formats:
+    if "vswarm" not in job.settings.formats:
         entries.append({"format": "darknet", "file": "yolov3_tiny.cfg", "max_difference": diff})
     return entries
 
 
-def _torchscript(
-    model, fused, blocks, x, reference, reference_fused, tmp: Path, ecfg
-) -> list[dict]:
+def _torchscript(job: ExportJob) -> list[dict]:
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        traced = torch.jit.trace(fused, x)
-    path = tmp / "yolov3_tiny.torchscript"
+        traced = torch.jit.trace(job.fused, job.x)
+    path = job.folder / "yolov3_tiny.torchscript"
     traced.save(str(path))
     with torch.no_grad():
-        diff = output_difference(torch.jit.load(str(path))(x).numpy(), reference_fused)
+        diff = output_difference(torch.jit.load(str(path))(job.x).numpy(), job.reference_fused)
     _check("torchscript", diff, FP32_TOLERANCE)
     return [
         {

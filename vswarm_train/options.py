@@ -29,7 +29,20 @@ class DefaultCommandGroup(TyperGroup):
     ``vswarm label video.mp4 --out ds`` works beside ``vswarm label calibrate ...``."""
 
     def parse_args(self, ctx, args: list[str]) -> list[str]:
-        if args and args[0] not in self.commands and args[0] not in ("--help", "-h"):
+        bare = (
+            not args and not self.no_args_is_help
+        )  # `vswarm train` alone: run, which says why not
+        if bare or (args and args[0] not in self.commands and args[0] not in ("--help", "-h")):
+            args = ["run", *args]
+        return super().parse_args(ctx, args)
+
+
+class RunHelpGroup(DefaultCommandGroup):
+    """A ``DefaultCommandGroup`` whose ``--help`` is its ``run`` command's: ``vswarm train
+    --help`` lists the training options (and names ``vswarm train settings``)."""
+
+    def parse_args(self, ctx, args: list[str]) -> list[str]:
+        if args and args[0] in ("--help", "-h"):
             args = ["run", *args]
         return super().parse_args(ctx, args)
 
@@ -94,6 +107,28 @@ def parse_size(text: str) -> tuple[int, int]:
     return w, h
 
 
+def parse_img(text: str) -> dict[str, int]:
+    """``--img``, one meaning in every command: 'N' -> {"long_side": N} (the other side from
+    the data's aspect, rounded to 32), 'WxH' -> {"width": W, "height": H}."""
+    if "x" not in text.lower():
+        try:
+            n = int(text)
+        except ValueError:
+            raise typer.BadParameter(
+                f"{text!r} is neither N nor WIDTHxHEIGHT, e.g. 416 or 512x384"
+            ) from None
+        if n <= 0:
+            raise typer.BadParameter(f"{text!r}: the long side must be positive")
+        return {"long_side": n}
+    w, h = parse_size(text)
+    return {"width": w, "height": h}
+
+
+IMG_HELP = (
+    "Input size, px: N, the long side (the other from the data's aspect, rounded to 32), or "
+    "WIDTHxHEIGHT"
+)
+
 # Options several commands share.
 TopicOpt = Annotated[str | None, opt(DetectConfig, "topic")]
 FpsOpt = Annotated[float | None, typer.Option(help="Frame rate of an image folder, Hz.")]
@@ -116,9 +151,7 @@ WeightsOpt = Annotated[
     Path, typer.Option(help="Our .pt, the flight-stack .pt, Darknet .weights or an exported .onnx.")
 ]
 ModelCfgOpt = Annotated[Path, opt(TrainConfig, "cfg")]
-InputSizeOpt = Annotated[
-    str, typer.Option(help="Input WIDTHxHEIGHT, px (plain resize, as onboard).")
-]
+InputSizeOpt = Annotated[str, typer.Option(help=f"{IMG_HELP} (plain resize, as onboard).")]
 ConfOpt = Annotated[float, opt(DetectConfig, "conf")]
 IouOpt = Annotated[float, opt(DetectConfig, "iou")]
 DeviceOpt = Annotated[str, opt(DetectConfig, "device")]
@@ -149,5 +182,9 @@ RecipeOpt = Annotated[
 ]
 HypSetOpt = Annotated[
     list[str] | None,
-    typer.Option("--hyp-set", "--set", help="Override one hyperparameter: KEY=VALUE (repeat)."),
+    typer.Option(
+        "--hyp-set",
+        "--set",
+        help="Override one hyperparameter: KEY=VALUE (repeat; `vswarm train settings` lists them).",
+    ),
 ]

@@ -12,7 +12,11 @@ import contextlib
 import os
 import shutil
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
+
+from .settings import setting
 
 
 def next_free(path: Path) -> Path:
@@ -32,6 +36,29 @@ def run_folder(project: Path, name: str, exist_ok: bool = False) -> Path:
     return folder if exist_ok else next_free(folder)
 
 
+@dataclass
+class RunOutput:
+    """Where a command writes its run, ``runs/<task>/<name>/``: the settings every command's
+    config shares (each names its ``TASK``), with one meaning of each."""
+
+    TASK: ClassVar[str] = "exp"
+
+    project: Path | None = setting(None, "folder of the runs (default: runs/<command>)")
+    name: str = setting("exp", "run folder under the project")
+    exist_ok: bool = setting(
+        False, "write into an existing NAME, its files replaced, instead of NAME2, NAME3..."
+    )
+
+    @property
+    def runs_folder(self) -> Path:
+        """``project``, or ``runs/<TASK>`` when none is given."""
+        return Path(self.project) if self.project is not None else Path("runs") / self.TASK
+
+    def run_dir(self) -> Path:
+        """The folder this run writes (``run_folder``)."""
+        return run_folder(self.runs_folder, self.name, self.exist_ok)
+
+
 @contextlib.contextmanager
 def staged_folder(final: Path, place: Callable[[Path], None] | None = None) -> Iterator[Path]:
     """A temporary folder ``.tmp-<name>-<pid>`` beside ``final`` to write into; when the block
@@ -39,7 +66,7 @@ def staged_folder(final: Path, place: Callable[[Path], None] | None = None) -> I
     first), and the temporary folder is removed in every case. ``place(tmp)`` moves the files
     into place instead of the rename, for outputs spread over several folders (a dataset's
     flight). A process killed meanwhile leaves only the ``.tmp-`` folder, which
-    ``formats.stale_temporaries`` recognises by its pid."""
+    ``files.stale_temporaries`` recognises by its pid."""
     final = Path(final)
     tmp = final.with_name(f".tmp-{final.name}-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)

@@ -65,21 +65,21 @@ class Bars:
 
 
 class EpochBar:
-    """A bar per training epoch, fed by ``train``'s ``on_batch`` (epoch, done, total, giou, obj),
+    """A bar per training epoch, fed by ``train``'s ``on_batch`` (epoch, done, total, box, obj),
     with the running losses and images/s."""
 
     def __init__(self, progress: Progress, batch: int):
         self.progress, self.batch = progress, batch
         self.epoch, self.task = None, None
 
-    def __call__(self, epoch: int, done: int, total: int, giou: float, obj: float) -> None:
+    def __call__(self, epoch: int, done: int, total: int, box: float, obj: float) -> None:
         if self.epoch != epoch:
             if self.task is not None:
                 self.progress.remove_task(self.task)
             self.epoch = epoch
             self.task = self.progress.add_task(f"epoch {epoch + 1}", total=total, rate="")
         speed = self.progress.tasks[-1].speed
-        rate = f"giou {giou:.3f} obj {obj:.4f}" + (
+        rate = f"box {box:.3f} obj {obj:.4f}" + (
             f" {speed * self.batch:.1f} img/s" if speed else ""
         )
         self.progress.update(self.task, completed=done, rate=rate)
@@ -194,9 +194,15 @@ def localize_table(result: LocalizeResult) -> Table:
         f"{result.drone_size_m:g} m)"
     )
     for column in (
-        "range m", "frames", "detected", "|err| med m", "|err| p90 m", "bias m",
-        "bearing med deg", "bearing p90 deg",
-    ):  # fmt: skip
+        "range m",
+        "frames",
+        "detected",
+        "|err| med m",
+        "|err| p90 m",
+        "bias m",
+        "bearing med deg",
+        "bearing p90 deg",
+    ):
         table.add_column(column, justify="right")
     for b in result.bins[result.range_model]:
         table.add_row(
@@ -239,6 +245,24 @@ def settings_table(config_type: type, title: str) -> Table:
     defaults = config_type()
     for name, text in setting_help(config_type).items():
         table.add_row(name, repr(getattr(defaults, name)), text)
+    return table
+
+
+def hyp_table(config_type: type, presets: dict) -> Table:
+    """Every hyperparameter: name, its value in each preset (``presets``: name -> settings; a
+    value that differs from the first preset's in bold) and its help, units included."""
+    table = Table(title="hyperparameters (--hyp-set KEY=VALUE; configs/<recipe>.yaml)")
+    table.add_column("setting")
+    for name in presets:
+        table.add_column(name, justify="right")
+    table.add_column("meaning")
+    first = next(iter(presets.values()))
+    for key, text in setting_help(config_type).items():
+        cells = []
+        for preset in presets.values():
+            value = repr(getattr(preset, key))
+            cells.append(value if getattr(preset, key) == getattr(first, key) else f"[b]{value}[/]")
+        table.add_row(key, *cells, text)
     return table
 
 
