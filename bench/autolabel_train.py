@@ -96,10 +96,18 @@ def main() -> None:
         )
         if args.hand:
             ap, minutes = fine_tune(hand, args, tmp / "runs", "hand")
-            record("autolabel_train", f"COCO fine-tuned on autolabels ({setting}): AP@0.5 on "
-                   "held-out hand boxes", auto_ap, "AP", "the same on hand boxes", ap)  # fmt: skip
-            print(f"trained on the hand boxes of the same clips ({setting}): AP@0.5 {ap:.3f}, "
-                  f"{minutes:.1f} min")  # fmt: skip
+            record(
+                "autolabel_train",
+                f"COCO fine-tuned on autolabels ({setting}): AP@0.5 on held-out hand boxes",
+                auto_ap,
+                "AP",
+                "the same on hand boxes",
+                ap,
+            )
+            print(
+                f"trained on the hand boxes of the same clips ({setting}): AP@0.5 {ap:.3f}, "
+                f"{minutes:.1f} min"
+            )
 
 
 if __name__ == "__main__":

@@ -75,8 +75,15 @@ def main() -> None:
     scores = evaluate_split(lambda _: next(replayed), loader)
     evaluation = time.perf_counter() - t0
     boxes = len(scores.results)
-    record("eval_speed", f"evaluation without inference, {args.images} images at 512x384",
-           evaluation, "s", "inference", inference, "< 0.10")  # fmt: skip
+    record(
+        "eval_speed",
+        f"evaluation without inference, {args.images} images at 512x384",
+        evaluation,
+        "s",
+        "inference",
+        inference,
+        "< 0.10",
+    )
     print(
         f"{args.images} images at 512x384 (batch {args.batch}, {len(items)} distinct), weights "
         f"{args.weights.name}: inference {inference:.1f} s, evaluation without inference "

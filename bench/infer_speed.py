@@ -107,9 +107,15 @@ def main() -> int:
         )
     ratio = results["PyTorch eager"] / results["onnxruntime"]
     for name in ("PyTorch fused BN", "onnxruntime"):
-        record("infer_speed", f"{name}, batch 4 at 512x384", 4000 / results[name], "img/s",
-               "PyTorch eager", 4000 / results["PyTorch eager"],
-               ">= 3" if name == "onnxruntime" else "")  # fmt: skip
+        record(
+            "infer_speed",
+            f"{name}, batch 4 at 512x384",
+            4000 / results[name],
+            "img/s",
+            "PyTorch eager",
+            4000 / results["PyTorch eager"],
+            ">= 3" if name == "onnxruntime" else "",
+        )
     print(f"onnxruntime / eager: {ratio:.2f}x (target >= 3x)")
     return 0 if ratio >= 3 else 1
 

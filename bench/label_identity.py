@@ -28,8 +28,20 @@ from vswarm_train.label.size_map import SizeMap
 from vswarm_train.synth import FlightConfig, write_flight
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "real" / "halmstad-dev"
-DECISION_COLUMNS = ("index", "time_s", "status", "reason", "x1", "y1", "x2", "y2",
-                    "raw_x1", "raw_y1", "raw_x2", "raw_y2")  # fmt: skip
+DECISION_COLUMNS = (
+    "index",
+    "time_s",
+    "status",
+    "reason",
+    "x1",
+    "y1",
+    "x2",
+    "y2",
+    "raw_x1",
+    "raw_y1",
+    "raw_x2",
+    "raw_y2",
+)
 SIZE_MAP = SizeMap(1.1, 2.0, 0.9, 1.0)  # any map: the check is that it is applied the same way
 
 

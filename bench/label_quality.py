@@ -22,7 +22,8 @@ from pathlib import Path
 import numpy as np
 from results import record
 
-from vswarm_train.formats import BoxXYXY, read_json
+from vswarm_train.boxes import BoxXYXY
+from vswarm_train.formats import read_json
 from vswarm_train.label.autolabel import calibrate, run_labeller
 from vswarm_train.label.compare import load_labels
 from vswarm_train.label.config import LabelConfig
@@ -97,8 +98,13 @@ def synthetic(n_flights: int, frames: int, cfg: LabelConfig, first_seed: int = 1
     recall, precision, miou = m / f, g / n, float(np.mean(all_ious))
     setting = f"synthetic, {n_flights} flights x {frames} frames"
     # no same-run baseline: the labeller is judged against the truth and its targets
-    record("label_quality", f"{setting}: in-view frames labelled at IoU 0.5", recall, "share",
-           target=">= 0.97")  # fmt: skip
+    record(
+        "label_quality",
+        f"{setting}: in-view frames labelled at IoU 0.5",
+        recall,
+        "share",
+        target=">= 0.97",
+    )
     record("label_quality", f"{setting}: labels at IoU 0.5", precision, "share", target=">= 0.99")
     record("label_quality", f"{setting}: mean IoU", miou, "IoU", target=">= 0.85")
     ft, mt = crossing
@@ -168,10 +174,15 @@ def real(cfg: LabelConfig) -> bool:
     raw_ps, raw_rs = table("real clips, raw boxes (no size map):", None, names)
     ps, rs = table("real clips, size map calibrated on all 12:", all_map, names)
     for what, mapped, raw in (("precision", ps, raw_ps), ("recall", rs, raw_rs)):
-        record("label_quality", f"real, {len(names)} Halmstad clips: mean {what} at IoU 0.5, "
-               "size map fitted on all", float(np.nanmean(mapped)), "share",
-               "raw boxes (no size map)", float(np.nanmean(raw)),
-               ">= 0.95" if what == "precision" else ">= 0.6")  # fmt: skip
+        record(
+            "label_quality",
+            f"real, {len(names)} Halmstad clips: mean {what} at IoU 0.5, size map fitted on all",
+            float(np.nanmean(mapped)),
+            "share",
+            "raw boxes (no size map)",
+            float(np.nanmean(raw)),
+            ">= 0.95" if what == "precision" else ">= 0.6",
+        )
     half_a, half_b = names[0::2], names[1::2]
     table(
         f"real clips, size map calibrated on {half_a}, scored on the others:", fit(half_a), half_b

@@ -79,8 +79,15 @@ def measure(video: Path, frames: list, cfg: LabelConfig, repeats: int, out: Path
         n / min(t) for t in (knn_times, decode_knn_times, e2e_times)
     )
     ratio = e2e_fps / knn_fps
-    record("label_speed", f"vswarm label end to end, OpenCV threads {cv2.getNumThreads()}",
-           e2e_fps, "frames/s", "KNN apply alone", knn_fps, ">= 0.8")  # fmt: skip
+    record(
+        "label_speed",
+        f"vswarm label end to end, OpenCV threads {cv2.getNumThreads()}",
+        e2e_fps,
+        "frames/s",
+        "KNN apply alone",
+        knn_fps,
+        ">= 0.8",
+    )
     print(f"OpenCV threads {cv2.getNumThreads()} ({result.labelled} frames labelled, PNG written)")
     print(f"  KNN apply alone (decoded frames): {knn_fps:.1f} frames/s")
     print(f"  decode + KNN apply, one after the other: {decode_knn_fps:.1f} frames/s")

@@ -26,7 +26,7 @@ from vswarm_train.localize import (
     bins_by_range,
     fit_noise,
     localization_errors,
-    match_detections,
+    match_truth_frames,
     read_truth,
 )
 from vswarm_train.ranging import RANGE_MODELS
@@ -62,9 +62,11 @@ def report(title: str, per_model: dict[str, list[Errors]], truth: list) -> None:
             figure = f"{title}: median |range error| / range, {m}"
             median = float(np.median(np.abs(rel)))
             record("localize_accuracy", figure, median, "share", RANGE_MODELS[0], base_median)
-        print(f"| {m} | {len(rel)} | {np.median(np.abs(rel)):.3f} | "
-              f"{np.percentile(np.abs(rel), 90):.3f} | {np.median(rel):+.3f} | "
-              f"{np.median(e.bearing_error_deg):.2f} |")  # fmt: skip
+        print(
+            f"| {m} | {len(rel)} | {np.median(np.abs(rel)):.3f} | "
+            f"{np.percentile(np.abs(rel), 90):.3f} | {np.median(rel):+.3f} | "
+            f"{np.median(e.bearing_error_deg):.2f} |"
+        )
     print("\nper 2 m of true range, median relative error (signed) per model:")
     print("| range m | " + " | ".join(RANGE_MODELS) + " |")
     print("|---|" + "---|" * len(RANGE_MODELS))
@@ -79,8 +81,10 @@ def report(title: str, per_model: dict[str, list[Errors]], truth: list) -> None:
     print("\nfitted noise (range sigma a + b d m, bearing sigma deg; flight stack: 0.2 m, 3 deg):")
     for m, e in merged.items():
         noise = fit_noise(e, bins_by_range(e, truth))
-        print(f"- {m}: {noise.range_sigma_a_m:.3f} + {noise.range_sigma_b:.3f} d, "
-              f"bearing {noise.bearing_sigma_deg:.2f}")  # fmt: skip
+        print(
+            f"- {m}: {noise.range_sigma_a_m:.3f} + {noise.range_sigma_b:.3f} d, "
+            f"bearing {noise.bearing_sigma_deg:.2f}"
+        )
 
 
 def main() -> None:
@@ -105,14 +109,15 @@ def main() -> None:
             camera = Camera.load(folder / "camera.yaml")
             truth = read_truth(folder / "truth.json").frames
             all_truth += truth
-            matches, _ = match_detections(truth, truth_boxes(folder / "truth.json"))
+            matches, _ = match_truth_frames(truth, truth_boxes(folder / "truth.json"))
             for m in RANGE_MODELS:
                 exact[m].append(localization_errors(matches, camera, cfg.drone_size, m))
             if args.weights:
                 dcfg = DetectConfig(width=w, height=h)
-                boxes = detect_source_boxes(video, args.weights, ROOT / "configs" /
-                                            "yolov3-tiny.cfg", dcfg)  # fmt: skip
-                matches, _ = match_detections(truth, boxes)
+                boxes = detect_source_boxes(
+                    video, args.weights, ROOT / "configs" / "yolov3-tiny.cfg", dcfg
+                )
+                matches, _ = match_truth_frames(truth, boxes)
                 found += len(matches)
                 in_view += len(truth)
                 for m in RANGE_MODELS:

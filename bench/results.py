@@ -21,7 +21,14 @@ def record(
     path = os.environ.get("VSWARM_BENCH_RESULTS")
     if not path:
         return
-    row = {"bench": bench, "figure": figure, "value": value, "unit": unit, "baseline": baseline,
-           "baseline_value": baseline_value, "target": target}  # fmt: skip
+    row = {
+        "bench": bench,
+        "figure": figure,
+        "value": value,
+        "unit": unit,
+        "baseline": baseline,
+        "baseline_value": baseline_value,
+        "target": target,
+    }
     with open(path, "a", encoding="utf-8") as f:
         f.write(json.dumps(row) + "\n")

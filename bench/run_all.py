@@ -59,8 +59,12 @@ def run(name: str, argv: list[str], results: Path) -> dict:
     print(f"== {name}: {' '.join(argv)}", flush=True)
     t0 = time.perf_counter()
     done = subprocess.run(command, cwd=BENCH, env=env)
-    return {"name": name, "argv": argv, "status": done.returncode,
-            "seconds": time.perf_counter() - t0}  # fmt: skip
+    return {
+        "name": name,
+        "argv": argv,
+        "status": done.returncode,
+        "seconds": time.perf_counter() - t0,
+    }
 
 
 def markdown(runs: list[dict], rows: list[dict], skipped: list[tuple[str, str]]) -> str:
@@ -87,8 +91,10 @@ def markdown(runs: list[dict], rows: list[dict], skipped: list[tuple[str, str]])
         )
     lines += ["", "| benchmark | command | exit status | wall time |", "|---|---|---|---|"]
     for r in runs:
-        lines.append(f"| {r['name']} | `{' '.join(r['argv'])}` | {r['status']} | "
-                     f"{r['seconds'] / 60:.1f} min |")  # fmt: skip
+        lines.append(
+            f"| {r['name']} | `{' '.join(r['argv'])}` | {r['status']} | "
+            f"{r['seconds'] / 60:.1f} min |"
+        )
     for name, why in skipped:
         lines.append(f"| {name} | not run | - | {why} |")
     return "\n".join(lines) + "\n"

@@ -23,8 +23,9 @@ from vswarm_train.train import Hyp, TrainConfig, train
 
 def rows(tmp: Path) -> list[str]:
     data = write_dataset(tmp / "ds", 48, 3, FlightConfig(width=160, height=120))
-    cfg = TrainConfig(data=data, epochs=3, batch=8, img=128, workers=0, project=tmp / "runs",
-                      name="r", seed=0)  # fmt: skip
+    cfg = TrainConfig(
+        data=data, epochs=3, batch=8, img=128, workers=0, project=tmp / "runs", name="r", seed=0
+    )
     result = train(cfg, Hyp.load(recipe_file("short")))
     with open(result.run_dir / "results.csv") as f:
         return [
@@ -44,7 +45,8 @@ def main() -> int:
         args.write.write_text("\n".join(got) + "\n")
         print(f"{len(got)} epochs recorded in {args.write}")
         return 0
-    recorded = args.check.read_text().splitlines()
+    # a record written before the box loss's column was renamed from giou_loss compares too
+    recorded = args.check.read_text().replace("train/giou_loss=", "train/box_loss=").splitlines()
     for k, (a, b) in enumerate(zip(recorded, got, strict=False)):
         if a != b:
             print(f"epoch {k} differs:\n  recorded {a}\n  now      {b}")

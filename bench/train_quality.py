@@ -46,9 +46,11 @@ from pathlib import Path
 import numpy as np
 from results import record
 
+from vswarm_train.boxes import BoxXYXY
 from vswarm_train.data import load_split, read_gray
-from vswarm_train.formats import BoxXYXY, encode_image, write_data_yaml
+from vswarm_train.formats import write_data_yaml
 from vswarm_train.label.sources import VideoSource
+from vswarm_train.media import encode_image
 from vswarm_train.metrics import coco_ap, match_detections, operating_point
 from vswarm_train.recipes import RECIPES, run_hyperparameters
 from vswarm_train.synth import FlightConfig, write_dataset
@@ -178,9 +180,11 @@ def main() -> None:
     parser.add_argument("--no-ours", action="store_true", help="run only Ultralytics")
     parser.add_argument("--recipe", choices=RECIPES, default="auto")
     parser.add_argument(
-        "--baseline-recipe", choices=RECIPES, default=None,
+        "--baseline-recipe",
+        choices=RECIPES,
+        default=None,
         help="also train with this recipe on the same images, as the baseline",
-    )  # fmt: skip
+    )
     parser.add_argument(
         "--hyp-set", nargs="*", default=[], metavar="KEY=VALUE", help="e.g. mosaic=false"
     )
@@ -243,9 +247,14 @@ def main() -> None:
         if args.baseline_recipe and not args.no_ours:
             base = ours[args.baseline_recipe]
             for key, what in (("val/AP50", "AP@0.5"), ("val/R", "recall at confidence 0.5")):
-                record("train_quality", f"{setting}, recipe {args.recipe}: {what}",
-                       ours[args.recipe][key], "share", f"recipe {args.baseline_recipe}",
-                       base[key])  # fmt: skip
+                record(
+                    "train_quality",
+                    f"{setting}, recipe {args.recipe}: {what}",
+                    ours[args.recipe][key],
+                    "share",
+                    f"recipe {args.baseline_recipe}",
+                    base[key],
+                )
         if args.ultralytics:
             ap50, own, minutes, (p, r) = baseline_ap(
                 args.ultralytics, ULTRALYTICS_RUN, "ultralytics", data, args, tmp

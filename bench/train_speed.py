@@ -18,8 +18,9 @@ from pathlib import Path
 import torch
 from results import record
 
+from vswarm_train.augment import AugmentConfig
 from vswarm_train.darknet import build_model
-from vswarm_train.data import AugmentConfig, YoloDataset, collate, load_split, to_input
+from vswarm_train.data import YoloDataset, collate, load_split, to_input
 from vswarm_train.loss import build_targets, compute_loss
 from vswarm_train.model import flops_per_image
 from vswarm_train.schedule import make_optimizer
@@ -107,8 +108,14 @@ def main() -> int:
         rate = train_step_rate(args.batch, h, w, args.steps, targets)
         flops = 3 * flops_per_image(model, h, w) * rate  # backward ~ 2x forward
         rates[(h, w)] = rate
-        record("train_speed", f"train step {w}x{h}, batch {args.batch}", flops / 1e9, "GFLOP/s",
-               "fp32 GEMM 2048^3", gemm / 1e9)  # fmt: skip
+        record(
+            "train_speed",
+            f"train step {w}x{h}, batch {args.batch}",
+            flops / 1e9,
+            "GFLOP/s",
+            "fp32 GEMM 2048^3",
+            gemm / 1e9,
+        )
         print(
             f"train step {w}x{h}, batch {args.batch}: {rate:.1f} img/s, "
             f"{flops / 1e9:.0f} GFLOP/s = {flops / gemm:.2f} of the GEMM rate"
@@ -117,8 +124,15 @@ def main() -> int:
         data = write_dataset(Path(tmp) / "ds", 240, 0, FlightConfig())
         pipe = pipeline_rate(data, 320, args.batch, args.workers, batches=8)
     ratio = pipe / rates[(320, 320)]
-    record("train_speed", f"data pipeline at 320, {args.workers} workers", pipe, "img/s",
-           "training step at 320", rates[(320, 320)], ">= 5")  # fmt: skip
+    record(
+        "train_speed",
+        f"data pipeline at 320, {args.workers} workers",
+        pipe,
+        "img/s",
+        "training step at 320",
+        rates[(320, 320)],
+        ">= 5",
+    )
     print(
         f"data pipeline (720x540 PNG decode, mosaic, jitter, collate; {args.workers} workers) "
         f"at 320: {pipe:.1f} img/s = {ratio:.1f}x the 320 training step (target >= 5x)"
