@@ -3,9 +3,10 @@ and onnxruntime on the exported ONNX file, median latency and images/s in one ru
 
     .venv/bin/python bench/infer_speed.py [--repeats 20] [--profile]
 
-Target (issue 5): onnxruntime at least 3x eager. Each runtime's convolution FLOP rate is
-printed beside this machine's fp32 GEMM rate, measured in the same run: a runtime near the GEMM
-rate has little left to gain, so the ratio then says how far eager is from it.
+Target (issue 5, restated in issue 28): onnxruntime's convolution FLOP rate >= 0.8 of this
+machine's fp32 GEMM rate, measured in the same run (issue 5 asked for 3x eager: a runtime near
+the GEMM rate has nothing left to gain, so a ratio to eager says how slow eager is, not how fast
+the runtime could be). Every runtime's rate is printed beside the GEMM rate.
 """
 
 from __future__ import annotations
@@ -28,6 +29,10 @@ from vswarm_train.darknet import build_model
 from vswarm_train.export import ExportConfig, export
 from vswarm_train.model import flops_per_image
 
+# Issue 5 asked for onnxruntime >= 3x eager; issue 28 restates it from what bounds it: a runtime
+# that runs the convolutions near the machine's GEMM rate has nothing left to gain, however far
+# eager is behind, so the target is a share of the GEMM rate measured in the same run.
+GEMM_SHARE = 0.8
 CFG = Path(__file__).resolve().parents[1] / "configs" / "yolov3-tiny.cfg"
 
 
@@ -105,7 +110,6 @@ def main() -> int:
             f"{results['PyTorch eager'] / ms:.2f}x eager  {rate / 1e9:4.0f} GFLOP/s = "
             f"{rate / gemm:.2f} of GEMM"
         )
-    ratio = results["PyTorch eager"] / results["onnxruntime"]
     for name in ("PyTorch fused BN", "onnxruntime"):
         record(
             "infer_speed",
@@ -114,10 +118,20 @@ def main() -> int:
             "img/s",
             "PyTorch eager",
             4000 / results["PyTorch eager"],
-            ">= 3" if name == "onnxruntime" else "",
         )
-    print(f"onnxruntime / eager: {ratio:.2f}x (target >= 3x)")
-    return 0 if ratio >= 3 else 1
+    ort_rate = flops / (results["onnxruntime"] / 1000)
+    record(
+        "infer_speed",
+        "onnxruntime's convolution FLOP rate, batch 4 at 512x384",
+        ort_rate / 1e9,
+        "GFLOP/s",
+        "fp32 GEMM 2048^3",
+        gemm / 1e9,
+        f">= {GEMM_SHARE}",
+    )
+    share = ort_rate / gemm
+    print(f"onnxruntime at {share:.2f} of this machine's GEMM rate (target >= {GEMM_SHARE})")
+    return 0 if share >= GEMM_SHARE else 1
 
 
 if __name__ == "__main__":

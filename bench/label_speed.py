@@ -3,11 +3,14 @@
 
     .venv/bin/python bench/label_speed.py [--frames 900] [--repeats 3] [--threads N]
 
-Target (issue 2): end to end >= 0.8 of KNN alone (decoding, morphology, PNG encoding and writing
-overlap the sequential subtractor). Both sides are measured twice: with OpenCV on one thread (the
-subtractor sequential, as the target puts it) and with OpenCV's own thread count (one per core),
-where KNN alone takes every core and the rest of the work can only share them. `--threads N`
-measures one setting. The exit status is that of the first setting measured.
+Target (issue 2, restated in issue 28): end to end >= 0.8 of the pipeline's bound. Decoding,
+KNN, the mask work and PNG writing run in their own threads; each is timed alone on the same
+frames, and on C cores the pipeline can go no faster than its slowest stage nor than the
+stages' CPU time over C. KNN alone is no bound once the other stages need more than the spare
+cores (issue 2's ">= 0.8 of KNN alone" held only then). The shares of the CPU time are
+recorded. Both are measured with OpenCV on one thread and with OpenCV's own thread count (one
+per core), where KNN competes with the other stages for the cores. `--threads N` measures one
+setting. The exit status is that of the first setting measured.
 
 The flight is 30 s (900 frames) by default: a frame's decision waits for the clutter window to
 fill on its far side (half of `clutter_seconds`, 5 s), so the frames of the last 5 s of every
@@ -19,18 +22,26 @@ is a fixed cost per flight: a sixth of the frames of a 30 s flight, half of a 10
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
 from results import record
 
+from vswarm_train.files import write_file
 from vswarm_train.label.autolabel import label_flight
 from vswarm_train.label.config import LabelConfig
+from vswarm_train.label.labeller import FrameLabeller
 from vswarm_train.label.sources import open_source
+from vswarm_train.media import encode_image
 from vswarm_train.synth import FlightConfig, write_flight
+
+STAGES = ("decode", "knn", "mask", "png")  # the pipeline's threads, each timed alone
 
 
 def main() -> int:
@@ -60,43 +71,91 @@ def main() -> int:
 
 
 def measure(video: Path, frames: list, cfg: LabelConfig, repeats: int, out: Path) -> float:
-    """Print the frames/s of each side at the current OpenCV thread count; return the ratio."""
-    knn_times, decode_knn_times, e2e_times = [], [], []
+    """Print the frames/s of each side at the current OpenCV thread count; return the ratio.
+
+    Beside the end-to-end rate, each stage of the pipeline is timed alone on the same frames:
+    decoding, KNN, the mask work (every labeller stage after KNN: the decisions), and PNG
+    writing of the labelled frames. The stages run in their own threads, so on C cores the
+    pipeline can go no faster than the slowest stage (wall time) nor than the stages' CPU time
+    over C: ``bound = n / max(slowest stage, CPU time / C)``. End to end is judged against it.
+    """
+    times: dict[str, list[tuple[float, float]]] = {k: [] for k in (*STAGES, "e2e")}
+    masks: list = []
     for r in range(repeats):
-        knn, t0 = new_knn(cfg), time.perf_counter()
-        for f in open_source(video).frames():
-            knn.apply(f.image)
-        decode_knn_times.append(time.perf_counter() - t0)
-        knn, t0 = new_knn(cfg), time.perf_counter()
-        for f in frames:
-            knn.apply(f)
-        knn_times.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        result = label_flight(open_source(video), out / f"ds{r}", cfg)
-        e2e_times.append(time.perf_counter() - t0)
-    n = len(frames)
-    knn_fps, decode_knn_fps, e2e_fps = (
-        n / min(t) for t in (knn_times, decode_knn_times, e2e_times)
-    )
-    ratio = e2e_fps / knn_fps
+        with timed(times["decode"]):
+            for _ in open_source(video).frames():
+                pass
+        knn = new_knn(cfg)
+        with timed(times["knn"]):
+            masks = [knn.apply(f) for f in frames]
+        with timed(times["mask"]):
+            labelled = decide_on_masks(frames, masks, cfg, open_source(video).fps)
+        (out / f"png{r}").mkdir(parents=True)
+        with timed(times["png"]):
+            for i in labelled:
+                write_file(out / f"png{r}" / f"{i:06d}.png", encode_image(frames[i], ".png"))
+        with timed(times["e2e"]):
+            result = label_flight(open_source(video), out / f"ds{r}", cfg)
+    n, cores = len(frames), os.cpu_count() or 1
+    wall = {k: min(w for w, _ in v) for k, v in times.items()}
+    cpu = {k: min(c for _, c in v) for k, v in times.items()}  # core-seconds, all threads
+    work = sum(cpu[k] for k in STAGES)
+    bound_fps = n / max(max(wall[k] for k in STAGES), work / cores)
+    knn_fps, e2e_fps = n / wall["knn"], n / wall["e2e"]
+    threads = cv2.getNumThreads()
     record(
         "label_speed",
-        f"vswarm label end to end, OpenCV threads {cv2.getNumThreads()}",
+        f"vswarm label end to end, OpenCV threads {threads}",
         e2e_fps,
         "frames/s",
         "KNN apply alone",
         knn_fps,
+        "-",
+    )
+    record(
+        "label_speed",
+        f"vswarm label end to end, OpenCV threads {threads}",
+        e2e_fps,
+        "frames/s",
+        f"pipeline bound on {cores} cores",
+        bound_fps,
         ">= 0.8",
     )
-    print(f"OpenCV threads {cv2.getNumThreads()} ({result.labelled} frames labelled, PNG written)")
-    print(f"  KNN apply alone (decoded frames): {knn_fps:.1f} frames/s")
-    print(f"  decode + KNN apply, one after the other: {decode_knn_fps:.1f} frames/s")
+    for k, what in (("knn", "KNN"), ("mask", "mask work"), ("png", "PNG writing")):
+        record(
+            "label_speed",
+            f"share of the work in {what}, OpenCV threads {threads}",
+            cpu[k] / work,
+            "share",
+        )
+    print(f"OpenCV threads {threads} ({result.labelled} frames labelled, PNG written)")
+    for k in STAGES:
+        share = 100 * cpu[k] / work
+        print(f"  {k:7s} alone {n / wall[k]:7.1f} frames/s  {share:5.1f} % of the CPU time")
+    print(f"  bound on {cores} cores: {bound_fps:.1f} frames/s (slowest stage, or work / cores)")
     print(f"  vswarm label end to end: {e2e_fps:.1f} frames/s")
-    print(
-        f"  ratio to KNN alone {ratio:.2f} (target >= 0.8); to decode + KNN "
-        f"{e2e_fps / decode_knn_fps:.2f}"
-    )
+    ratio = e2e_fps / bound_fps
+    print(f"  ratio to the bound {ratio:.2f} (target >= 0.8); to KNN alone {e2e_fps / knn_fps:.2f}")
     return ratio
+
+
+@contextlib.contextmanager
+def timed(into: list[tuple[float, float]]) -> Iterator[None]:
+    """Append (wall seconds, CPU seconds of the process, all threads) of the block to ``into``."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    yield
+    into.append((time.perf_counter() - wall, time.process_time() - cpu))
+
+
+def decide_on_masks(frames: list, masks: list, cfg: LabelConfig, fps: float | None) -> list[int]:
+    """The labeller's stages after KNN over precomputed masks; the indices it labels."""
+    labeller = FrameLabeller(cfg, fps)
+    labeller.prime(frames[: labeller.prime_frames])
+    ready = []
+    for i, (gray, mask) in enumerate(zip(frames, masks, strict=True)):
+        ready += labeller.push_mask(i, gray, mask, i)
+    ready += labeller.flush()
+    return [i for i, decision in ready if decision.labelled]
 
 
 def new_knn(cfg: LabelConfig):
