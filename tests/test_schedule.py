@@ -89,23 +89,26 @@ def test_close_mosaic_turns_mosaic_off_for_the_last_epochs():
 
 def test_learning_rate_of_an_iteration_hand_worked():
     """The paper's settings (lr0 0.01, lrf 0.05, warm-up from 0.1 for the biases, from 0 for
-    the rest), a 100-iteration warm-up, 10 epochs. Iteration 50 of epoch 0: half-way, the
-    cosine at 0.01: weights 0.005, biases 0.1 + 0.5 (0.01 - 0.1) = 0.055. Iteration 100: the
-    warm-up's end, both 0.01. Iteration 300 of epoch 5: lr0 (0.05 + 0.95 (1 + cos(pi/2)) / 2)
-    = 0.01 x 0.525 = 0.00525 for every group. SGD momentum: 0.9 + 0.5 (0.937 - 0.9) = 0.9185
-    half-way, 0.937 from the end of the warm-up on; accumulation of 64 / 16 rises from 1 to 4
-    (1 + 0.5 x 3 = 2.5, rounded to 2: Python rounds halves to even)."""
+    the rest), 10 epochs, ``warmed`` the share of the warm-up done (iterations / warm-up
+    iterations). Half-way (0.5) in epoch 0: the cosine at 0.01: weights 0.005, biases 0.1 +
+    0.5 (0.01 - 0.1) = 0.055. At 1: the warm-up's end, both 0.01. Past it (3.0) in epoch 5:
+    lr0 (0.05 + 0.95 (1 + cos(pi/2)) / 2) = 0.01 x 0.525 = 0.00525 for every group. SGD
+    momentum: 0.9 + 0.5 (0.937 - 0.9) = 0.9185 half-way, 0.937 from the end of the warm-up on;
+    accumulation of 64 / 16 rises from 1 to 4 (1 + 0.5 x 3 = 2.5, rounded to 2: Python rounds
+    halves to even). On a time budget the cosine's position is the budget's share spent
+    (E = 1): half of it spent is the same 0.00525."""
     hyp = Hyp()
-    assert get_lr("weights", 50, 0, 10, 100, hyp) == pytest.approx(0.005)
-    assert get_lr("biases", 50, 0, 10, 100, hyp) == pytest.approx(0.055)
-    assert get_lr("bn", 100, 0, 10, 100, hyp) == pytest.approx(0.01)
-    assert get_lr("biases", 100, 0, 10, 100, hyp) == pytest.approx(0.01)
+    assert get_lr("weights", 0.5, 0, 10, hyp) == pytest.approx(0.005)
+    assert get_lr("biases", 0.5, 0, 10, hyp) == pytest.approx(0.055)
+    assert get_lr("bn", 1.0, 0, 10, hyp) == pytest.approx(0.01)
+    assert get_lr("biases", 1.0, 0, 10, hyp) == pytest.approx(0.01)
     for name in ("bn", "weights", "biases"):
-        assert get_lr(name, 300, 5, 10, 100, hyp) == pytest.approx(0.00525)
-    assert get_momentum(50, 100, hyp) == pytest.approx(0.9185)
-    assert get_momentum(500, 100, hyp) == pytest.approx(0.937)
-    assert [accumulation(i, 100, 64, 16) for i in (0, 50, 100, 900)] == [1, 2, 4, 4]
+        assert get_lr(name, 3.0, 5, 10, hyp) == pytest.approx(0.00525)
+        assert get_lr(name, 3.0, 0.5, 1.0, hyp) == pytest.approx(0.00525)
+    assert get_momentum(0.5, hyp) == pytest.approx(0.9185)
+    assert get_momentum(5.0, hyp) == pytest.approx(0.937)
+    assert [accumulation(w, 64, 16) for w in (0, 0.5, 1, 9)] == [1, 2, 4, 4]
     opt = make_optimizer(build_model(CFG), hyp)
-    set_schedule(opt, 50, 0, 10, 100, hyp)
+    set_schedule(opt, 0.5, 0, 10, hyp)
     assert [g["lr"] for g in opt.param_groups] == pytest.approx([0.005, 0.005, 0.055])
     assert group(opt, "biases")["momentum"] == pytest.approx(0.9185)

@@ -23,6 +23,7 @@ from .export import FORMATS, ExportConfig, check_formats
 from .export import export as run_export
 from .localize import LocalizeConfig, read_detections, run_localize
 from .recipes import RECIPES, recipe_file, run_hyperparameters
+from .train import budget_epochs
 from .train import train as train_run
 from .train_config import Hyp, TrainConfig, resumed_config
 
@@ -60,6 +61,7 @@ def train(
     hyp_set: o.HypSetOpt = None,
     weights: Annotated[Path | None, o.opt(TrainConfig, "weights")] = None,
     epochs: Annotated[int, o.opt(TrainConfig, "epochs")] = TrainConfig.epochs,
+    time: Annotated[float | None, o.opt(TrainConfig, "time")] = None,
     batch: Annotated[int, o.opt(TrainConfig, "batch")] = TrainConfig.batch,
     img: Annotated[str, o.opt(TrainConfig, "img")] = str(TrainConfig.img),
     device: Annotated[str, o.opt(TrainConfig, "device")] = TrainConfig.device,
@@ -86,6 +88,7 @@ def train(
         cfg=cfg,
         weights=weights,
         epochs=epochs,
+        time=time,
         batch=batch,
         img=long_side,
         device=device,
@@ -102,6 +105,8 @@ def train(
     if resume:  # its batch, for the progress bar's images/s
         config = resumed_config(config)
     else:
+        if time and recipe == "auto" and hyp is None:  # auto reasons from what the time affords
+            epochs = round(budget_epochs(config, show.console.print), 1)
         hyperparameters, why = run_hyperparameters(
             recipe,
             data=config.data,

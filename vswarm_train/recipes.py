@@ -42,7 +42,9 @@ def recipe_file(name: str) -> Path:
     return config_file(f"{name}.yaml")
 
 
-def choose_recipe(recipe: str, *, train_images: int, epochs: int, pretrained: bool) -> RecipeChoice:
+def choose_recipe(
+    recipe: str, *, train_images: int, epochs: float, pretrained: bool
+) -> RecipeChoice:
     """The recipe to train with: ``recipe`` itself, or for ``auto`` the paper's when the run
     makes at least ``AUTO_PAPER_UPDATES`` updates of 64 images, else the short one when it
     starts from ``pretrained`` weights and the scratch one when it does not."""
@@ -58,7 +60,7 @@ def choose_recipe(recipe: str, *, train_images: int, epochs: int, pretrained: bo
     else:
         chosen, relation, start = "scratch", "<", ", from scratch"
     reason = (
-        f"recipe auto -> {chosen}: {train_images} images x {epochs} epochs = {updates} updates "
+        f"recipe auto -> {chosen}: {train_images} images x {epochs:g} epochs = {updates} updates "
         f"of {UPDATE_IMAGES} images {relation} {AUTO_PAPER_UPDATES} (the paper's run: 11,900)"
         f"{start}"
     )
@@ -69,7 +71,7 @@ def run_hyperparameters(
     recipe: str,
     *,
     data: Path,
-    epochs: int,
+    epochs: float,
     pretrained: bool,
     hyp_file: Path | None = None,
     overrides: dict[str, str] | None = None,

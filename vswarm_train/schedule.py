@@ -81,42 +81,43 @@ class ScheduleConfig:
         check_settings("schedule settings", self, **self.rules())
 
 
-def cosine_lr_factor(epoch: float, epochs: int, lrf: float) -> float:
-    """lr(e) / lr0 = f + (1 - f) (1 + cos(pi e / E)) / 2 (reference §5)."""
+def cosine_lr_factor(epoch: float, epochs: float, lrf: float) -> float:
+    """lr(e) / lr0 = f + (1 - f) (1 + cos(pi e / E)) / 2 (reference §5). A run on a time
+    budget passes the share of its budget spent as e, and E = 1."""
     return lrf + (1 - lrf) * (1 + math.cos(math.pi * epoch / epochs)) / 2
 
 
-def get_lr(group: str, iteration: int, epoch: int, epochs: int, warmup: int, cfg) -> float:
-    """The learning rate of parameter group ``group`` at global ``iteration`` (batches so far)
-    in ``epoch``, the one place the learning rate is set: cosine per epoch, lr0 x
-    ``cosine_lr_factor``; during the first ``warmup`` iterations a linear ramp to it, from
-    ``warmup_bias_lr`` for the biases and from 0 for the others."""
+def get_lr(group: str, warmed: float, epoch: float, epochs: float, cfg) -> float:
+    """The learning rate of parameter group ``group``, the one place the learning rate is set:
+    lr0 x ``cosine_lr_factor`` (per epoch, or on the clock for a time budget); while the
+    warm-up runs (``warmed``, its share done, at most 1: iterations / warm-up iterations) a
+    linear ramp to it, from ``warmup_bias_lr`` for the biases and from 0 for the others."""
     lr = cfg.lr0 * cosine_lr_factor(epoch, epochs, cfg.lrf)
-    if iteration > warmup:
+    if warmed > 1:
         return lr
     start = cfg.warmup_bias_lr if group == "biases" else 0.0
-    return start + iteration / warmup * (lr - start)
+    return start + warmed * (lr - start)
 
 
-def get_momentum(iteration: int, warmup: int, cfg) -> float:
+def get_momentum(warmed: float, cfg) -> float:
     """SGD momentum: from ``warmup_momentum`` to ``momentum`` over the warm-up, then held."""
-    x = min(iteration / warmup, 1.0)
+    x = min(warmed, 1.0)
     return cfg.warmup_momentum + x * (cfg.momentum - cfg.warmup_momentum)
 
 
-def accumulation(iteration: int, warmup: int, nominal_batch: int, batch: int) -> int:
-    """Batches summed into one optimiser step at ``iteration``: ``nominal_batch / batch``,
-    rising linearly from 1 over the warm-up (short first steps while the heads settle)."""
-    x = min(iteration / warmup, 1.0)
+def accumulation(warmed: float, nominal_batch: int, batch: int) -> int:
+    """Batches summed into one optimiser step: ``nominal_batch / batch``, rising linearly from
+    1 over the warm-up (short first steps while the heads settle)."""
+    x = min(warmed, 1.0)
     return max(1, round(1 + x * (nominal_batch / batch - 1)))
 
 
-def set_schedule(optimizer, iteration: int, epoch: int, epochs: int, warmup: int, cfg) -> None:
+def set_schedule(optimizer, warmed: float, epoch: float, epochs: float, cfg) -> None:
     """Each group's learning rate (``get_lr``) and, for SGD, momentum at this iteration."""
     for g in optimizer.param_groups:
-        g["lr"] = get_lr(g["name"], iteration, epoch, epochs, warmup, cfg)
-        if "momentum" in g and iteration <= warmup:  # SGD; AdamW keeps its betas
-            g["momentum"] = get_momentum(iteration, warmup, cfg)
+        g["lr"] = get_lr(g["name"], warmed, epoch, epochs, cfg)
+        if "momentum" in g and warmed <= 1:  # SGD; AdamW keeps its betas
+            g["momentum"] = get_momentum(warmed, cfg)
 
 
 def make_optimizer(model: nn.Module, cfg: ScheduleConfig) -> torch.optim.Optimizer:

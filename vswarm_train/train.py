@@ -9,8 +9,8 @@ results.csv, results.png, labels.png, weights/last.pt, weights/best.pt, train_ba
 from __future__ import annotations
 
 import contextlib
-import csv
-import io
+import dataclasses
+import itertools
 import math
 import os
 import random
@@ -28,17 +28,25 @@ from torch import nn
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data.distributed import DistributedSampler
 
+from .budget import SAVE_SECONDS, TimeBudget, affordable_epochs, planned_epochs, probe_speed
 from .checkpoints import checkpoint_state, new_run_folder, restore, resume_state, save_checkpoint
 from .darknet import build_model, load_weights_into
 from .data import YoloDataset, collate, load_split, seed_worker, to_input
 from .errors import SettingsError
 from .evaluate import evaluate
 from .faults import kill_point
-from .files import atomic_write_bytes
 from .formats import FormatError
 from .loss import YoloLoss
 from .metrics import Metrics
-from .plots import batch_sheet, histogram_panels, line_panels
+from .plots import batch_sheet
+from .results import (
+    append_results,
+    epoch_row,
+    format_epoch,
+    plot_labels,
+    plot_results,
+    read_results,
+)
 from .schedule import (
     ModelEMA,
     accumulation,
@@ -51,19 +59,6 @@ from .schedule import (
 )
 from .sizes import multiscale_sizes, rescale_batch
 from .train_config import Hyp, TrainConfig, resumed_config
-
-RESULTS_COLUMNS = [
-    "epoch",
-    "time",
-    "train/box_loss",
-    "train/obj_loss",
-    "lr",
-    "val/AP50",
-    "val/AP50-95",
-    "val/P",
-    "val/R",
-]
-OLD_COLUMNS = {"train/giou_loss": "train/box_loss"}  # a results.csv written before the rename
 
 
 @dataclass(frozen=True)
@@ -80,6 +75,19 @@ class Plan:
     world: int = 1  # processes of a distributed run
     ema: ModelEMA | None = None  # on the main process only
     scaler: torch.amp.GradScaler | None = None  # CUDA mixed precision
+    budget: TimeBudget | None = None  # a run for a time (``--time``): the schedule on its clock
+
+    def position(self, epoch: int) -> tuple[float, float]:
+        """(e, E) of the cosine: the epoch of ``epochs``, or the budget's share spent of 1."""
+        return (epoch, self.epochs) if self.budget is None else (self.budget.progress(), 1.0)
+
+    def warmed(self, iteration: int) -> float:
+        """The warm-up's share done (over 1 once it is over): its iterations, or on a time
+        budget also ``warmup_max_fraction`` of the budget, whichever ends first."""
+        x = iteration / self.warmup
+        if self.budget is None:
+            return x
+        return max(x, self.budget.progress() / self.hyp.warmup_max_fraction)
 
 
 def train_one_epoch(
@@ -96,7 +104,7 @@ def train_one_epoch(
     """One pass from global ``iteration``; returns mean losses, learning rate, images/s, the
     share of time spent waiting for data and the next iteration. ``model`` may be wrapped in
     DistributedDataParallel; ``on_batch(done, total, box, obj)`` reports progress; the pass
-    ends early once ``stop()`` is true (a signal asked the run to stop)."""
+    ends early once ``stop()`` is true (a signal asked the run to stop, or its time is up)."""
     model.train()
     core = model.module if hasattr(model, "module") else model
     hyp, device, scaler = plan.hyp, plan.device, plan.scaler
@@ -106,14 +114,14 @@ def train_one_epoch(
     optimizer.zero_grad()
     for images, targets, _, _ in loader:
         waited += time.perf_counter() - fetched
-        set_schedule(optimizer, iteration, epoch, plan.epochs, plan.warmup, hyp)
-        accumulate = accumulation(iteration, plan.warmup, hyp.nominal_batch, plan.batch)
+        warmed = plan.warmed(iteration)
+        set_schedule(optimizer, warmed, *plan.position(epoch), hyp)
+        accumulate = accumulation(warmed, hyp.nominal_batch, plan.batch)
         x = to_input(images, device)
         x = rescale_batch(x, size) if hyp.multiscale else x
         with torch.autocast(device.type, dtype=torch.float16, enabled=scaler is not None):
             heads = model(x)
-        warmed = min(1.0, iteration / plan.warmup)
-        parts = loss_fn([h.float() for h in heads], targets.to(device), warmed)
+        parts = loss_fn([h.float() for h in heads], targets.to(device), min(1.0, warmed))
         if not torch.isfinite(parts.total):
             raise FloatingPointError(
                 f"epoch {epoch}, iteration {iteration}: loss is {float(parts.total)}"
@@ -192,22 +200,69 @@ def load_model(cfg: TrainConfig, resuming: bool, device: torch.device, log) -> n
     return model
 
 
-def make_plan(cfg: TrainConfig, hyp: Hyp, model, images: int, world: int, device, main) -> Plan:
-    """The run's warm-up length, EMA (its ramp fitted to the run's updates) and AMP scaler."""
+def make_plan(cfg: TrainConfig, hyp: Hyp, model, images, world, device, main, epochs, budget):
+    """The run's warm-up length, EMA (its ramp fitted to the run's updates) and AMP scaler,
+    for ``epochs`` (``cfg.epochs``, or what the ``budget`` of a run for a time affords)."""
     batches = math.ceil(images / cfg.batch)
-    updates = batches * cfg.epochs / max(round(hyp.nominal_batch / cfg.batch), 1)
+    updates = batches * epochs / max(round(hyp.nominal_batch / cfg.batch), 1)
     ema = ModelEMA(model, hyp.ema_decay, *ema_settings(hyp, updates)) if main else None
     scaler = torch.amp.GradScaler("cuda") if device.type == "cuda" else None
-    warmup = warmup_iterations(hyp, batches, cfg.epochs)
-    return Plan(hyp, cfg.epochs, warmup, cfg.batch, cfg.img, device, world, ema, scaler)
+    whole = planned_epochs(epochs, 0)
+    warmup = warmup_iterations(hyp, batches, whole)
+    return Plan(hyp, whole, warmup, cfg.batch, cfg.img, device, world, ema, scaler, budget)
 
 
-def epoch_loader(train_ds: YoloDataset, hyp: Hyp, cfg: TrainConfig, epoch: int, rank, world):
+def start_budget(cfg: TrainConfig, run_dir, model, loss_fn, datasets, device, started, log):
+    """(the run's ``TimeBudget`` of ``cfg.time`` minutes from ``started``, the epochs it
+    affords): a resumed run's time so far (its results.csv) is spent already; an epoch's cost
+    is probed (``budget.probe_speed``), or, resuming, the mean of the epochs run so far."""
+    train_ds, val_ds = datasets
+    rows = read_results(Path(run_dir) / "results.csv") if run_dir else []
+    times = [float(r["time"]) for r in rows]
+    budget = TimeBudget(cfg.time * 60, spent=sum(times), started=started)
+    speed = probe_speed(model, loss_fn, train_ds, val_ds, cfg.batch, device)
+    budget.reserve = speed.val_seconds + SAVE_SECONDS
+    batches = math.ceil(len(train_ds) / cfg.batch)
+    probed = batches * speed.batch_seconds + speed.val_seconds / cfg.val_every
+    epoch_seconds = sum(times) / len(times) if times else probed
+    epochs = affordable_epochs(budget, epoch_seconds, len(times))
+    log(
+        f"time {cfg.time:g} min: {speed.batch_seconds:.2f} s per batch of {cfg.batch} "
+        f"(probed), {epoch_seconds:.0f} s per epoch with validation -> about {epochs:.1f} "
+        "epochs; the learning rate follows the clock, the estimate is corrected each epoch"
+    )
+    return budget, epochs
+
+
+def budget_epochs(cfg: TrainConfig, log: Callable[[str], None]) -> float:
+    """The epochs a fresh run of ``cfg.time`` minutes affords at the speed probed on its
+    model, weights and data (the default augmentation): what ``--recipe auto`` reasons from
+    before the run's own hyperparameters are known."""
+    device = torch.device(cfg.device)
+    model = load_model(cfg, False, device, lambda _: None)
+    hyp = Hyp()
+    datasets = make_datasets(cfg, hyp, model.yolo_layers[0].no - 5, lambda _: None)
+    loss_fn = YoloLoss(model, hyp)
+    return start_budget(cfg, None, model, loss_fn, datasets, device, time.monotonic(), log)[1]
+
+
+def refit_to_budget(plan: Plan, epoch_seconds: float, epochs_done: int, batches: int) -> Plan:
+    """``plan`` with the epochs that the time left affords at ``epoch_seconds`` each (the
+    epochs this run measured), and its EMA fitted to the updates they make."""
+    affordable = affordable_epochs(plan.budget, epoch_seconds, epochs_done)
+    if plan.ema is not None:
+        updates = batches * affordable / max(round(plan.hyp.nominal_batch / plan.batch), 1)
+        plan.ema.ramp, plan.ema.max_decay = ema_settings(plan.hyp, updates)
+    return dataclasses.replace(plan, epochs=planned_epochs(affordable, epochs_done))
+
+
+def epoch_loader(train_ds: YoloDataset, cfg: TrainConfig, plan: Plan, epoch: int, rank):
     """The epoch's shuffled loader, its augmentation set for the epoch (mosaic closed for the
     last ``close_mosaic``): seeded by the run's seed and the epoch, so a resumed run sees the
     batches an uninterrupted one would; shared out over the processes of a distributed run."""
     train_ds.set_epoch(epoch)
-    train_ds.augment = mosaic_at(hyp, epoch, cfg.epochs)
+    train_ds.augment = mosaic_at(plan.hyp, epoch, plan.epochs)
+    world = plan.world
     args = loader_args(cfg, world)
     if world > 1:
         sampler = DistributedSampler(train_ds, world, rank, shuffle=True, seed=cfg.seed)
@@ -224,21 +279,6 @@ def loader_args(cfg: TrainConfig, world: int) -> dict:
         "collate_fn": collate,
         "worker_init_fn": seed_worker,
     }
-
-
-def epoch_row(epoch: int, seconds: float, stats: dict, m: Metrics | None) -> dict:
-    row = {
-        "epoch": epoch,
-        "time": round(seconds, 2),
-        "train/box_loss": stats["box"],
-        "train/obj_loss": stats["obj"],
-        "lr": stats["lr"],
-    }
-    if m:
-        row.update(
-            {"val/AP50": m.ap50, "val/AP50-95": m.ap, "val/P": m.precision, "val/R": m.recall}
-        )
-    return row
 
 
 def save_epoch(run_dir: Path, state: dict, m: Metrics | None, improved: bool) -> None:
@@ -276,6 +316,7 @@ def train(
     loss, mean obj loss) drives a progress bar. Under ``torchrun`` every process runs this;
     ``cfg.batch`` is the global batch, and only rank 0 logs, validates and writes files.
     """
+    started = time.monotonic()  # a run for a `time` counts its set-up too
     if (hyp is None) == (cfg.resume is None):
         raise SettingsError("give hyperparameters, or `resume` a run (which has its own), not both")
     if cfg.resume:
@@ -285,6 +326,8 @@ def train(
     log = log if log is not None and main else (lambda _: None)
     if cfg.batch % world:
         raise SettingsError(f"`batch` {cfg.batch} does not divide over {world} processes")
+    if cfg.time and world > 1:  # each process would read its own clock and plan its own epochs
+        raise SettingsError("`time` runs one process; under torchrun give `epochs`")
     torch.manual_seed(cfg.seed)
     resumed, hyp = resume_state(cfg, main, log) if cfg.resume else (None, hyp)
     model = load_model(cfg, resumed is not None, device, log)
@@ -295,22 +338,29 @@ def train(
         run_dir = new_run_folder(cfg, hyp, log) if main else None
     val_loader = torch.utils.data.DataLoader(val_ds, shuffle=False, **loader_args(cfg, world))
     optimizer = make_optimizer(model, hyp)
-    plan = make_plan(cfg, hyp, model, len(train_ds), world, device, main)
     loss_fn = YoloLoss(model, hyp)
+    budget, epochs = (
+        start_budget(cfg, run_dir, model, loss_fn, (train_ds, val_ds), device, started, log)
+        if cfg.time
+        else (None, cfg.epochs)
+    )
+    plan = make_plan(cfg, hyp, model, len(train_ds), world, device, main, epochs, budget)
     start, iteration, best = 0, 0, -1.0
     if resumed:
         start, iteration, best = restore(resumed, model, plan.ema, optimizer)
         log(f"resuming {run_dir} at epoch {start + 1}")
     net = distributed(model, device, world)
     row: dict = {}
+    spent: list[float] = []  # seconds of each epoch this process ran, all told
     with interruptible(world) as interrupted:
-        for epoch in range(start, cfg.epochs):
-            if interrupted:  # between epochs: last.pt already holds the finished one
+        for epoch in itertools.count(start):
+            # After an epoch (last.pt holds it): planned epochs done, a signal, or time up.
+            if epoch >= plan.epochs or interrupted or (budget and budget.over()):
                 break
-            loader = epoch_loader(train_ds, hyp, cfg, epoch, rank, world)
+            loader = epoch_loader(train_ds, cfg, plan, epoch, rank)
             t0 = time.time()
             bar = partial(on_batch, epoch) if on_batch and main else None
-            stop = lambda: bool(interrupted)  # noqa: E731
+            stop = lambda: bool(interrupted) or bool(budget and budget.over())  # noqa: E731
             stats = train_one_epoch(
                 net, loss_fn, optimizer, loader, epoch, iteration, plan, bar, stop
             )
@@ -319,7 +369,7 @@ def train(
                 continue
             if epoch == 0:
                 draw_training_data(run_dir, loader, train_ds)
-            last = epoch + 1 == cfg.epochs
+            last = epoch + 1 == plan.epochs or bool(budget and budget.over())
             validate = (
                 not interrupted and len(val_ds) and (last or (epoch + 1) % cfg.val_every == 0)
             )
@@ -334,7 +384,10 @@ def train(
             )
             save_epoch(run_dir, state, m, fitness > best)
             best = max(best, fitness)
-            log(format_epoch(row, cfg.epochs, stats["images_per_s"] * world, stats["data_share"]))
+            log(format_epoch(row, plan.epochs, stats["images_per_s"] * world, stats["data_share"]))
+            spent.append(time.time() - t0)  # with the plots and checkpoints
+            if budget and not last:  # the epochs left, from the time they have taken
+                plan = refit_to_budget(plan, sum(spent) / len(spent), epoch + 1, len(loader))
     if interrupted:
         log(f"interrupted: last.pt holds the state; continue with `resume` {run_dir}")
     return TrainResult(run_dir, row)
@@ -373,54 +426,3 @@ def draw_training_data(run_dir: Path, loader, train_ds: YoloDataset) -> None:
     images, targets, _, _ = next(iter(loader))
     batch_sheet(run_dir / "train_batch0.jpg", images.numpy(), targets.numpy())
     plot_labels(run_dir / "labels.png", train_ds.split.labels)
-
-
-def format_epoch(m: dict, epochs: int, images_per_s: float, data_share: float = 0.0) -> str:
-    val = (
-        f"  AP50 {m['val/AP50']:.3f}  AP {m['val/AP50-95']:.3f}"
-        f"  P {m['val/P']:.3f}  R {m['val/R']:.3f}"
-        if "val/AP50" in m
-        else ""
-    )
-    return (
-        f"epoch {m['epoch'] + 1}/{epochs}  box {m['train/box_loss']:.4f}  "
-        f"obj {m['train/obj_loss']:.4f}  "
-        f"lr {m['lr']:.5f}  {images_per_s:.1f} img/s  waiting for data {data_share:.0%}{val}"
-    )
-
-
-def append_results(path: Path, row: dict) -> None:
-    """Append one row to results.csv (header on first write), atomically rewritten."""
-    rows = list(csv.DictReader(path.open())) if path.exists() else []
-    rows = [{OLD_COLUMNS.get(k, k): v for k, v in r.items()} for r in rows]
-    rows = [r for r in rows if int(r["epoch"]) < row["epoch"]]  # a resume rewrites later rows
-    rows.append({k: row.get(k, "") for k in RESULTS_COLUMNS})
-    out = io.StringIO()
-    writer = csv.DictWriter(out, RESULTS_COLUMNS)
-    writer.writeheader()
-    for r in rows:
-        writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
-    atomic_write_bytes(path, out.getvalue().encode())
-
-
-def plot_results(csv_path: Path, png_path: Path) -> None:
-    """results.png: one panel per results.csv column against the epoch."""
-    with csv_path.open() as f:
-        rows = list(csv.DictReader(f))
-    epochs = [int(r["epoch"]) + 1 for r in rows]
-    series = {k: [float(r[k]) if r[k] else None for r in rows] for k in RESULTS_COLUMNS[2:]}
-    line_panels(png_path, epochs, series)
-
-
-def plot_labels(path: Path, labels: list[np.ndarray]) -> None:
-    """labels.png: histograms of the training boxes' centre and size (normalised)."""
-    boxes = np.concatenate([lab for lab in labels if len(lab)] or [np.zeros((0, 5))])
-    histogram_panels(
-        path,
-        {
-            "x centre": boxes[:, 1],
-            "y centre": boxes[:, 2],
-            "width": boxes[:, 3],
-            "height": boxes[:, 4],
-        },
-    )

@@ -53,7 +53,12 @@ class TrainConfig(RunOutput):
     weights: Path | None = setting(
         None, "start from our .pt or Darknet .weights / .conv.15 (e.g. COCO yolov3-tiny.weights)"
     )
-    epochs: int = setting(77, "epochs (paper: 77)")
+    epochs: int = setting(77, "epochs (paper: 77); a run for a `time` plans its own")
+    time: float | None = setting(
+        None,
+        "minutes: train for this long instead of `epochs` (the schedule fits the time, "
+        "from the first batches' speed, corrected each epoch; stops on time)",
+    )
     batch: int = setting(64, "images per iteration, accumulated to the recipe's nominal batch")
     img: int = setting(
         512,
@@ -71,15 +76,18 @@ class TrainConfig(RunOutput):
     seed: int = setting(0, "random seed")
 
     def __post_init__(self) -> None:
+        no_data = self.data is None and self.resume is None
+        bad_time = self.time is not None and not self.time > 0
         check_settings(
             "training settings",
             self,
             at_least_one=("epochs", "batch", "val_every"),
             non_negative=("workers",),
             stride=("img",),
-            problems=["data must be given unless resuming"]
-            if self.data is None and self.resume is None
-            else (),
+            problems=[
+                *(["data must be given unless resuming"] if no_data else []),
+                *([f"time must be positive minutes, got {self.time}"] if bad_time else []),
+            ],
         )
 
 

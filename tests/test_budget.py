@@ -1,0 +1,95 @@
+"""`vswarm train --time`: the budget's arithmetic by hand, the schedule on its clock, a run that
+stops on time with its weights written, and the CLI's recipe choice from what the time affords."""
+
+from __future__ import annotations
+
+import csv
+import time
+
+import pytest
+from typer.testing import CliRunner
+
+from vswarm_train import cli
+from vswarm_train.budget import TimeBudget, affordable_epochs, planned_epochs
+from vswarm_train.errors import SettingsError
+from vswarm_train.synth import FlightConfig, write_dataset
+from vswarm_train.train import Hyp, Plan, TrainConfig, TrainResult, train
+
+
+def _budget(seconds: float, spent: float, reserve: float = 0.0) -> TimeBudget:
+    return TimeBudget(seconds, spent=spent, reserve=reserve, started=time.monotonic())
+
+
+def test_budget_arithmetic_hand_worked():
+    """20 min = 1200 s, 30 s reserved for the last validation, 300 s spent on 2 epochs of
+    150 s: 2 + (1200 - 30 - 300) / 150 = 7.8 epochs, which the loop runs as 8 (the clock cuts
+    the last); with the time up, at least one epoch more than those done. Progress is the
+    share of the training time used: 585 of 1170 s = 0.5."""
+    assert affordable_epochs(_budget(1200, 300, 30), 150, 2) == pytest.approx(7.8, abs=1e-3)
+    assert planned_epochs(7.8, 2) == 8
+    assert planned_epochs(8.0, 2) == 8
+    assert planned_epochs(0.3, 0) == 1
+    assert planned_epochs(2.5, 3) == 4
+    assert affordable_epochs(_budget(100, 150), 10, 3) == 3  # over: nothing more
+    half = _budget(1200, 585, 30)
+    assert half.progress() == pytest.approx(0.5, abs=1e-3) and not half.over()
+    assert _budget(1200, 1170, 30).over()
+
+
+def test_the_schedule_runs_on_the_budgets_clock():
+    """On a time budget the cosine's position is (share spent, 1), and the warm-up ends after
+    its iterations or ``warmup_max_fraction`` (0.1) of the budget, whichever comes first: at
+    5 % spent and 10 of 100 warm-up iterations it is half done (0.05 / 0.1 = 0.5 > 0.1)."""
+    hyp = Hyp()
+    budget = _budget(1000, 50)
+    plan = Plan(hyp, 10, 100, 16, 128, None, budget=budget)
+    assert plan.position(3) == pytest.approx((0.05, 1.0), abs=1e-3)
+    assert plan.warmed(10) == pytest.approx(0.5, abs=1e-3)
+    assert plan.warmed(80) == pytest.approx(0.8)
+    by_epochs = Plan(hyp, 10, 100, 16, 128, None)
+    assert by_epochs.position(3) == (3, 10) and by_epochs.warmed(10) == pytest.approx(0.1)
+
+
+def test_a_run_for_a_time_stops_on_time_with_its_weights(tmp_path):
+    """30 s on a tiny set (3 batches an epoch): several epochs fit, the run plans and re-plans
+    them from its speed, stops on the clock (well before the 77 epochs it was not asked for),
+    validates and saves as a last epoch does, and the learning rate has passed the cosine's
+    half-way value (0.00525 at half the budget; by epochs, its fifth epoch of 77 would be at
+    0.0099)."""
+    data = write_dataset(tmp_path / "ds", 10, 2, FlightConfig(width=160, height=120))
+    cfg = TrainConfig(data=data, time=0.5, batch=4, img=128, workers=0, project=tmp_path, name="t")
+    lines: list[str] = []
+    t0 = time.monotonic()
+    result = train(cfg, Hyp(), log=lines.append)
+    wall = time.monotonic() - t0
+    assert wall < 30 + 15, wall  # 30 s, then one batch, the last validation and the saves
+    assert any(line.startswith("time 0.5 min: ") for line in lines), lines
+    with (result.run_dir / "results.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert 2 <= len(rows) < 77
+    assert rows[-1]["val/AP50"] != ""  # the last epoch validated
+    assert float(rows[-1]["lr"]) < 0.00525
+    for name in ("best.pt", "last.pt"):
+        assert (result.run_dir / "weights" / name).exists()
+
+
+def test_time_must_be_positive():
+    with pytest.raises(SettingsError, match="time must be positive minutes, got 0"):
+        TrainConfig(data="d.yaml", time=0)
+
+
+def test_cli_time_reaches_the_run_and_auto_reasons_from_what_it_affords(monkeypatch, tmp_path):
+    """--time reaches TrainConfig; --recipe auto takes the epochs the time affords (here the
+    estimate is replaced by 400 epochs: 8 images x 400 / 64 = 50 updates) as its run length."""
+    data = write_dataset(tmp_path / "ds", 10, 0, FlightConfig(width=160, height=120))
+    seen = {}
+    monkeypatch.setattr(cli, "budget_epochs", lambda c, log: seen.update(probed=c) or 400.0)
+    monkeypatch.setattr(
+        cli, "train_run", lambda c, h, **k: seen.update(c=c, h=h) or TrainResult(None, {})
+    )
+    result = CliRunner().invoke(cli.app, ["train", "--data", str(data), "--time", "20"])
+    assert result.exit_code == 0, result.output
+    assert seen["c"].time == 20 and seen["probed"].time == 20
+    assert "recipe auto -> scratch: 8 images x 400 epochs = 50 updates" in result.output
+    result = CliRunner().invoke(cli.app, ["train", "--data", str(data), "--time", "-1"])
+    assert result.exit_code == 1 and "time must be positive minutes, got -1" in result.output
