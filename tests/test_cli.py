@@ -478,6 +478,16 @@ def test_eval_passes_its_options(monkeypatch, tmp_path):
     result_row["best_f1"] = {"confidence": 0.37, "P": 0.88, "R": 0.86, "F1": 0.87}
     sweep = {"size": "320x240", "AP50": 0.4, "median_ms": 80.0, "p90_ms": 90.0}
     result_row["sizes"] = [sweep | {"images_per_s": 50.0}]
+    result_row["recommended"] = {"confidence": 0.42, "source": "best F1", "P": 0.77, "R": 0.66}
+    at = {"recommended": 0.42, "deploy": 0.5, "best_f1": 0.37}
+    rates = {"recommended": 0.0125, "deploy": 0.01, "best_f1": 0.02}
+    result_row["negatives"] = {
+        "folder": "neg",
+        "frames": 80,
+        "videos_every": 5,
+        "false_positives_per_frame": {k: {"confidence": at[k], "rate": rates[k]} for k in at},
+        "warnings": ["neg/b.png: cannot decode the image: skipped"],
+    }
 
     def fake(weights, data, cfg, ecfg, *, on_batch):
         seen.update(weights=weights, data=data, ecfg=ecfg)
@@ -487,6 +497,7 @@ def test_eval_passes_its_options(monkeypatch, tmp_path):
     args = ["eval", "--weights", "w.onnx", "--data", "d.yaml", "--img", "416x320"]
     args += ["--sizes", "320x240,640x480", "--split", "test", "--conf", "0.01"]
     args += ["--device", "cuda:1", "--runtime", "onnxruntime"]
+    args += ["--negatives", "neg", "--negatives-every", "5"]
     result = runner.invoke(cli.app, args, env={"COLUMNS": "200"})
     assert result.exit_code == 0, result.output
     e = seen["ecfg"]
@@ -494,8 +505,12 @@ def test_eval_passes_its_options(monkeypatch, tmp_path):
     assert seen["weights"] == Path("w.onnx") and (e.width, e.height, e.split) == (416, 320, "test")
     assert e.sizes == ((320, 240), (640, 480)) and e.conf == 0.01
     assert (e.device, e.runtime) == ("cuda:1", "onnxruntime")
-    # the terminal tables: the metrics row and one row per swept size
+    assert (e.negatives, e.negatives_every) == (Path("neg"), 5)
+    # the terminal tables: the metrics row, the operating points, one row per swept size
     assert "0.5000" in result.output and "0.850" in result.output
+    recommended = next(line for line in result.output.splitlines() if "recommended" in line)
+    assert "0.42" in recommended and "0.770" in recommended and "0.0125" in recommended
+    assert "warning: neg/b.png: cannot decode the image: skipped" in result.output
     assert "320x240" in result.output and "80.0" in result.output
 
 

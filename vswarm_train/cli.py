@@ -150,10 +150,15 @@ def eval_command(
     ] = "",
     device: o.DeviceOpt = "cpu",
     runtime: Annotated[str, o.opt(EvalConfig, "runtime")] = EvalConfig.runtime,
+    negatives: Annotated[Path | None, o.opt(EvalConfig, "negatives")] = None,
+    negatives_every: Annotated[
+        int, o.opt(EvalConfig, "negatives_every")
+    ] = EvalConfig.negatives_every,
     name: o.NameOpt = "exp",
     exist_ok: o.ExistOkOpt = False,
 ) -> None:
-    """AP@0.5, AP@.5:.95 and P/R/F1 at the deployment thresholds; optional size sweep."""
+    """AP@0.5, AP@.5:.95 and P/R/F1 at the paper's, the recommended and the F1-best
+    confidence; false positives per frame on --negatives; optional size sweep."""
     sweep = tuple(o.parse_size(t) for t in sizes.split(",") if t.strip())
     ecfg = EvalConfig(
         split=split,
@@ -164,12 +169,17 @@ def eval_command(
         sizes=sweep,
         device=device,
         runtime=runtime,
+        negatives=negatives,
+        negatives_every=negatives_every,
         name=name,
         exist_ok=exist_ok,
     )
     with show.progress_bars() as progress:
         report = run_eval(weights, data, cfg, ecfg, on_batch=show.Bars(progress, "batches"))
+    for warning in report.metrics.get("negatives", {}).get("warnings", []):
+        show.console.print(f"warning: {warning}")
     show.console.print(show.eval_table(report.metrics))
+    show.console.print(show.thresholds_table(report.metrics))
     if report.metrics.get("sizes"):
         show.console.print(show.sizes_table(report.metrics))
     show.console.print(

@@ -29,13 +29,21 @@ from .metrics import (
     operating_point,
     pr_curve,
 )
+from .negatives import expected_frames, false_positives_per_frame, negative_frames, negative_media
 from .nms import COCO_MAX_DETS, postprocess
 from .plots import batch_sheet, xy_chart
 from .runs import RunOutput, staged_folder
 from .runtime import EvalError, latency_ms, make_predictor
 from .settings import check_settings, setting
 from .sizes import LONG_SIDE_HELP, stride_multiple, with_input_of
-from .thresholds import DEPLOY_CONF, DEPLOY_IOU, EVAL_CONF, EVAL_IOU, PREVIEW_CONF
+from .thresholds import (
+    DEPLOY_CONF,
+    DEPLOY_IOU,
+    EVAL_CONF,
+    EVAL_IOU,
+    PREVIEW_CONF,
+    recommended_thresholds,
+)
 
 
 @torch.no_grad()
@@ -61,6 +69,7 @@ class SplitScores:
     curve: np.ndarray  # (101, 2) [recall, precision] at IoU 0.5
     f1_curve: np.ndarray  # (len(F1_GRID), 2) [confidence, F1]
     previews: list[tuple[np.ndarray, np.ndarray, list[np.ndarray]]]  # see evaluate_split
+    matched: tuple[np.ndarray, np.ndarray, int]  # match_detections: scores, hits, true boxes
 
 
 @torch.no_grad()
@@ -127,7 +136,7 @@ def evaluate_split(
         best_f1_point(points, deploy),
     )
     f1_curve = np.array([(q.confidence, q.f1) for q in points])
-    return SplitScores(metrics, results, pr_curve(ev), f1_curve, kept)
+    return SplitScores(metrics, results, pr_curve(ev), f1_curve, kept, matched)
 
 
 @dataclass
@@ -149,13 +158,19 @@ class EvalConfig(RunOutput):
         "pytorch", "pytorch or onnxruntime (a .pt is exported to ONNX for each input size)"
     )
     previews: int = setting(3, "val_batch<k>_pred.jpg sheets to draw")
+    negatives: Path | None = setting(
+        None,
+        "folder of frames or videos with no drone (birds, aircraft, empty sky): false "
+        "positives per frame at the recommended confidence, at the paper's and at the best F1",
+    )
+    negatives_every: int = setting(10, "of each video in `negatives`, score every n-th frame")
 
     def __post_init__(self) -> None:
         bad = any(w < 1 or h < 1 for w, h in self.sizes)
         check_settings(
             "evaluation settings",
             self,
-            at_least_one=("batch", "width", "height"),
+            at_least_one=("batch", "width", "height", "negatives_every"),
             stride=("long_side",),
             probability=("conf",),
             unit=("iou",),
@@ -255,7 +270,10 @@ def run_eval(
             "conf": ecfg.conf,
             "nms_iou": ecfg.iou,
             "deploy": {"confidence": DEPLOY_CONF, "nms_iou": DEPLOY_IOU},
+            "recommended": recommended_point(weights, scores),
         }
+        if ecfg.negatives:
+            report["negatives"] = score_negatives(main_predict, ecfg, report, on_batch)
         rows = []
         for w, h in ecfg.sizes:  # the main size is scored once, not again in the sweep
             is_main = (w, h) == (ecfg.width, ecfg.height)
@@ -275,9 +293,61 @@ def run_eval(
     )
     log(
         f"best F1 {best.f1:.3f} at confidence {best.confidence:.2f}: P {best.precision:.3f}  "
-        f"R {best.recall:.3f} (vswarm export writes it into object_detection_node.yaml)"
+        f"R {best.recall:.3f}"
+    )
+    rec = report["recommended"]
+    fp = rec.get("false_positives_per_frame")
+    log(
+        f"recommended confidence {rec['confidence']:.2f} ({rec['source']}; vswarm export writes "
+        f"it into object_detection_node.yaml): P {rec['P']:.3f}  R {rec['R']:.3f}"
+        + (f", {fp:.4f} false positives per frame with no drone" if fp is not None else "")
     )
     return EvalReport(out, report)
+
+
+def recommended_point(weights: Path, scores: SplitScores) -> dict:
+    """The thresholds ``weights`` recommend flying with (``recommended_thresholds``: the
+    F1-best confidence of their training run, else the paper's) and P / R / F1 on this split
+    at that confidence."""
+    thresholds = recommended_thresholds(weights, None)
+    q = operating_point(*scores.matched, thresholds["confidence"])
+    return {**thresholds, "P": q.precision, "R": q.recall, "F1": q.f1}
+
+
+def score_negatives(predict, ecfg: EvalConfig, report: dict, on_batch=None) -> dict:
+    """False positives per frame on ``ecfg.negatives`` (frames with no drone) at the
+    recommended confidence, the paper's and this split's best F1; the recommended one also
+    goes into ``report["recommended"]``. Frames skipped as corrupt are named in "warnings"."""
+    media = negative_media(ecfg.negatives)
+    every = ecfg.negatives_every
+    batches = -(-expected_frames(media, every) // ecfg.batch)
+    progress = None
+    if on_batch:
+        progress = lambda n: on_batch("negatives", -(-n // ecfg.batch), batches)  # noqa: E731
+    at = {
+        "recommended": report["recommended"]["confidence"],
+        "deploy": DEPLOY_CONF,
+        "best_f1": report["best_f1"]["confidence"],
+    }
+    warnings: list[str] = []
+    frames, rates = false_positives_per_frame(
+        predict,
+        negative_frames(media, every, warnings.append),
+        (ecfg.width, ecfg.height),
+        ecfg.batch,
+        list(at.values()),
+        progress,
+    )
+    report["recommended"]["false_positives_per_frame"] = rates[0]
+    return {
+        "folder": str(ecfg.negatives),
+        "frames": frames,
+        "videos_every": every,
+        "false_positives_per_frame": {
+            k: {"confidence": c, "rate": r} for (k, c), r in zip(at.items(), rates, strict=True)
+        },
+        "warnings": warnings,
+    }
 
 
 def _sweep_row(width: int, height: int, predict, ap50: float, ecfg: EvalConfig) -> dict:

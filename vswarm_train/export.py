@@ -34,7 +34,6 @@ from .darknet import (
     cfg_text,
     load_darknet_weights,
     load_model,
-    load_tensor_file,
     parse_cfg,
     save_darknet_weights,
 )
@@ -45,7 +44,7 @@ from .runs import RunOutput, staged_folder
 from .runtime import write_onnx
 from .settings import check_settings, setting
 from .sizes import LONG_SIDE_HELP, with_input_of
-from .thresholds import DEPLOY_CONF, DEPLOY_IOU
+from .thresholds import recommended_thresholds
 
 FORMATS = ("vswarm", "onnx", "darknet", "torchscript")
 # What TensorRT 7/8 parse; the exported graph may hold nothing else. The shape operators
@@ -130,28 +129,6 @@ def output_difference(a: np.ndarray, b: np.ndarray) -> float:
     rounding grows with them (widths reach 1e5 px on noise input)."""
     a, b = a.astype(np.float64), b.astype(np.float64)
     return float((np.abs(a - b) / np.maximum(1.0, np.abs(b))).max())
-
-
-def recommended_thresholds(weights: Path, confidence: float | None) -> dict:
-    """The thresholds to fly with: ``confidence`` where given, else the F1-best one that
-    training found on its validation split (kept in our checkpoints), else the paper's."""
-    if confidence is not None:
-        return {"confidence": confidence, "nms_iou": DEPLOY_IOU, "source": "given"}
-    found = None
-    if Path(weights).suffix == ".pt" and not file_is_legacy_pickle(Path(weights)):
-        state = load_tensor_file(Path(weights))
-        found = state.get("best_f1") if isinstance(state, dict) else None
-    if found is None:
-        return {"confidence": DEPLOY_CONF, "nms_iou": DEPLOY_IOU, "source": "paper"}
-    keys = ("confidence", "P", "R", "F1")
-    if not isinstance(found, dict) or not all(isinstance(found.get(k), float) for k in keys):
-        raise FormatError(f"{weights}: best_f1 is not a mapping of {', '.join(keys)} to numbers")
-    return {
-        "confidence": float(found["confidence"]),
-        "nms_iou": DEPLOY_IOU,
-        "source": "best F1 on the training run's validation split",
-        "validation": {k: float(found[k]) for k in ("P", "R", "F1")},
-    }
 
 
 def detection_node_yaml(thresholds: dict) -> str:
@@ -399,12 +376,6 @@ def _torchscript(job: ExportJob) -> list[dict]:
 
 
 EXPORTERS = {"vswarm": _vswarm, "onnx": _onnx, "darknet": _darknet, "torchscript": _torchscript}
-
-
-def file_is_legacy_pickle(path: Path) -> bool:
-    """True for torch's legacy (non-zip) format: the file does not start with the zip magic."""
-    with open(path, "rb") as f:
-        return f.read(2) != b"PK"
 
 
 def check_formats(names: str) -> tuple[str, ...]:

@@ -141,6 +141,35 @@ def eval_table(result: dict) -> Table:
     return table
 
 
+def thresholds_table(result: dict) -> Table:
+    """P / R / F1 at the paper's confidence, the one the weights recommend and this split's
+    best F1; with negatives, the false positives per frame with no drone at each."""
+    negatives = result.get("negatives")
+    table = Table(title=f"operating points (NMS IoU {result['deploy']['nms_iou']})")
+    for column in ("confidence", "", "P", "R", "F1"):
+        table.add_column(column, justify="right" if column else "left")
+    if negatives:
+        table.add_column("FP / frame", justify="right")
+    rec, best = result["recommended"], result["best_f1"]
+    rows = [
+        ("deploy", result["deploy"]["confidence"], "the paper's", result["P"], result["R"]),
+        ("recommended", rec["confidence"], f"recommended ({rec['source']})", rec["P"], rec["R"]),
+        ("best_f1", best["confidence"], "best F1 of this split", best["P"], best["R"]),
+    ]
+    for key, conf, what, p, r in rows:
+        f1 = 2 * p * r / (p + r) if p + r else 0.0
+        cells = [f"{conf:.2f}", what, f"{p:.3f}", f"{r:.3f}", f"{f1:.3f}"]
+        if negatives:
+            cells.append(f"{negatives['false_positives_per_frame'][key]['rate']:.4f}")
+        table.add_row(*cells)
+    if negatives:
+        table.caption = (
+            f"FP / frame: detections on {negatives['frames']} frames with no drone from "
+            f"{negatives['folder']} (every {negatives['videos_every']}th frame of a video)"
+        )
+    return table
+
+
 def sizes_table(result: dict) -> Table:
     table = Table(title="speed/accuracy per input size (latency per batch, after warm-up)")
     for column in ("size", "AP50", "median ms", "p90 ms", "images/s"):

@@ -1,0 +1,160 @@
+"""Frames with no drone: false positives per frame (`vswarm eval --negatives`), and the
+thresholds the weights recommend, scored on the split (metrics.json "recommended")."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from vswarm_train.negatives import (
+    NegativesError,
+    expected_frames,
+    false_positives_per_frame,
+    negative_frames,
+    negative_media,
+)
+
+CFG = Path(__file__).resolve().parents[1] / "configs" / "yolov3-tiny.cfg"
+
+
+def _spread_scores_model():
+    """A random model whose scores spread over about 0.43-0.71 on synthetic frames (a freshly
+    initialised one scores every box 0.011): objectness bias 0, class bias 10 (class
+    probability 1), head weights x 300."""
+    from vswarm_train.darknet import build_model
+
+    torch.manual_seed(0)
+    model = build_model(CFG)
+    state = model.state_dict()
+    for key in [k for k in state if k.endswith("Conv2d.bias")]:  # the two heads' convs
+        bias = state[key].view(3, -1)
+        bias[:, 4], bias[:, 5:] = 0.0, 10.0
+        state[key.replace("bias", "weight")] *= 300
+    return state
+
+
+def _row(cx, cy, w, h, score):
+    return [cx, cy, w, h, score, 1.0]  # one class: score = objectness x class 1.0
+
+
+def test_false_positives_per_frame_hand_worked():
+    """Two frames, cuts at 0.5 and 0.25, NMS at IoU 0.6:
+    frame 1: boxes 0.9 and 0.3 far apart -> above 0.5: 1, above 0.25: 2;
+    frame 2: 0.6 and 0.55 on the same place (IoU 1: the 0.55 is suppressed) and 0.2 apart
+    -> above 0.5: 1, above 0.25: 1.
+    Per frame: 0.5 -> (1 + 1) / 2 = 1.0; 0.25 -> (2 + 1) / 2 = 1.5. A batch of 1 feeds the
+    predictor twice; the predictor sees (N, 3, 64, 64) floats."""
+    rows = {
+        0: [_row(10, 10, 8, 8, 0.9), _row(50, 50, 8, 8, 0.3), _row(0, 0, 1, 1, 0.0)],
+        1: [_row(20, 20, 8, 8, 0.6), _row(20, 20, 8, 8, 0.55), _row(50, 10, 8, 8, 0.2)],
+    }
+    calls = []
+
+    def predict(x):
+        calls.append(tuple(x.shape))
+        return torch.tensor([rows[len(calls) - 1]], dtype=torch.float32)
+
+    frames = iter([np.zeros((48, 64), np.uint8), np.zeros((48, 64), np.uint8)])
+    n, rates = false_positives_per_frame(predict, frames, (64, 64), 1, [0.5, 0.25])
+    assert n == 2 and rates == [1.0, 1.5]
+    assert calls == [(1, 3, 64, 64), (1, 3, 64, 64)]
+
+
+def test_negative_frames_read_images_and_every_nth_video_frame(tmp_path):
+    """A folder with a README (skipped), two images (one corrupt: a warning names it, the
+    other is read), and a 7-frame video read every 3rd frame (0, 3, 6): 1 + 3 frames;
+    expected_frames says 2 + ceil(7 / 3) = 5 before reading (the corrupt image counts)."""
+    (tmp_path / "README.md").write_text("birds")
+    cv2.imwrite(str(tmp_path / "a.png"), np.full((40, 60), 7, np.uint8))
+    (tmp_path / "b.png").write_bytes(b"not a png")
+    sub = tmp_path / "clips"
+    sub.mkdir()
+    writer = cv2.VideoWriter(str(sub / "c.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 10, (32, 24))
+    for k in range(7):
+        writer.write(np.full((24, 32, 3), 30 * k, np.uint8))
+    writer.release()
+    media = negative_media(tmp_path)
+    assert [p.name for p in media] == ["a.png", "b.png", "c.avi"]
+    assert expected_frames(media, 3) == 5
+    warnings: list[str] = []
+    frames = list(negative_frames(media, 3, warnings.append))
+    assert [f.shape for f in frames] == [(40, 60)] + [(24, 32)] * 3
+    assert [int(f.mean()) for f in frames[1:]] == pytest.approx([0, 90, 180], abs=6)
+    assert len(warnings) == 1 and "b.png" in warnings[0]
+
+
+def test_negatives_folder_without_media_says_so(tmp_path):
+    (tmp_path / "notes.txt").write_text("x")
+    with pytest.raises(NegativesError, match="holds no image"):
+        negative_media(tmp_path)
+    with pytest.raises(NegativesError, match="not a folder"):
+        negative_media(tmp_path / "missing")
+
+
+def test_eval_recommends_the_checkpoints_threshold_and_counts_negatives(tmp_path):
+    """A checkpoint whose training found its best F1 at confidence 0.6: metrics.json's
+    "recommended" holds 0.6, its source, and P / R at 0.6 on the split that agree with the
+    detections predictions.json keeps above 0.6. The negatives are
+    the val images themselves: every detection above a cut on them is counted, so the false
+    positives per frame at each confidence equal predictions.json's detections above it per
+    image (same NMS, same resize)."""
+    from vswarm_train.data import load_split
+    from vswarm_train.evaluate import EvalConfig, run_eval
+    from vswarm_train.synth import FlightConfig, write_dataset
+
+    data = write_dataset(tmp_path / "ds", 10, 3, FlightConfig(width=160, height=120))
+    best = {"confidence": 0.6, "P": 0.5, "R": 0.5, "F1": 0.5}
+    weights = tmp_path / "w.pt"
+    torch.save({"model": _spread_scores_model(), "best_f1": best}, weights)
+    val = load_split(data, "val")
+    negatives = tmp_path / "neg"
+    negatives.mkdir()
+    for image in val.images:
+        (negatives / image.name).write_bytes(image.read_bytes())
+    ecfg = EvalConfig(
+        width=160, height=128, project=tmp_path / "ev", previews=0, negatives=negatives
+    )
+    r = run_eval(weights, data, CFG, ecfg)
+    m = json.loads((r.run_dir / "metrics.json").read_text())
+    rec = m["recommended"]
+    assert rec["confidence"] == 0.6 and rec["source"].startswith("best F1")
+    neg = m["negatives"]
+    assert neg["frames"] == len(val.images) and neg["warnings"] == []
+    predictions = json.loads((r.run_dir / "predictions.json").read_text())
+    for key, point in neg["false_positives_per_frame"].items():
+        above = sum(p["score"] > point["confidence"] for p in predictions)
+        assert point["rate"] == pytest.approx(above / len(val.images)), key
+    rates = {k: p["rate"] for k, p in neg["false_positives_per_frame"].items()}
+    assert rates["deploy"] > rates["recommended"] > 0  # 0.5 keeps more than 0.6, and some
+    assert (
+        rec["false_positives_per_frame"] == neg["false_positives_per_frame"]["recommended"]["rate"]
+    )
+    # P = TP / kept and R = TP / boxes: both give the same whole number of true positives,
+    # kept counted from predictions.json; and a lower cut finds at least the drones 0.5 finds.
+    kept = sum(p["score"] > 0.6 for p in predictions)
+    boxes = sum(len(lab) for lab in val.labels)
+    tp = rec["R"] * boxes
+    assert tp == pytest.approx(round(tp)) and rec["P"] * kept == pytest.approx(tp)
+    assert rec["R"] >= m["R"] and m["deploy"]["confidence"] == 0.5
+
+
+def test_eval_without_a_recorded_threshold_recommends_the_papers(tmp_path):
+    """No best_f1 in the checkpoint: the paper's 0.5, whose P / R are the top-level ones."""
+    from vswarm_train.darknet import build_model
+    from vswarm_train.evaluate import EvalConfig, run_eval
+    from vswarm_train.synth import FlightConfig, write_dataset
+
+    data = write_dataset(tmp_path / "ds", 6, 1, FlightConfig(width=160, height=120))
+    torch.manual_seed(0)
+    torch.save({"model": build_model(CFG).state_dict()}, tmp_path / "w.pt")
+    ecfg = EvalConfig(width=160, height=128, project=tmp_path / "ev", previews=0)
+    m = run_eval(tmp_path / "w.pt", data, CFG, ecfg).metrics
+    rec = m["recommended"]
+    assert (rec["confidence"], rec["source"]) == (0.5, "paper")
+    assert (rec["P"], rec["R"]) == (m["P"], m["R"])
+    assert "negatives" not in m and "false_positives_per_frame" not in rec
