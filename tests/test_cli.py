@@ -76,6 +76,33 @@ def test_label_passes_config_to_the_library(monkeypatch, tmp_path):
     assert seen["sources"] == [Path("a.mp4"), Path("b.bag")]
     assert seen["cfg"] == LabelConfig(history=25, dist2_threshold=300.0, every=2)
     assert seen["val_flights"] == ["b"] and seen["topic"] == "/cam" and seen["overwrite"] is True
+    assert seen["background"] is False
+
+
+def test_label_background_passes_and_counts_background_frames(monkeypatch, tmp_path):
+    """`--background`: the library is told so; the table has a background column (3), and a
+    run that wrote no background frame exits non-zero saying so."""
+    seen = {}
+
+    def fake_label_dataset(sources, out, cfg, **kwargs):
+        seen.update(kwargs)
+        result = FlightResult("birds", frames_read=30)
+        result.decisions = [(k, 0.0, Decision("background", "", None)) for k in (0, 10, 20)]
+        return [result]
+
+    monkeypatch.setattr(cli_label, "label_dataset", fake_label_dataset)
+    args = ["label", "birds.mp4", "--out", str(tmp_path), "--background", "--every", "10"]
+    result = CliRunner(env={"COLUMNS": "120"}).invoke(cli.app, args)
+    assert result.exit_code == 0, result.output
+    assert seen["background"] is True
+    header = next(line for line in result.output.splitlines() if "background" in line)
+    row = next(line for line in result.output.splitlines() if "birds" in line and "│" in line)
+    cells = [c.strip() for c in row.split("│")[1:-1]]
+    names = [c.strip() for c in header.split("┃")[1:-1]]
+    assert cells[names.index("background")] == "3" and cells[names.index("labelled")] == "0"
+    monkeypatch.setattr(cli_label, "label_dataset", lambda *a, **k: [FlightResult("x")])
+    empty = runner.invoke(cli.app, ["label", "x.mp4", "--out", str(tmp_path), "--background"])
+    assert empty.exit_code == 1 and "no frame was written" in empty.output
 
 
 def test_missing_source_is_a_one_line_error(tmp_path):

@@ -94,6 +94,13 @@ def label_run(
     topic: o.TopicOpt = None,
     fps: o.FpsOpt = None,
     overwrite: Annotated[bool, typer.Option(help="Replace flights that exist already.")] = False,
+    background: Annotated[
+        bool,
+        typer.Option(
+            help="The sources film no drone (birds, aircraft, empty sky): every --every'th "
+            "frame becomes a background image (an empty label file) of the train split."
+        ),
+    ] = False,
 ) -> None:
     """Label tripod footage by background subtraction into a YOLO dataset."""
     cfg = o.label_settings(settings_file, set_, history=history, every=every, max_frames=max_frames)
@@ -111,11 +118,12 @@ def label_run(
             val_fraction=val_fraction,
             on_progress=show.Bars(progress),
             on_warning=show.warn,
+            background=background,
         )
     show.console.print(show.label_table(results))
     show.console.print(f"dataset: {out / 'data.yaml'}   contact sheets: {out}/report/<flight>.png")
-    if sum(r.labelled for r in results) == 0:
-        raise o.fail("no frame was labelled")
+    if sum(r.background if background else r.labelled for r in results) == 0:
+        raise o.fail("no frame was written" if background else "no frame was labelled")
 
 
 @label_app.command("settings")

@@ -93,9 +93,10 @@ def label_table(results) -> Table:
     if len(rows) > 1:
         rows.append({k: "total" if k == "flight" else sum(r[k] for r in rows) for k in rows[0]})
     corrupt = any(r["corrupt"] for r in rows)
+    background = any(r["background"] for r in rows)
     table = Table(title="vswarm label")
     table.add_column("flight", no_wrap=True)
-    for c in ("read", "labelled"):
+    for c in ("read", "labelled", *(["background"] if background else [])):
         table.add_column(c, justify="right")
     table.add_column("skipped, by reason")
     if corrupt:
@@ -103,6 +104,7 @@ def label_table(results) -> Table:
     for r in rows:
         counts = sorted(((r[k], k) for k in REASONS if r[k]), key=lambda c: (-c[0], c[1]))
         cells = [r["flight"], str(r["read"]), str(r["labelled"])]
+        cells += [str(r["background"])] if background else []
         cells.append(", ".join(f"{reason} {n}" for n, reason in counts) or "-")
         table.add_row(*cells, *([str(r["corrupt"])] if corrupt else []))
     return table

@@ -91,6 +91,35 @@ def test_merge_and_overwrite(synthetic_flight, tmp_path):
     assert read_data_yaml(out / "data.yaml")["train"] == ["images/a"]
 
 
+def test_background_flight_is_every_nth_frame_with_empty_labels(synthetic_flight, tmp_path):
+    """`--background` on a 90-frame source, every 10th frame of the first 45: frames 0, 10,
+    20, 30, 40 written as images with empty label files (background images, read back with
+    no box), LabelMe documents without shapes, COCO images without annotations; the report
+    says "background" for each; the flight joins train although val_fraction asks for val,
+    and the training split reads its five images with no labels."""
+    from vswarm_train.data import load_split
+
+    out = tmp_path / "ds"
+    cfg = LabelConfig(every=10, max_frames=45)
+    (result,) = label_dataset(
+        [video_of(synthetic_flight)], out, cfg, names=["sky"], val_fraction=1.0, background=True
+    )
+    assert (result.frames_read, result.background, result.labelled) == (45, 5, 0)
+    stems = [f"frame_{k:06d}" for k in (0, 10, 20, 30, 40)]
+    assert sorted(p.stem for p in (out / "images" / "sky").glob("*.png")) == stems
+    assert all((out / "labels" / "sky" / f"{s}.txt").read_bytes() == b"" for s in stems)
+    doc = json.loads((out / "labelme" / "sky" / f"{stems[0]}.json").read_text())
+    assert doc["shapes"] == []
+    coco = COCO(str(out / "annotations" / "sky.json"))
+    assert len(coco.getImgIds()) == 5 and coco.getAnnIds() == []
+    rows = list(csv.DictReader((out / "report" / "sky.csv").open()))
+    assert [r["status"] for r in rows] == ["background"] * 5
+    doc = read_data_yaml(out / "data.yaml")
+    assert (doc["train"], doc["val"]) == (["images/sky"], [])
+    split = load_split(out / "data.yaml", "train")
+    assert len(split.images) == 5 and all(len(lab) == 0 for lab in split.labels)
+
+
 def test_val_fraction_splits_by_flight(tmp_path):
     doc = update_data_yaml(tmp_path, ["a", "b", "c", "d"], val_fraction=0.25)
     assert len(doc["val"]) == 1 and len(doc["train"]) == 3

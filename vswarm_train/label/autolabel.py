@@ -101,6 +101,15 @@ def _write_frame(tmp: Path, flight: str, stem: str, image: np.ndarray, box: BoxX
     write_file(tmp / "labelme" / f"{stem}.json", (json.dumps(doc, indent=2) + "\n").encode())
 
 
+def _write_background(tmp: Path, flight: str, stem: str, image: np.ndarray) -> None:
+    """PNG, empty YOLO txt and LabelMe JSON without shapes of one frame with no drone."""
+    h, w = image.shape
+    _write_png(tmp / "images" / f"{stem}.png", image)
+    write_file(tmp / "labels" / f"{stem}.txt", b"")
+    doc = labelme_document(f"../../images/{flight}/{stem}.png", w, h, [])
+    write_file(tmp / "labelme" / f"{stem}.json", (json.dumps(doc, indent=2) + "\n").encode())
+
+
 def label_flight(
     source: FrameSource,
     root: Path,
@@ -110,8 +119,11 @@ def label_flight(
     overwrite: bool = False,
     progress: Callable[[int], None] | None = None,
     writer_threads: int = 1,
+    background: bool = False,
 ) -> FlightResult:
-    """Label one source into flight ``source.name`` of the dataset at ``root``.
+    """Label one source into flight ``source.name`` of the dataset at ``root``; with
+    ``background`` the source films no drone, and every ``cfg.every``-th frame is written as
+    a background image (``background_frames``).
 
     ``progress`` is called with the number of source frames handled so far.
     """
@@ -131,16 +143,23 @@ def label_flight(
     ) as tmp:
         for folder in LAYOUT_FOLDERS:
             (tmp / folder).mkdir(parents=True)
+        decided = (
+            background_frames(source, cfg, result, progress)
+            if background
+            else decide_frames(source, cfg, size_map, result, progress)
+        )
         with ThreadPoolExecutor(max_workers=writer_threads) as pool:
-            for frame, decision in decide_frames(source, cfg, size_map, result, progress):
+            for frame, decision in decided:
                 sheet.offer(frame, decision)
-                if not decision.labelled:
-                    continue
                 stem = f"frame_{frame.index:06d}"
                 h, w = frame.image.shape
-                box = decision.box
-                pending.append(pool.submit(_write_frame, tmp, name, stem, frame.image, box))
-                coco_images.append((f"images/{name}/{stem}.png", w, h, [box]))
+                if decision.status == "background":
+                    pending.append(pool.submit(_write_background, tmp, name, stem, frame.image))
+                    coco_images.append((f"images/{name}/{stem}.png", w, h, []))
+                elif decision.labelled:
+                    box = decision.box
+                    pending.append(pool.submit(_write_frame, tmp, name, stem, frame.image, box))
+                    coco_images.append((f"images/{name}/{stem}.png", w, h, [box]))
                 if len(pending) > 64:
                     done = {f for f in pending if f.done()}
                     for f in done:
@@ -193,6 +212,29 @@ def decide_frames(
         if progress:
             progress(result.frames_read)
     yield from record(labeller.flush())
+    result.corrupt_frames = source.corrupt_frames
+
+
+def background_frames(
+    source: FrameSource,
+    cfg: LabelConfig,
+    result: FlightResult,
+    progress: Callable[[int], None] | None = None,
+) -> Iterator[tuple[Frame, Decision]]:
+    """Every ``cfg.every``-th frame of a source with no drone in it (birds, aircraft, empty
+    sky), decided "background" with no subtraction: training sees it with no box, as
+    Ultralytics' background images (an empty label file)."""
+    frames = itertools.islice(source.frames(), cfg.max_frames)
+    for frame in frames:
+        result.frames_read += 1
+        if result.image_size is None:
+            result.image_size = (frame.image.shape[1], frame.image.shape[0])
+        if frame.index % cfg.every == 0:
+            decision = Decision("background", "", None)
+            result.decisions.append((frame.index, frame.time, decision))
+            yield frame, decision
+        if progress:
+            progress(result.frames_read)
     result.corrupt_frames = source.corrupt_frames
 
 
@@ -319,8 +361,11 @@ def label_dataset(
     overwrite: bool = False,
     on_progress: ProgressFn | None = None,
     on_warning: Callable[[str], None] | None = None,
+    background: bool = False,
 ) -> list[FlightResult]:
-    """Label each source as one flight of the dataset at ``out`` and merge ``data.yaml``.
+    """Label each source as one flight of the dataset at ``out`` and merge ``data.yaml``; with
+    ``background`` the sources film no drone: their frames become background images of the
+    train split (``background_frames``).
 
     Every source is opened, and every flight name checked, before anything is written, so a bad
     input fails the run without touching the dataset.
@@ -356,10 +401,22 @@ def label_dataset(
             if on_progress:
                 on_progress(name, done, total)
 
-        result = label_flight(s, out, cfg, size_map=size_map, overwrite=overwrite, progress=report)
+        result = label_flight(
+            s,
+            out,
+            cfg,
+            size_map=size_map,
+            overwrite=overwrite,
+            progress=report,
+            background=background,
+        )
         results.append(result)
         # Merged flight by flight: a run killed later keeps the flights it finished listed.
+        # Background flights train only: the val split scores drones found.
         with dataset_lock(out):
-            flights = [result.name] if result.labelled else []
-            update_data_yaml(out, flights, val_flights, val_fraction)
+            flights = [result.name] if result.labelled or result.background else []
+            if background:
+                update_data_yaml(out, flights)
+            else:
+                update_data_yaml(out, flights, val_flights, val_fraction)
     return results

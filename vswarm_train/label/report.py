@@ -31,8 +31,13 @@ class FlightResult:
     def labelled(self) -> int:
         return sum(d.labelled for _, _, d in self.decisions)
 
+    @property
+    def background(self) -> int:
+        """Frames written as background images (``vswarm label --background``)."""
+        return sum(d.status == "background" for _, _, d in self.decisions)
+
     def skipped_by_reason(self) -> Counter:
-        return Counter(d.reason for _, _, d in self.decisions if not d.labelled)
+        return Counter(d.reason for _, _, d in self.decisions if d.status == "skipped")
 
 
 def report_csv(result: FlightResult) -> str:
@@ -124,6 +129,7 @@ def summary_rows(results: Sequence[FlightResult]) -> list[dict]:
     for r in results:
         skipped = r.skipped_by_reason()
         row = {"flight": r.name, "read": r.frames_read, "labelled": r.labelled}
+        row["background"] = r.background
         row.update({reason: skipped.get(reason, 0) for reason in REASONS})
         row["corrupt"] = r.corrupt_frames
         rows.append(row)
