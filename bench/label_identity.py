@@ -2,6 +2,8 @@
 
     .venv/bin/python bench/label_identity.py --write bench/label_identity.json   # record
     .venv/bin/python bench/label_identity.py --check bench/label_identity.json   # compare
+    .venv/bin/python bench/label_identity.py --check bench/label_identity.json --jobs 4
+
 
 Labels the bench's synthetic flights (``label_quality``'s: 300 frames, distractors, seeds
 100-105) and, where ``../shared`` is present, the 12 Halmstad clips, each group into one dataset
@@ -9,7 +11,9 @@ through ``label_dataset`` (what `vswarm label run` calls), once without and once
 for the synthetic group. Per flight it hashes the images and labels folders (file names and
 bytes), the LabelMe and COCO files, and the report's decision columns (index, time, status,
 reason and both boxes: a column added to the report does not count as a change). ``--check``
-exits 1 naming every flight and part that differs.
+exits 1 naming every flight and part that differs. ``--jobs N`` labels each group with N
+processes (`vswarm label --jobs`): checked against a record of one job, it holds that parallel
+labelling writes the same bytes.
 """
 
 from __future__ import annotations
@@ -78,7 +82,7 @@ def dataset_hashes(root: Path, flights: list[str]) -> dict[str, dict[str, str]]:
     }
 
 
-def run(tmp: Path) -> dict[str, dict[str, str]]:
+def run(tmp: Path, jobs: int) -> dict[str, dict[str, str]]:
     hashes: dict[str, dict[str, str]] = {}
     videos = []
     for k in range(6):
@@ -88,11 +92,11 @@ def run(tmp: Path) -> dict[str, dict[str, str]]:
     names = [f"synthetic_{k}" for k in range(len(videos))]
     for group, size_map in (("plain", None), ("size_map", SIZE_MAP)):
         out = tmp / group
-        label_dataset(videos, out, LabelConfig(), size_map=size_map, names=names)
+        label_dataset(videos, out, LabelConfig(), size_map=size_map, names=names, jobs=jobs)
         hashes |= {f"{group}/{n}": h for n, h in dataset_hashes(out, names).items()}
     clips = sorted(REAL.glob("videos/*.mp4"))
     if clips:
-        label_dataset(clips, tmp / "halmstad", LabelConfig())
+        label_dataset(clips, tmp / "halmstad", LabelConfig(), jobs=jobs)
         hashes |= {
             f"halmstad/{n}": h
             for n, h in dataset_hashes(tmp / "halmstad", [c.stem for c in clips]).items()
@@ -107,9 +111,10 @@ def main() -> int:
     action = parser.add_mutually_exclusive_group(required=True)
     action.add_argument("--write", type=Path, help="record the hashes in this JSON file")
     action.add_argument("--check", type=Path, help="compare with the hashes in this JSON file")
+    parser.add_argument("--jobs", type=int, default=1, help="label with this many processes")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        hashes = run(Path(tmp))
+        hashes = run(Path(tmp), args.jobs)
     if args.write:
         args.write.write_text(json.dumps(hashes, indent=1, sort_keys=True) + "\n")
         print(f"{len(hashes)} flights recorded in {args.write}")
@@ -128,7 +133,7 @@ def main() -> int:
     for flight in missing:
         print(f"not run  {flight}", file=sys.stderr)
     same = len(hashes) - len({d.split(":")[0] for d in differ})
-    print(f"{same} of {len(hashes)} flights identical to {args.check}")
+    print(f"{same} of {len(hashes)} flights identical to {args.check} ({args.jobs} jobs)")
     return 1 if differ else 0
 
 

@@ -1,7 +1,7 @@
 """Labelling speed: end-to-end `label_flight` frames/s on a 720x540 video against OpenCV KNN
 `apply` alone on the same decoded frames, in the same run.
 
-    .venv/bin/python bench/label_speed.py [--frames 900] [--repeats 3] [--threads N]
+    .venv/bin/python bench/label_speed.py [--frames 900] [--repeats 3] [--threads N] [--jobs N]
 
 Target (issue 2, restated in issue 28): end to end >= 0.8 of the pipeline's bound. Decoding,
 KNN, the mask work and PNG writing run in their own threads; each is timed alone on the same
@@ -10,7 +10,13 @@ stages' CPU time over C. KNN alone is no bound once the other stages need more t
 cores (issue 2's ">= 0.8 of KNN alone" held only then). The shares of the CPU time are
 recorded. Both are measured with OpenCV on one thread and with OpenCV's own thread count (one
 per core), where KNN competes with the other stages for the cores. `--threads N` measures one
-setting. The exit status is that of the first setting measured.
+setting.
+
+Flights per minute (`vswarm label --jobs`): 4 flights labelled by one job and by N processes
+(default: the cores). One job already keeps more than one core busy (its threads), so N jobs
+can speed it up by at most ``min(N, flights, cores / cores one job keeps busy)``: the speed-up
+is judged against that bound (target >= 0.8). The exit status is 1 where the first thread
+setting or the jobs miss their target.
 
 The flight is 30 s (900 frames) by default: a frame's decision waits for the clutter window to
 fill on its far side (half of `clutter_seconds`, 5 s), so the frames of the last 5 s of every
@@ -34,9 +40,10 @@ import cv2
 from results import record
 
 from vswarm_train.files import write_file
-from vswarm_train.label.autolabel import label_flight
+from vswarm_train.label.autolabel import label_dataset, label_flight
 from vswarm_train.label.config import LabelConfig
 from vswarm_train.label.labeller import FrameLabeller
+from vswarm_train.label.parallel import default_jobs
 from vswarm_train.label.sources import open_source
 from vswarm_train.media import encode_image
 from vswarm_train.synth import FlightConfig, write_flight
@@ -54,8 +61,10 @@ def main() -> int:
         default=None,
         help="cv2.setNumThreads for both sides (default: 1, then OpenCV's, one per core)",
     )
+    parser.add_argument("--jobs", type=int, default=default_jobs(), help="processes (the cores)")
     args = parser.parse_args()
     settings = [args.threads] if args.threads is not None else [1, cv2.getNumThreads()]
+    default_threads = cv2.getNumThreads()
     cfg = LabelConfig()
     ratios = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -67,7 +76,43 @@ def main() -> int:
         for threads in settings:
             cv2.setNumThreads(threads)
             ratios.append(measure(video, frames, cfg, args.repeats, Path(tmp) / f"t{threads}"))
-    return 0 if ratios[0] >= 0.8 else 1
+        cv2.setNumThreads(default_threads)
+        jobs_ratio = measure_jobs(Path(tmp) / "jobs", args.frames, args.jobs, cfg)
+    return 0 if ratios[0] >= 0.8 and jobs_ratio >= 0.8 else 1
+
+
+def measure_jobs(tmp: Path, frames: int, jobs: int, cfg: LabelConfig, flights: int = 4) -> float:
+    """Flights per minute at 1 job and at ``jobs`` (``label_dataset``); print them and return
+    the speed-up's share of its bound (see the module's docstring)."""
+    videos = []
+    for k in range(flights):
+        write_flight(tmp / f"f{k}", FlightConfig(frames=frames, distractors=True), seed=20 + k)
+        videos.append(next((tmp / f"f{k}").glob("flight.*")))
+    names = [f"f{k}" for k in range(flights)]
+    measured: dict[int, list[tuple[float, float]]] = {1: [], jobs: []}
+    for j in measured:
+        with timed(measured[j]):
+            label_dataset(videos, tmp / f"ds{j}", cfg, names=names, jobs=j)
+    (wall1, cpu1), (wall_n, _) = measured[1][0], measured[jobs][0]
+    cores = default_jobs()
+    busy = cpu1 / wall1  # cores one job keeps busy
+    bound = min(jobs, flights, cores / busy)
+    per_min = {1: flights * 60 / wall1, jobs: flights * 60 / wall_n}
+    speedup = per_min[jobs] / per_min[1]
+    what = f"{flights} flights of {frames} frames"
+    record("label_speed", f"{what}, {jobs} jobs", per_min[jobs], "flights/min", "1 job", per_min[1])
+    record(
+        "label_speed",
+        f"{what}: speed-up of {jobs} jobs",
+        speedup,
+        "x",
+        f"its bound min(jobs, flights, {cores} cores / {busy:.2f} one job keeps busy)",
+        bound,
+        ">= 0.8",
+    )
+    print(f"{what}: 1 job {per_min[1]:.1f} flights/min (busy {busy:.2f} cores), {jobs} jobs")
+    print(f"  {per_min[jobs]:.1f} flights/min: speed-up {speedup:.2f} of a bound {bound:.2f}")
+    return speedup / bound
 
 
 def measure(video: Path, frames: list, cfg: LabelConfig, repeats: int, out: Path) -> float:

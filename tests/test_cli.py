@@ -17,6 +17,7 @@ from vswarm_train.evaluate import EvalReport
 from vswarm_train.export import ExportResult
 from vswarm_train.formats import write_yaml
 from vswarm_train.label.config import Decision, LabelConfig
+from vswarm_train.label.parallel import default_jobs
 from vswarm_train.label.report import FlightResult
 from vswarm_train.label.size_map import SizeMap
 from vswarm_train.train import TrainResult
@@ -76,7 +77,7 @@ def test_label_passes_config_to_the_library(monkeypatch, tmp_path):
     assert seen["sources"] == [Path("a.mp4"), Path("b.bag")]
     assert seen["cfg"] == LabelConfig(history=25, dist2_threshold=300.0, every=2)
     assert seen["val_flights"] == ["b"] and seen["topic"] == "/cam" and seen["overwrite"] is True
-    assert seen["background"] is False
+    assert seen["background"] is False and seen["jobs"] == default_jobs()
 
 
 def test_label_background_passes_and_counts_background_frames(monkeypatch, tmp_path):
@@ -92,9 +93,10 @@ def test_label_background_passes_and_counts_background_frames(monkeypatch, tmp_p
 
     monkeypatch.setattr(cli_label, "label_dataset", fake_label_dataset)
     args = ["label", "birds.mp4", "--out", str(tmp_path), "--background", "--every", "10"]
+    args += ["--jobs", "3"]
     result = CliRunner(env={"COLUMNS": "120"}).invoke(cli.app, args)
     assert result.exit_code == 0, result.output
-    assert seen["background"] is True
+    assert seen["background"] is True and seen["jobs"] == 3
     header = next(line for line in result.output.splitlines() if "background" in line)
     row = next(line for line in result.output.splitlines() if "birds" in line and "│" in line)
     cells = [c.strip() for c in row.split("│")[1:-1]]

@@ -15,6 +15,7 @@ from . import terminal as show
 from .label.autolabel import calibrate_sources, label_dataset
 from .label.compare import compare_labels, load_labels
 from .label.config import LabelConfig, labelled_fps
+from .label.parallel import default_jobs
 from .label.size_map import SizeMap
 from .synth import FlightConfig, write_dataset, write_flights
 
@@ -101,6 +102,14 @@ def label_run(
             "frame becomes a background image (an empty label file) of the train split."
         ),
     ] = False,
+    jobs: Annotated[
+        int | None,
+        typer.Option(
+            min=1,
+            help="Flights labelled side by side, one process each (default: the cores); "
+            "the dataset is byte for byte the one a single job writes.",
+        ),
+    ] = None,
 ) -> None:
     """Label tripod footage by background subtraction into a YOLO dataset."""
     cfg = o.label_settings(settings_file, set_, history=history, every=every, max_frames=max_frames)
@@ -119,6 +128,7 @@ def label_run(
             on_progress=show.Bars(progress),
             on_warning=show.warn,
             background=background,
+            jobs=jobs or default_jobs(),
         )
     show.console.print(show.label_table(results))
     show.console.print(f"dataset: {out / 'data.yaml'}   contact sheets: {out}/report/<flight>.png")

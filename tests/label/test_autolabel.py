@@ -233,3 +233,46 @@ def test_run_stopped_early_leaves_no_thread_behind(synthetic_flight):
     result = run_labeller(open_source(video_of(synthetic_flight)), LabelConfig(max_frames=5))
     assert result.frames_read == 5
     assert threading.active_count() == before
+
+
+def test_two_jobs_write_the_dataset_one_job_writes(tmp_path):
+    """Three flights (60 frames each) and val_fraction 0.34 (a flight goes to val where it
+    keeps val's share within it: a 1/1 and b 1/2 do not, c 1/3 does; order matters),
+    labelled with 1 job and with 2 processes: every file of the two datasets has the same
+    bytes (data.yaml's absolute `path` aside), the flights come back in the order given, and
+    each flight's progress reached the parent, ending at its last frame."""
+    videos = []
+    for k in range(3):
+        write_flight(tmp_path / f"f{k}", FlightConfig(frames=60, distractors=True), seed=110 + k)
+        videos.append(video_of(tmp_path / f"f{k}"))
+    names = ["a", "b", "c"]
+    progress: dict[str, list[tuple[int, int]]] = {}
+
+    def label(out, jobs):
+        return label_dataset(
+            videos,
+            out,
+            LabelConfig(),
+            names=names,
+            val_fraction=0.34,
+            jobs=jobs,
+            on_progress=lambda n, d, t: progress.setdefault(f"{jobs}/{n}", []).append((d, t)),
+        )
+
+    one, two = label(tmp_path / "one", 1), label(tmp_path / "two", 2)
+    assert [r.name for r in two] == names and [r.labelled for r in two] == [r.labelled for r in one]
+    assert sum(r.labelled for r in one) > 30
+
+    def files(root):
+        found = {}
+        for p in sorted(q for q in root.rglob("*") if q.is_file()):
+            data = p.read_bytes()
+            found[p.relative_to(root).as_posix()] = data.replace(str(root.resolve()).encode(), b"")
+        return found
+
+    a, b = files(tmp_path / "one"), files(tmp_path / "two")
+    assert sorted(a) == sorted(b) and len(a) > 100
+    assert [k for k in a if a[k] != b[k]] == []
+    assert read_data_yaml(tmp_path / "two" / "data.yaml")["val"] == ["images/c"]
+    for n in names:
+        assert progress[f"2/{n}"][-1] == (60, 60), n

@@ -38,6 +38,7 @@ from .dataset import (
     update_data_yaml,
 )
 from .labeller import FrameLabeller
+from .parallel import run_in_order
 from .report import ContactSheet, FlightResult, report_csv
 from .size_map import SizeMap, fit_size_map
 from .sources import Frame, FrameSource, SourceError, open_source
@@ -362,10 +363,12 @@ def label_dataset(
     on_progress: ProgressFn | None = None,
     on_warning: Callable[[str], None] | None = None,
     background: bool = False,
+    jobs: int = 1,
 ) -> list[FlightResult]:
     """Label each source as one flight of the dataset at ``out`` and merge ``data.yaml``; with
     ``background`` the sources film no drone: their frames become background images of the
-    train split (``background_frames``).
+    train split (``background_frames``). ``jobs`` processes label flights side by side, each
+    flight's files as one process writes them (``parallel``).
 
     Every source is opened, and every flight name checked, before anything is written, so a bad
     input fails the run without touching the dataset.
@@ -391,32 +394,61 @@ def label_dataset(
     unknown = set(val_flights) - set(seen)
     if unknown and not (out / "data.yaml").exists():
         raise SettingsError(f"`val_flights` names no source: {', '.join(sorted(unknown))}")
-    results = []
-    for s in opened:
-        if on_warning:
-            s.on_warning = on_warning
-        total = len(s)
+    tasks = [
+        FlightTask(s.path, s.name, topic, fps, out, cfg, size_map, overwrite, background)
+        for s in opened
+    ]
+    results: list[FlightResult] = []
 
-        def report(done: int, name=s.name, total=total) -> None:
-            if on_progress:
-                on_progress(name, done, total)
+    def on_message(kind: str, *args) -> None:
+        if kind == "progress" and on_progress:
+            on_progress(*args)
+        elif kind == "warning" and on_warning:
+            on_warning(*args)
 
-        result = label_flight(
-            s,
-            out,
-            cfg,
-            size_map=size_map,
-            overwrite=overwrite,
-            progress=report,
-            background=background,
-        )
+    def merge(_: int, result: FlightResult) -> None:
+        # Merged flight by flight, in the order given: a run killed later keeps the flights it
+        # finished listed. Background flights train only: the val split scores drones found.
         results.append(result)
-        # Merged flight by flight: a run killed later keeps the flights it finished listed.
-        # Background flights train only: the val split scores drones found.
         with dataset_lock(out):
             flights = [result.name] if result.labelled or result.background else []
             if background:
                 update_data_yaml(out, flights)
             else:
                 update_data_yaml(out, flights, val_flights, val_fraction)
+
+    run_in_order(label_task, tasks, jobs, on_message, merge)
     return results
+
+
+@dataclass(frozen=True)
+class FlightTask:
+    """One flight of ``label_dataset``, as a worker process receives it (``label_task``)."""
+
+    path: Path
+    name: str
+    topic: str | None
+    fps: float | None
+    out: Path
+    cfg: LabelConfig
+    size_map: SizeMap | None
+    overwrite: bool
+    background: bool
+
+
+def label_task(task: FlightTask, post: Callable[..., None]) -> FlightResult:
+    """Label ``task``'s source (opened anew: a worker process gets paths, not open files);
+    its progress and warnings go to ``post`` ("progress", flight, done, total) / ("warning",
+    message)."""
+    source = open_source(task.path, topic=task.topic, name=task.name, fps=task.fps)
+    source.on_warning = lambda message: post("warning", message)
+    total = len(source)
+    return label_flight(
+        source,
+        task.out,
+        task.cfg,
+        size_map=task.size_map,
+        overwrite=task.overwrite,
+        progress=lambda done: post("progress", task.name, done, total),
+        background=task.background,
+    )
