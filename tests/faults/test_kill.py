@@ -13,6 +13,7 @@ import random
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -56,10 +57,11 @@ def flights(tmp_path_factory) -> list[Path]:
     return [write_flight(root / f"f{k}", cfg, seed=20 + k) for k in range(2)]
 
 
-def label_args(flights: list[Path], out: Path, overwrite: bool) -> list[str]:
+def label_args(flights: list[Path], out: Path, overwrite: bool, jobs: int = 1) -> list[str]:
+    """One job unless asked: a kill point counts its hits per process."""
     names = [a for k in range(len(flights)) for a in ("--name", f"f{k}")]
     extra = (["--overwrite"] if overwrite else []) + (["--val-flights", "f1"] if names[3:] else [])
-    return ["label", *map(str, flights), *names, "--out", str(out), *extra]
+    return ["label", *map(str, flights), *names, "--out", str(out), "--jobs", str(jobs), *extra]
 
 
 def dataset_state(root: Path) -> dict[str, object]:
@@ -126,6 +128,63 @@ def test_label_killed_then_run_again(
         else {"train": ["images/f0"], "val": [], "flights": {"f0": reference["flights"]["f0"]}}
     )
     assert state == expected
+
+
+def test_label_with_two_jobs_a_worker_killed_then_run_again(tmp_path, flights, reference):
+    """Two flights in two processes, each killed (SIGKILL) at its 60th frame read, past
+    priming: the command exits 1 saying a labelling process died and what to do; the same
+    command again gives the uninterrupted run's dataset and leaves no temporary."""
+    out = tmp_path / "ds"
+    args = label_args(flights, out, overwrite=False, jobs=2)
+    killed = vswarm(args, tmp_path, kill_at="label.read:60")
+    message = " ".join(killed.stderr.split())
+    assert killed.returncode == 1, killed.stderr
+    assert "died (killed, or out of memory)" in message and "run the same command" in message
+    again = vswarm(args, tmp_path)
+    assert again.returncode == 0, again.stderr
+    assert litter(out) == [] and dataset_state(out) == reference
+
+
+def _children(pid: int) -> list[int]:
+    found = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        found += [int(c) for c in (task / "children").read_text().split()]
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="reads /proc (Linux)")
+def test_label_killed_with_its_workers_then_run_again(tmp_path, flights, reference):
+    """`kill -9` of a `vswarm label --jobs 2` while its workers label: the workers die with
+    it (none goes on writing into the dataset), and the same command again gives the
+    uninterrupted run's dataset."""
+    out = tmp_path / "ds"
+    args = label_args(flights, out, overwrite=False, jobs=2)
+    env = {k: v for k, v in os.environ.items() if k != "VSWARM_KILL_AT"}
+    cmd = [sys.executable, "-m", "vswarm_train", *args]
+    parent = subprocess.Popen(cmd, cwd=tmp_path, env=env, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while not (out.exists() and any(p.name.startswith(".tmp-") for p in out.iterdir())):
+        assert parent.poll() is None and time.monotonic() < deadline, "no flight was started"
+        time.sleep(0.05)
+    workers = _children(parent.pid)
+    assert len(workers) >= 2  # two workers (and spawn's resource tracker)
+    parent.kill()
+    parent.wait()
+    deadline = time.monotonic() + 10
+    while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(_alive(w) for w in workers)
+    again = vswarm(args, tmp_path)
+    assert again.returncode == 0, again.stderr
+    assert litter(out) == [] and dataset_state(out) == reference
 
 
 @pytest.fixture(scope="module")

@@ -38,7 +38,7 @@ from .dataset import (
     update_data_yaml,
 )
 from .labeller import FrameLabeller
-from .parallel import run_in_order
+from .parallel import WorkerDied, run_in_order
 from .report import ContactSheet, FlightResult, report_csv
 from .size_map import SizeMap, fit_size_map
 from .sources import Frame, FrameSource, SourceError, open_source
@@ -417,7 +417,15 @@ def label_dataset(
             else:
                 update_data_yaml(out, flights, val_flights, val_fraction)
 
-    run_in_order(label_task, tasks, jobs, on_message, merge)
+    try:
+        run_in_order(label_task, tasks, jobs, on_message, merge)
+    except WorkerDied as e:
+        task = tasks[e.task]
+        raise DatasetError(
+            f"{task.path}: the process labelling flight {task.name!r} died (killed, or out of "
+            f"memory); the flights finished are in {out}: run the same command again (fewer "
+            "--jobs where memory is short)"
+        ) from e
     return results
 
 

@@ -10,12 +10,18 @@ reads, so the bars and warnings show as they happen.
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing
 import os
 import queue
+import signal
+import sys
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from typing import Any
+
+from ..errors import VswarmError
 
 _posted: Any = None  # the worker's queue to the parent (set by _start_worker)
 
@@ -25,9 +31,21 @@ def default_jobs() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
 
 
+class WorkerDied(VswarmError, RuntimeError):
+    """A worker process ended without a result (killed, or out of memory) while ``task``
+    (its index) was the first not handed on."""
+
+    def __init__(self, task: int):
+        super().__init__(f"a worker process died (killed, or out of memory) at task {task + 1}")
+        self.task = task
+
+
 def _start_worker(q) -> None:
     global _posted
     _posted = q
+    if sys.platform == "linux":  # die with the parent: a killed `vswarm label` leaves no worker
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
 
 
 def post(*message) -> None:
@@ -76,6 +94,8 @@ def run_in_order(
                 if not f.cancelled() and f.exception() is None:
                     on_result(i, f.result())
     _drain(q, on_message, timeout=0.0)
+    if isinstance(failed, BrokenProcessPool):
+        raise WorkerDied(handed) from failed
     if failed is not None:
         raise failed
 
