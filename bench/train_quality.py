@@ -6,11 +6,17 @@ time of each.
         [--img 320] [--images 600] [--every 5] [--weights COCO.weights]
         [--ultralytics /path/to/throwaway-venv/bin/python] [--yolov5 PYTHON] [--no-ours]
         [--recipe auto] [--seed 0]
-        [--hyp-set KEY=VALUE ...] [--runs DIR]
+        [--hyp-set KEY=VALUE ...] [--runs DIR] [--folds K [--per-clip N] [--fold-seed S]]
 
 - ``synthetic``: ``--images`` images from ``write_dataset`` (80 % train, 20 % val).
 - ``real``: every ``--every``-th frame of the Halmstad clips with their hand-drawn boxes,
   split by clip (VAL_CLIPS held out, one per distance bin and drone size).
+- ``real --folds K``: the 81 clips of ``halmstad-dev`` and ``halmstad-more``, ``--per-clip``
+  hand-boxed frames each (spread evenly over the clip), cross-validated by clip: K folds,
+  balanced over distance bin and drone type (``assign_folds``), each trained on the other K-1
+  and scored on its own clips; each fold's figures and their mean and spread (sample standard
+  deviation) are printed and recorded. ``--fold-seed`` deals the clips anew: another split.
+  A lever holds only where its gain exceeds that spread.
 - a dataset YAML: its train and val splits as they are (e.g. ``data/demo/dataset/data.yaml``).
 - ``--weights``: our run starts from that file (e.g. ../shared/weights/yolov3-tiny.weights,
   the paper's way) instead of from scratch; Ultralytics always runs from scratch.
@@ -36,8 +42,10 @@ time of each.
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import os
+import random
 import subprocess
 import tempfile
 import time
@@ -58,6 +66,7 @@ from vswarm_train.train import TrainConfig, train
 
 ROOT = Path(__file__).resolve().parents[1]
 REAL = ROOT.parent / "shared" / "real" / "halmstad-dev"
+MORE = ROOT.parent / "shared" / "real" / "halmstad-more"
 VAL_CLIPS = ("V_DRONE_010", "V_DRONE_042", "V_DRONE_075", "V_DRONE_091")
 
 ULTRALYTICS_RUN = r"""
@@ -100,6 +109,120 @@ def real_dataset(root: Path, every: int) -> Path:
         (val if clip in VAL_CLIPS else train).append(f"images/{clip}")
     write_data_yaml(root / "data.yaml", root.resolve(), train, val)
     return root / "data.yaml"
+
+
+def clip_rows() -> list[dict]:
+    """Manifest rows of the 81 clips (``halmstad-dev`` and ``halmstad-more``), each with its
+    folder under "root"."""
+    rows = []
+    for root in (REAL, MORE):
+        with (root / "manifest.csv").open(newline="") as f:
+            rows += [{**r, "root": root, "clip": Path(r["video"]).stem} for r in csv.DictReader(f)]
+    return rows
+
+
+def assign_folds(rows: list[dict], k: int, seed: int) -> dict[str, int]:
+    """Clip -> fold 0..k-1, balanced over distance bin and drone type: the clips of each
+    (bin, type) group, in an order the ``seed`` shuffles, are dealt round the folds by one
+    counter that runs on from group to group, so every fold gets its share of each group and
+    the folds differ in size by at most one clip."""
+    rng = random.Random(seed)
+    groups: dict[tuple[str, str], list[str]] = {}
+    for r in sorted(rows, key=lambda r: r["clip"]):
+        groups.setdefault((r["distance_bin"], r["drone_type"]), []).append(r["clip"])
+    folds, dealt = {}, 0
+    for key in sorted(groups):
+        clips = groups[key]
+        rng.shuffle(clips)
+        for clip in clips:
+            folds[clip] = dealt % k
+            dealt += 1
+    return folds
+
+
+def clip_frames(root: Path, rows: list[dict], per_clip: int) -> None:
+    """``per_clip`` hand-boxed frames of each clip, spread evenly over it, as images/<clip>/
+    and labels/<clip>/ under ``root``."""
+    for r in rows:
+        clip, labels = r["clip"], r["root"] / "yolo" / r["clip"]
+        boxed = sorted(int(p.stem.split("_")[1]) for p in labels.glob("frame_*.txt"))
+        wanted = {boxed[round(i)] for i in np.linspace(0, len(boxed) - 1, per_clip)}
+        (root / "images" / clip).mkdir(parents=True, exist_ok=True)
+        (root / "labels" / clip).mkdir(parents=True, exist_ok=True)
+        for frame in VideoSource(r["root"] / "videos" / r["video"]).frames():
+            if frame.index in wanted:
+                stem = f"frame_{frame.index:06d}"
+                png = encode_image(frame.image, ".png")
+                (root / "images" / clip / f"{stem}.png").write_bytes(png)
+                (root / "labels" / clip / f"{stem}.txt").write_text(
+                    (labels / f"{stem}.txt").read_text()
+                )
+
+
+def cross_validate(args, tmp: Path) -> None:
+    """Train and score each of ``args.folds`` folds by clip; print and record each fold and
+    the mean and spread."""
+    rows = clip_rows()
+    folds = assign_folds(rows, args.folds, args.fold_seed)
+    root = tmp / "ds"
+    clip_frames(root, rows, args.per_clip)
+    setting = (
+        f"real, {len(rows)} clips x {args.per_clip} frames, {args.folds} folds by clip (fold "
+        f"seed {args.fold_seed}), {args.epochs} epochs at {args.img} px, batch {args.batch}, "
+        f"recipe {args.recipe}{' ' + ' '.join(args.hyp_set) if args.hyp_set else ''}, seed "
+        f"{args.seed}, from {args.weights.name if args.weights else 'scratch'}"
+    )
+    scores = []
+    for k in range(args.folds):
+        val = [f"images/{c}" for c in sorted(folds) if folds[c] == k]
+        train_ = [f"images/{c}" for c in sorted(folds) if folds[c] != k]
+        data = root / f"fold{k}.yaml"
+        write_data_yaml(data, root.resolve(), train_, val)
+        t0 = time.time()
+        result, _ = train_run(args, data, f"fold{k}", tmp)
+        scores.append((result["val/AP50"], result["val/P"], result["val/R"]))
+        print(
+            f"fold {k + 1}/{args.folds} ({len(val)} clips held out): AP@0.5 {scores[-1][0]:.3f}, "
+            f"P / R at confidence 0.5 {scores[-1][1]:.3f} / {scores[-1][2]:.3f}, "
+            f"{(time.time() - t0) / 60:.1f} min",
+            flush=True,
+        )
+    table = np.array(scores)
+    mean, spread = table.mean(0), table.std(0, ddof=1) if len(table) > 1 else np.zeros(3)
+    for j, what in enumerate(("AP@0.5", "precision at confidence 0.5", "recall at 0.5")):
+        record("train_quality", f"{setting}: {what}, mean of folds", mean[j], "share")
+        record("train_quality", f"{setting}: {what}, spread (sd) of folds", spread[j], "share")
+    print(
+        f"{setting}: AP@0.5 {mean[0]:.3f} +- {spread[0]:.3f}, P {mean[1]:.3f} +- "
+        f"{spread[1]:.3f}, R {mean[2]:.3f} +- {spread[2]:.3f} (mean +- sd over folds: "
+        + ", ".join(f"{a:.3f}" for a in table[:, 0])
+        + ")"
+    )
+
+
+def train_run(args, data: Path, name: str, tmp: Path, recipe: str | None = None):
+    """Our run of ``recipe`` (``args.recipe``) on ``data``: (its last epoch's row, validated;
+    why the recipe)."""
+    cfg = TrainConfig(
+        data=data,
+        epochs=args.epochs,
+        batch=args.batch,
+        img=args.img,
+        workers=args.workers,
+        weights=args.weights,
+        project=args.runs or tmp / "runs",
+        name=name,
+        val_every=args.epochs,
+        seed=args.seed,
+    )
+    hyp, why = run_hyperparameters(
+        recipe or args.recipe,
+        data=data,
+        epochs=args.epochs,
+        pretrained=args.weights is not None,
+        overrides=dict(item.split("=", 1) for item in args.hyp_set),
+    )
+    return train(cfg, hyp, log=print).last_epoch, why
 
 
 YOLOV5_RUN = r"""
@@ -195,9 +318,17 @@ def main() -> None:
         default=TrainConfig.seed,
         help="every run's seed (ours, Ultralytics', YOLOv5's): rerun to see the noise",
     )
+    parser.add_argument("--folds", type=int, default=None, help="real: cross-validate by clip")
+    parser.add_argument("--per-clip", type=int, default=4, help="--folds: frames per clip")
+    parser.add_argument("--fold-seed", type=int, default=0, help="--folds: deal the clips anew")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
+        if args.folds:
+            if args.data != "real":
+                parser.error("--folds cross-validates the real clips: give --data real")
+            cross_validate(args, tmp)
+            return
         if args.data not in ("synthetic", "real"):
             data = Path(args.data).resolve()
         elif args.data == "real":
@@ -214,27 +345,7 @@ def main() -> None:
         recipes += [args.baseline_recipe] if args.baseline_recipe else []
         for k, recipe in enumerate(recipes):
             t0 = time.time()
-            cfg = TrainConfig(
-                data=data,
-                epochs=args.epochs,
-                batch=args.batch,
-                img=args.img,
-                workers=args.workers,
-                weights=args.weights,
-                project=args.runs or tmp / "runs",
-                name=f"run{k}",
-                val_every=args.epochs,
-                seed=args.seed,
-            )
-            overrides = dict(item.split("=", 1) for item in args.hyp_set)
-            hyp, why = run_hyperparameters(
-                recipe,
-                data=data,
-                epochs=args.epochs,
-                pretrained=args.weights is not None,
-                overrides=overrides,
-            )
-            result = train(cfg, hyp, log=print).last_epoch
+            result, why = train_run(args, data, f"run{k}", tmp, recipe)
             ours[recipe] = result
             print(
                 f"ours ({why}){' ' + ' '.join(args.hyp_set) if args.hyp_set else ''}, {setting}, "
