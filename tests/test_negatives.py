@@ -119,7 +119,8 @@ def test_eval_recommends_the_checkpoints_threshold_and_counts_negatives(tmp_path
     ecfg = EvalConfig(
         width=160, height=128, project=tmp_path / "ev", previews=0, negatives=negatives
     )
-    r = run_eval(weights, data, CFG, ecfg)
+    lines: list[str] = []
+    r = run_eval(weights, data, CFG, ecfg, log=lines.append)
     m = json.loads((r.run_dir / "metrics.json").read_text())
     rec = m["recommended"]
     assert rec["confidence"] == 0.6 and rec["source"].startswith("best F1")
@@ -141,6 +142,8 @@ def test_eval_recommends_the_checkpoints_threshold_and_counts_negatives(tmp_path
     tp = rec["R"] * boxes
     assert tp == pytest.approx(round(tp)) and rec["P"] * kept == pytest.approx(tp)
     assert rec["R"] >= m["R"] and m["deploy"]["confidence"] == 0.5
+    assert lines[2].startswith("recommended confidence 0.60 (best F1")
+    assert f"{rates['recommended']:.4f} false positives per frame" in lines[2]
 
 
 def test_eval_without_a_recorded_threshold_recommends_the_papers(tmp_path):

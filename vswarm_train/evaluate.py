@@ -225,13 +225,7 @@ def run_eval(
     if not split.images:
         raise EvalError(f"{data}: the {ecfg.split} split has no images")
     ecfg, sized_from = sized_to_data(ecfg, split.images[0])
-    main_input = (stride_multiple(ecfg.height), stride_multiple(ecfg.width))
-    for w, h in ecfg.sizes if weights.suffix == ".onnx" else ():
-        if (stride_multiple(h), stride_multiple(w)) != main_input:
-            raise EvalError(
-                f"{weights}: an ONNX file has one input size, so it cannot sweep {w}x{h}; "
-                "sweep with the .pt and `runtime` onnxruntime"
-            )
+    _check_sweep(weights, ecfg)
     out = ecfg.run_dir()
 
     def score(width: int, height: int, tmp: Path, previews: int = 0):
@@ -257,7 +251,6 @@ def run_eval(
         main_predict, scores = score(ecfg.width, ecfg.height, Path(tmp), ecfg.previews)
         m = scores.metrics
         f1 = 2 * m.precision * m.recall / max(m.precision + m.recall, 1e-9)
-        best = m.best_f1
         report = {
             **m.as_dict(),
             "F1": f1,
@@ -286,23 +279,37 @@ def run_eval(
             report["sizes"] = rows
             _write_sizes(tmp, rows, ecfg)
         write_json(tmp / "metrics.json", report)
-    log(
-        f"{ecfg.split}: {m.images} images, {m.boxes} boxes: AP50 {m.ap50:.4f}  AP50-95 "
-        f"{m.ap:.4f}  P {m.precision:.3f}  R {m.recall:.3f}  F1 {f1:.3f} (P/R at confidence "
-        f"{DEPLOY_CONF}, NMS {DEPLOY_IOU}; {runtime} on {ecfg.device})"
-    )
-    log(
-        f"best F1 {best.f1:.3f} at confidence {best.confidence:.2f}: P {best.precision:.3f}  "
-        f"R {best.recall:.3f}"
-    )
-    rec = report["recommended"]
+    for line in summary_lines(report):
+        log(line)
+    return EvalReport(out, report)
+
+
+def _check_sweep(weights: Path, ecfg: EvalConfig) -> None:
+    """An ONNX file runs at the one input size it was exported for: no sweep of others."""
+    main_input = (stride_multiple(ecfg.height), stride_multiple(ecfg.width))
+    for w, h in ecfg.sizes if weights.suffix == ".onnx" else ():
+        if (stride_multiple(h), stride_multiple(w)) != main_input:
+            raise EvalError(
+                f"{weights}: an ONNX file has one input size, so it cannot sweep {w}x{h}; "
+                "sweep with the .pt and `runtime` onnxruntime"
+            )
+
+
+def summary_lines(r: dict) -> list[str]:
+    """What ``run_eval`` logs, from its metrics.json: AP and P / R at the paper's confidence,
+    the best F1, and the recommended confidence (with the false positives on negatives)."""
+    best, rec = r["best_f1"], r["recommended"]
     fp = rec.get("false_positives_per_frame")
-    log(
+    return [
+        f"{r['split']}: {r['images']} images, {r['boxes']} boxes: AP50 {r['AP50']:.4f}  AP50-95 "
+        f"{r['AP50-95']:.4f}  P {r['P']:.3f}  R {r['R']:.3f}  F1 {r['F1']:.3f} (P/R at "
+        f"confidence {DEPLOY_CONF}, NMS {DEPLOY_IOU}; {r['runtime']} on {r['device']})",
+        f"best F1 {best['F1']:.3f} at confidence {best['confidence']:.2f}: P {best['P']:.3f}  "
+        f"R {best['R']:.3f}",
         f"recommended confidence {rec['confidence']:.2f} ({rec['source']}; vswarm export writes "
         f"it into object_detection_node.yaml): P {rec['P']:.3f}  R {rec['R']:.3f}"
-        + (f", {fp:.4f} false positives per frame with no drone" if fp is not None else "")
-    )
-    return EvalReport(out, report)
+        + (f", {fp:.4f} false positives per frame with no drone" if fp is not None else ""),
+    ]
 
 
 def recommended_point(weights: Path, scores: SplitScores) -> dict:
