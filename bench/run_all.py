@@ -28,7 +28,12 @@ import torch
 BENCH = Path(__file__).resolve().parent
 SHARED = BENCH.parents[1] / "shared"
 COCO = SHARED / "weights" / "yolov3-tiny.weights"
-TRAIN_QUALITY = "train_quality.py --images 300 --epochs 6 --recipe short --baseline-recipe paper"
+# From the COCO weights, the paper's way and the README's: 6 epochs from scratch find nothing
+# on 240 images (AP 0 with either recipe, RESULTS.md of 2026-12-16 and -21), which tells nothing.
+TRAIN_QUALITY = (
+    "train_quality.py --images 300 --epochs 6 --weights ../../shared/weights/yolov3-tiny.weights"
+    " --recipe auto --baseline-recipe paper"
+)
 # (name, command after the interpreter, needs ../shared): the sizes of a quick run.
 BENCHMARKS = [
     ("label_speed", ["label_speed.py", "--frames", "300", "--repeats", "2"], False),
@@ -36,7 +41,7 @@ BENCHMARKS = [
     ("label_identity", ["label_identity.py", "--check", "label_identity.json"], False),
     ("train_speed", ["train_speed.py"], False),
     ("train_identity", ["train_identity.py", "--check", "train_identity.txt"], False),
-    ("train_quality", TRAIN_QUALITY.split(), False),
+    ("train_quality", TRAIN_QUALITY.split(), True),
     ("autolabel_train", ["autolabel_train.py", "--epochs", "3", "--every", "15", "--hand"], True),
     ("eval_speed", ["eval_speed.py", "--images", "400"], True),
     ("infer_speed", ["infer_speed.py", "--repeats", "10"], False),
@@ -57,14 +62,25 @@ def run(name: str, argv: list[str], results: Path) -> dict:
     env = dict(os.environ, VSWARM_BENCH_RESULTS=str(results), PYTHONPATH=str(BENCH))
     command = [sys.executable, *argv] if argv[0].endswith(".py") else ["bash", *argv]
     print(f"== {name}: {' '.join(argv)}", flush=True)
-    t0 = time.perf_counter()
+    t0, before = time.perf_counter(), cpu_ticks()
     done = subprocess.run(command, cwd=BENCH, env=env)
+    after = cpu_ticks()
+    total = sum(after) - sum(before)
     return {
         "name": name,
         "argv": argv,
         "status": done.returncode,
         "seconds": time.perf_counter() - t0,
+        "stolen": (after[7] - before[7]) / total if total and len(after) > 7 else None,
     }
+
+
+def cpu_ticks() -> list[int]:
+    """The machine's CPU time counters (/proc/stat, Linux; [] elsewhere): user, nice, system,
+    idle, iowait, irq, softirq, steal, ... The 8th, steal, is time a virtual machine's
+    host gave to others: where it is high, speed figures read low."""
+    stat = Path("/proc/stat")
+    return [int(v) for v in stat.read_text().splitlines()[0].split()[1:]] if stat.exists() else []
 
 
 def markdown(runs: list[dict], rows: list[dict], skipped: list[tuple[str, str]]) -> str:
@@ -89,14 +105,22 @@ def markdown(runs: list[dict], rows: list[dict], skipped: list[tuple[str, str]])
             f"{'-' if base is None else f'{base:.4g} ' + r['unit']} | {ratio} | "
             f"{r['target'] or '-'} |"
         )
-    lines += ["", "| benchmark | command | exit status | wall time |", "|---|---|---|---|"]
+    lines += [
+        "",
+        "CPU stolen: the share of the machine's CPU time its virtual machine's host gave to "
+        "others during the benchmark (/proc/stat steal); speed figures read low where it is high.",
+        "",
+        "| benchmark | command | exit status | wall time | CPU stolen |",
+        "|---|---|---|---|---|",
+    ]
     for r in runs:
+        stolen = "-" if r["stolen"] is None else f"{r['stolen']:.1%}"
         lines.append(
             f"| {r['name']} | `{' '.join(r['argv'])}` | {r['status']} | "
-            f"{r['seconds'] / 60:.1f} min |"
+            f"{r['seconds'] / 60:.1f} min | {stolen} |"
         )
     for name, why in skipped:
-        lines.append(f"| {name} | not run | - | {why} |")
+        lines.append(f"| {name} | not run | - | {why} | - |")
     return "\n".join(lines) + "\n"
 
 

@@ -21,6 +21,8 @@ from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
+import cv2
+
 from ..errors import VswarmError
 
 _posted: Any = None  # the worker's queue to the parent (set by _start_worker)
@@ -40,9 +42,12 @@ class WorkerDied(VswarmError, RuntimeError):
         self.task = task
 
 
-def _start_worker(q) -> None:
+def _start_worker(q, threads: int) -> None:
     global _posted
     _posted = q
+    # The cores shared out: each of N workers' OpenCV (KNN) on cores / N threads, not on all
+    # of them (per-pixel work: the same masks on any number of threads).
+    cv2.setNumThreads(threads)
     if sys.platform == "linux":  # die with the parent: a killed `vswarm label` leaves no worker
         PR_SET_PDEATHSIG = 1
         ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
@@ -72,7 +77,10 @@ def run_in_order(
     ctx = multiprocessing.get_context("spawn")  # no forked copies of the parent's threads
     q = ctx.Queue()
     workers = min(jobs, len(tasks))
-    with ProcessPoolExecutor(workers, ctx, initializer=_start_worker, initargs=(q,)) as pool:
+    threads = max(1, default_jobs() // workers)
+    with ProcessPoolExecutor(
+        workers, ctx, initializer=_start_worker, initargs=(q, threads)
+    ) as pool:
         futures: list[Future] = [pool.submit(_call, fn, task) for task in tasks]
         handed = 0
         failed: BaseException | None = None
