@@ -231,6 +231,20 @@ def real(cfg: LabelConfig) -> bool:
     shared = all(p >= 0.95 and r >= 0.6 for p, r in zip(ps, rs, strict=True))
     per_clip = all(p >= 0.95 and r >= 0.6 for p, r in zip(own_ps, own_rs, strict=True))
     mean_ok = np.nanmean(ps) >= 0.95 and np.mean(rs) >= 0.6
+    for what, (cp, cr) in (
+        ("the shared map", (ps, rs)),
+        (f"its own map (first {HAND_FRAMES} frames)", (own_ps, own_rs)),
+        ("a map fitted on all its hand boxes (the linear bound)", (best_ps, best_rs)),
+    ):
+        met = sum(p >= 0.95 and r >= 0.6 for p, r in zip(cp, cr, strict=True))
+        record(
+            "label_quality",
+            f"real, {len(names)} Halmstad clips: clips at precision >= 0.95 and recall >= 0.6 "
+            f"with {what}",
+            met,
+            "clips",
+            target=f"{len(names)} (box size differs by clip: issue 29)",
+        )
     print(
         f"real targets (precision >= 0.95, recall >= 0.6): on average with the shared map "
         f"{'met' if mean_ok else 'NOT met'}; every clip with the shared map "

@@ -106,7 +106,7 @@ def train(
         config = resumed_config(config)
     else:
         if time and recipe == "auto" and hyp is None:  # auto reasons from what the time affords
-            epochs = round(budget_epochs(config, show.console.print), 1)
+            epochs = round(budget_epochs(config, show.say), 1)
         hyperparameters, why = run_hyperparameters(
             recipe,
             data=config.data,
@@ -120,7 +120,7 @@ def train(
         result = train_run(
             config,
             hyperparameters,
-            log=show.console.print,
+            log=show.say,
             on_batch=show.EpochBar(progress, config.batch),
         )
     if result.run_dir:  # None on the other processes of a distributed run
@@ -329,7 +329,7 @@ def export(
         name=name,
         exist_ok=exist_ok,
     )
-    result = run_export(weights, cfg, ecfg, log=show.console.print)
+    result = run_export(weights, cfg, ecfg, log=show.say)
     show.console.print(f"export: {result.run_dir} (manifest.json lists every file)")
 
 

@@ -29,8 +29,14 @@ err_console = Console(stderr=True)
 
 
 def warn(message: str) -> None:
-    """A library warning (a corrupt frame, a stale temporary removed), on stderr."""
-    err_console.print(f"[yellow]warning:[/] {message}", highlight=False)
+    """A library warning (a corrupt frame, a stale temporary removed), on stderr; unwrapped,
+    so a path in it stays whole to copy (the terminal wraps the line)."""
+    err_console.print(f"[yellow]warning:[/] {message}", highlight=False, soft_wrap=True)
+
+
+def say(message: str) -> None:
+    """A library's log line (training's epochs, what a resume removed), unwrapped."""
+    console.print(message, soft_wrap=True)
 
 
 def progress_bars() -> Progress:
