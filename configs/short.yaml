@@ -13,6 +13,12 @@
 # without --weights). With this file as it is: real clips AP@0.5 0.908, precision / recall
 # 0.887 / 0.899 at confidence 0.5 (from scratch 0.301, 0.444 / 0.101); demo AP@0.5 0.953,
 # 0.929 / 0.967.
+# Cross-validated by clip (2026-12-21; `bench/train_quality.py --data real --folds 3 --per-clip 4
+# --epochs 10 --img 416 --weights ../shared/weights/yolov3-tiny.weights`: all 81 Halmstad clips,
+# 4 hand-boxed frames each, 3 folds balanced over distance bin and drone type): AP@0.5 0.765 +-
+# 0.046 (folds 0.794, 0.789, 0.713), precision / recall at 0.5 0.889 +- 0.025 / 0.432 +- 0.081.
+# The single split above holds out 4 clips and reads 0.14 higher: the figures below, each from
+# that split, are not yet re-measured across folds, and a gain under 0.05 is within the spread.
 # Each "measured" below is this file with that one value changed, as the file stood then.
 lr0: 0.002               # AdamW's step is about lr0 per weight, whatever the gradient's scale
 lrf: 0.05                # as the paper: cosine to 5 % of lr0
