@@ -128,11 +128,16 @@ def _maximum(a: Array, b: Array) -> Array:
 def pairwise_iou(boxes1: Array, boxes2: Array) -> Array:
     """IoU of every xyxy box of (K, 4) with every one of (M, 4) -> (K, M); 0 where both are
     empty."""
-    lo = _maximum(boxes1[:, None, :2], boxes2[None, :, :2])
-    hi = _minimum(boxes1[:, None, 2:4], boxes2[None, :, 2:4])
-    inter = (hi - lo).clip(0).prod(-1)
-    area1 = (boxes1[:, 2:4] - boxes1[:, :2]).clip(0).prod(-1)
-    area2 = (boxes2[:, 2:4] - boxes2[:, :2]).clip(0).prod(-1)
+    # Coordinate by coordinate, without a (K, M, 2) array and its .prod(-1): NMS calls this
+    # once per kept box, where that set-up was 1.5x the arithmetic (62 against 41 us for 1 x
+    # 399 boxes; the same values, bit for bit).
+    x1 = _maximum(boxes1[:, None, 0], boxes2[None, :, 0])
+    y1 = _maximum(boxes1[:, None, 1], boxes2[None, :, 1])
+    x2 = _minimum(boxes1[:, None, 2], boxes2[None, :, 2])
+    y2 = _minimum(boxes1[:, None, 3], boxes2[None, :, 3])
+    inter = (x2 - x1).clip(0) * (y2 - y1).clip(0)
+    area1 = (boxes1[:, 2] - boxes1[:, 0]).clip(0) * (boxes1[:, 3] - boxes1[:, 1]).clip(0)
+    area2 = (boxes2[:, 2] - boxes2[:, 0]).clip(0) * (boxes2[:, 3] - boxes2[:, 1]).clip(0)
     return inter / (area1[:, None] + area2[None, :] - inter + EPS)
 
 
