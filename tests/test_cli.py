@@ -508,6 +508,7 @@ def test_eval_passes_its_options(monkeypatch, tmp_path):
     sweep = {"size": "320x240", "AP50": 0.4, "median_ms": 80.0, "p90_ms": 90.0}
     result_row["sizes"] = [sweep | {"images_per_s": 50.0}]
     result_row["recommended"] = {"confidence": 0.42, "source": "best F1", "P": 0.77, "R": 0.66}
+    result_row["recommended"]["F1"] = 0.71
     at = {"recommended": 0.42, "deploy": 0.5, "best_f1": 0.37}
     rates = {"recommended": 0.0125, "deploy": 0.01, "best_f1": 0.02}
     result_row["negatives"] = {

@@ -177,7 +177,7 @@ def eval_command(
     with show.progress_bars() as progress:
         report = run_eval(weights, data, cfg, ecfg, on_batch=show.Bars(progress, "batches"))
     for warning in report.metrics.get("negatives", {}).get("warnings", []):
-        show.console.print(f"warning: {warning}")
+        show.warn(warning)
     show.console.print(show.eval_table(report.metrics))
     show.console.print(show.thresholds_table(report.metrics))
     if report.metrics.get("sizes"):

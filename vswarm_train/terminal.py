@@ -160,13 +160,12 @@ def thresholds_table(result: dict) -> Table:
         table.add_column("FP / frame", justify="right")
     rec, best = result["recommended"], result["best_f1"]
     rows = [
-        ("deploy", result["deploy"]["confidence"], "the paper's", result["P"], result["R"]),
-        ("recommended", rec["confidence"], f"recommended ({rec['source']})", rec["P"], rec["R"]),
-        ("best_f1", best["confidence"], "best F1 of this split", best["P"], best["R"]),
+        ("deploy", result["deploy"]["confidence"], "the paper's", result),
+        ("recommended", rec["confidence"], f"recommended ({rec['source']})", rec),
+        ("best_f1", best["confidence"], "best F1 of this split", best),
     ]
-    for key, conf, what, p, r in rows:
-        f1 = 2 * p * r / (p + r) if p + r else 0.0
-        cells = [f"{conf:.2f}", what, f"{p:.3f}", f"{r:.3f}", f"{f1:.3f}"]
+    for key, conf, what, point in rows:
+        cells = [f"{conf:.2f}", what, *(f"{point[k]:.3f}" for k in ("P", "R", "F1"))]
         if negatives:
             cells.append(f"{negatives['false_positives_per_frame'][key]['rate']:.4f}")
         table.add_row(*cells)
