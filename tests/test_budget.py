@@ -55,15 +55,19 @@ def test_a_run_for_a_time_stops_on_time_with_its_weights(tmp_path):
     them from its speed, stops on the clock (well before the 77 epochs it was not asked for),
     validates and saves as a last epoch does, and the learning rate has passed the cosine's
     half-way value (0.00525 at half the budget; by epochs, its fifth epoch of 77 would be at
-    0.0099)."""
+    0.0099). The hyperparameters come from a function of the epochs the probe found affordable,
+    as --recipe auto's do: it is called once, with those epochs, and the speed probed once."""
     data = write_dataset(tmp_path / "ds", 10, 2, FlightConfig(width=160, height=120))
     cfg = TrainConfig(data=data, time=0.5, batch=4, img=128, workers=0, project=tmp_path, name="t")
     lines: list[str] = []
     t0 = time.monotonic()
-    result = train(cfg, Hyp(), log=lines.append)
+    asked: list[float] = []
+    result = train(cfg, lambda epochs: asked.append(epochs) or Hyp(), log=lines.append)
     wall = time.monotonic() - t0
     assert wall < 30 + 15, wall  # 30 s, then one batch, the last validation and the saves
-    assert any(line.startswith("time 0.5 min: ") for line in lines), lines
+    probes = [line for line in lines if line.startswith("time 0.5 min: ")]
+    assert len(probes) == 1, lines
+    assert len(asked) == 1 and f"about {asked[0]:.1f} epochs" in probes[0]
     with (result.run_dir / "results.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert 2 <= len(rows) < 77
@@ -79,17 +83,30 @@ def test_time_must_be_positive():
 
 
 def test_cli_time_reaches_the_run_and_auto_reasons_from_what_it_affords(monkeypatch, tmp_path):
-    """--time reaches TrainConfig; --recipe auto takes the epochs the time affords (here the
-    estimate is replaced by 400 epochs: 8 images x 400 / 64 = 50 updates) as its run length."""
+    """--time reaches TrainConfig; with --recipe auto the library receives a function of the
+    epochs that its own speed probe finds the time affords (no probe of the CLI's own, outside
+    the budget): given 400 epochs (8 images x 400 / 64 = 50 updates) it picks and says scratch.
+    With --epochs the library receives the hyperparameters themselves."""
     data = write_dataset(tmp_path / "ds", 10, 0, FlightConfig(width=160, height=120))
     seen = {}
-    monkeypatch.setattr(cli, "budget_epochs", lambda c, log: seen.update(probed=c) or 400.0)
     monkeypatch.setattr(
         cli, "train_run", lambda c, h, **k: seen.update(c=c, h=h) or TrainResult(None, {})
     )
     result = CliRunner().invoke(cli.app, ["train", "--data", str(data), "--time", "20"])
     assert result.exit_code == 0, result.output
-    assert seen["c"].time == 20 and seen["probed"].time == 20
-    assert "recipe auto -> scratch: 8 images x 400 epochs = 50 updates" in result.output
+    assert seen["c"].time == 20 and callable(seen["h"])
+    assert "recipe auto" not in result.output  # not chosen before the run knows its epochs
+    assert seen["h"](400.0) == Hyp.load(cli.recipe_file("scratch"))
+    result = CliRunner().invoke(cli.app, ["train", "--data", str(data), "--epochs", "400"])
+    assert result.exit_code == 0 and isinstance(seen["h"], Hyp)
     result = CliRunner().invoke(cli.app, ["train", "--data", str(data), "--time", "-1"])
     assert result.exit_code == 1 and "time must be positive minutes, got -1" in result.output
+
+
+def test_cli_auto_on_a_time_says_what_it_chose(monkeypatch, tmp_path):
+    """The recipe's reason is printed when the run resolves it (400 epochs here)."""
+    data = write_dataset(tmp_path / "ds", 10, 0, FlightConfig(width=160, height=120))
+    monkeypatch.setattr(cli, "train_run", lambda c, h, **k: h(400.0) and TrainResult(None, {}))
+    result = CliRunner().invoke(cli.app, ["train", "--data", str(data), "--time", "20"])
+    assert result.exit_code == 0, result.output
+    assert "recipe auto -> scratch: 8 images x 400 epochs = 50 updates" in result.output

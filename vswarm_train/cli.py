@@ -23,7 +23,6 @@ from .export import FORMATS, ExportConfig, check_formats
 from .export import export as run_export
 from .localize import LocalizeConfig, read_detections, run_localize
 from .recipes import RECIPES, recipe_file, run_hyperparameters
-from .train import budget_epochs
 from .train import train as train_run
 from .train_config import Hyp, TrainConfig, resumed_config
 
@@ -105,17 +104,22 @@ def train(
     if resume:  # its batch, for the progress bar's images/s
         config = resumed_config(config)
     else:
-        if time and recipe == "auto" and hyp is None:  # auto reasons from what the time affords
-            epochs = round(budget_epochs(config, show.say), 1)
-        hyperparameters, why = run_hyperparameters(
-            recipe,
-            data=config.data,
-            epochs=epochs,
-            pretrained=weights is not None,
-            hyp_file=hyp,
-            overrides=overrides,
-        )
-        show.console.print(why)
+
+        def recipe_for(run_epochs: float) -> Hyp:
+            chosen, why = run_hyperparameters(
+                recipe,
+                data=config.data,
+                epochs=run_epochs,
+                pretrained=weights is not None,
+                hyp_file=hyp,
+                overrides=overrides,
+            )
+            show.console.print(why)
+            return chosen
+
+        # --recipe auto on a run for a time reasons from the epochs that the run's own speed
+        # probe finds the time affords: train() calls recipe_for with them
+        hyperparameters = recipe_for if time and recipe == "auto" else recipe_for(epochs)
     with show.progress_bars() as progress:
         result = train_run(
             config,

@@ -31,7 +31,7 @@ from torch.utils.data.distributed import DistributedSampler
 from .budget import SAVE_SECONDS, TimeBudget, affordable_epochs, planned_epochs, probe_speed
 from .checkpoints import checkpoint_state, new_run_folder, restore, resume_state, save_checkpoint
 from .darknet import build_model, load_weights_into
-from .data import YoloDataset, collate, load_split, seed_worker, to_input
+from .data import Split, YoloDataset, collate, load_split, seed_worker, to_input
 from .errors import SettingsError
 from .evaluate import evaluate
 from .faults import kill_point
@@ -176,19 +176,16 @@ def distributed_setup(requested: str) -> tuple[int, int, torch.device]:
     return rank, world, device
 
 
-def make_datasets(
-    cfg: TrainConfig, hyp: Hyp, classes: int, log: Callable[[str], None]
-) -> tuple[YoloDataset, YoloDataset]:
-    """Training (augmented by ``hyp``, an ``AugmentConfig``) and validation (letterboxed)
-    datasets, labels checked (each label file skipped with ``skip_bad`` is logged)."""
+def load_splits(cfg: TrainConfig, classes: int, log: Callable[[str], None]) -> tuple[Split, Split]:
+    """The training and validation splits, labels checked (each label file skipped with
+    ``skip_bad`` is logged)."""
     train_split = load_split(Path(cfg.data), "train", cfg.skip_bad, classes)
     val_split = load_split(Path(cfg.data), "val", cfg.skip_bad, classes)
     for problem in train_split.bad + val_split.bad:
         log(f"warning: skipped {problem}")
     if not train_split.images:
         raise FormatError(f"{cfg.data}: the train split holds no images")
-    train_ds = YoloDataset(train_split, cfg.img, hyp, cfg.cache)
-    return train_ds, YoloDataset(val_split, cfg.img, None, cfg.cache)
+    return train_split, val_split
 
 
 def load_model(cfg: TrainConfig, resuming: bool, device: torch.device, log) -> nn.Module:
@@ -212,17 +209,20 @@ def make_plan(cfg: TrainConfig, hyp: Hyp, model, images, world, device, main, ep
     return Plan(hyp, whole, warmup, cfg.batch, cfg.img, device, world, ema, scaler, budget)
 
 
-def start_budget(cfg: TrainConfig, run_dir, model, loss_fn, datasets, device, started, log):
+def start_budget(cfg: TrainConfig, model, splits, device, started, log):
     """(the run's ``TimeBudget`` of ``cfg.time`` minutes from ``started``, the epochs it
     affords): a resumed run's time so far (its results.csv) is spent already; an epoch's cost
-    is probed (``budget.probe_speed``), or, resuming, the mean of the epochs run so far."""
-    train_ds, val_ds = datasets
-    rows = read_results(Path(run_dir) / "results.csv") if run_dir else []
+    is probed (``budget.probe_speed``: the training images unaugmented, as big as augmented
+    ones, and a loss of the default settings, since the run's hyperparameters may wait for
+    these epochs), or, resuming, the mean of the epochs run so far."""
+    train_split, val_split = splits
+    rows = read_results(Path(cfg.resume) / "results.csv") if cfg.resume else []
     times = [float(r["time"]) for r in rows]
     budget = TimeBudget(cfg.time * 60, spent=sum(times), started=started)
-    speed = probe_speed(model, loss_fn, train_ds, val_ds, cfg.batch, device)
+    probe_sets = (YoloDataset(train_split, cfg.img, None), YoloDataset(val_split, cfg.img, None))
+    speed = probe_speed(model, YoloLoss(model, Hyp()), *probe_sets, cfg.batch, device)
     budget.reserve = speed.val_seconds + SAVE_SECONDS
-    batches = math.ceil(len(train_ds) / cfg.batch)
+    batches = math.ceil(len(train_split.images) / cfg.batch)
     probed = batches * speed.batch_seconds + speed.val_seconds / cfg.val_every
     epoch_seconds = sum(times) / len(times) if times else probed
     epochs = affordable_epochs(budget, epoch_seconds, len(times))
@@ -232,18 +232,6 @@ def start_budget(cfg: TrainConfig, run_dir, model, loss_fn, datasets, device, st
         "epochs; the learning rate follows the clock, the estimate is corrected each epoch"
     )
     return budget, epochs
-
-
-def budget_epochs(cfg: TrainConfig, log: Callable[[str], None]) -> float:
-    """The epochs a fresh run of ``cfg.time`` minutes affords at the speed probed on its
-    model, weights and data (the default augmentation): what ``--recipe auto`` reasons from
-    before the run's own hyperparameters are known."""
-    device = torch.device(cfg.device)
-    model = load_model(cfg, False, device, lambda _: None)
-    hyp = Hyp()
-    datasets = make_datasets(cfg, hyp, model.yolo_layers[0].no - 5, lambda _: None)
-    loss_fn = YoloLoss(model, hyp)
-    return start_budget(cfg, None, model, loss_fn, datasets, device, time.monotonic(), log)[1]
 
 
 def refit_to_budget(plan: Plan, epoch_seconds: float, epochs_done: int, batches: int) -> Plan:
@@ -303,15 +291,17 @@ class TrainResult:
 
 def train(
     cfg: TrainConfig,
-    hyp: Hyp | None = None,
+    hyp: Hyp | Callable[[float], Hyp] | None = None,
     *,
     log: Callable[[str], None] | None = None,
     on_batch: Callable[[int, int, int, float, float], None] | None = None,
 ) -> TrainResult:
     """Train; returns the run folder and the last epoch's row of results.csv.
 
-    ``hyp``: the hyperparameters (a recipe's, ``Hyp.load``); a resumed run (``cfg.resume``)
-    takes its own and must not be given any. ``log`` gets each line a run reports (the epochs,
+    ``hyp``: the hyperparameters (a recipe's, ``Hyp.load``), or a function of the run's epochs
+    that gives them (``--recipe auto`` for a ``time``: the epochs the run's own speed probe
+    affords, the probe's time counted in the budget); a resumed run (``cfg.resume``) takes its
+    own and must not be given any. ``log`` gets each line a run reports (the epochs,
     warnings; None: nothing); ``on_batch`` (epoch, batches done, batches in the epoch, mean box
     loss, mean obj loss) drives a progress bar. Under ``torchrun`` every process runs this;
     ``cfg.batch`` is the global batch, and only rank 0 logs, validates and writes files.
@@ -331,7 +321,13 @@ def train(
     torch.manual_seed(cfg.seed)
     resumed, hyp = resume_state(cfg, main, log) if cfg.resume else (None, hyp)
     model = load_model(cfg, resumed is not None, device, log)
-    train_ds, val_ds = make_datasets(cfg, hyp, model.yolo_layers[0].no - 5, log)
+    splits = load_splits(cfg, model.yolo_layers[0].no - 5, log)
+    budget, epochs = (
+        start_budget(cfg, model, splits, device, started, log) if cfg.time else (None, cfg.epochs)
+    )
+    hyp = hyp(epochs) if callable(hyp) else hyp  # e.g. recipe auto, from the epochs affordable
+    train_ds = YoloDataset(splits[0], cfg.img, hyp, cfg.cache)
+    val_ds = YoloDataset(splits[1], cfg.img, None, cfg.cache)
     if cfg.resume:
         run_dir: Path | None = Path(cfg.resume)
     else:  # only the main process of a distributed run writes
@@ -339,11 +335,6 @@ def train(
     val_loader = torch.utils.data.DataLoader(val_ds, shuffle=False, **loader_args(cfg, world))
     optimizer = make_optimizer(model, hyp)
     loss_fn = YoloLoss(model, hyp)
-    budget, epochs = (
-        start_budget(cfg, run_dir, model, loss_fn, (train_ds, val_ds), device, started, log)
-        if cfg.time
-        else (None, cfg.epochs)
-    )
     plan = make_plan(cfg, hyp, model, len(train_ds), world, device, main, epochs, budget)
     start, iteration, best = 0, 0, -1.0
     if resumed:
