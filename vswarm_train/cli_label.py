@@ -79,6 +79,7 @@ def label_run(
     set_: o.SetOpt = None,
     history: o.HistoryOpt = None,
     every: o.EveryOpt = None,
+    select: o.SelectOpt = None,
     max_frames: o.MaxFramesOpt = None,
     size_map: Annotated[
         Path | None, typer.Option(help="Size map YAML from `vswarm label calibrate`.")
@@ -112,7 +113,9 @@ def label_run(
     ] = None,
 ) -> None:
     """Label tripod footage by background subtraction into a YOLO dataset."""
-    cfg = o.label_settings(settings_file, set_, history=history, every=every, max_frames=max_frames)
+    cfg = o.label_settings(
+        settings_file, set_, history=history, every=every, select=select, max_frames=max_frames
+    )
     with show.progress_bars() as progress:
         results = label_dataset(
             sources,

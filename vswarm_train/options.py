@@ -147,6 +147,7 @@ SetOpt = Annotated[
 HistoryOpt = Annotated[int | None, opt(LabelConfig, "history")]
 EveryOpt = Annotated[int | None, opt(LabelConfig, "every")]
 MaxFramesOpt = Annotated[int | None, opt(LabelConfig, "max_frames")]
+SelectOpt = Annotated[int | None, opt(LabelConfig, "select")]
 WeightsOpt = Annotated[
     Path, typer.Option(help="Our .pt, the flight-stack .pt, Darknet .weights or an exported .onnx.")
 ]

@@ -92,25 +92,25 @@ class EpochBar:
 
 
 def label_table(results) -> Table:
-    """Frames read, labelled and skipped per reason, a row per flight (and their total). The
+    """Frames read, labelled (written), left out by --select, written as background and
+    skipped per reason, a row per flight (and their total). The
     reasons share one column, most frequent first, so the table fits a terminal of any width
     however many reasons occur."""
     rows = summary_rows(results)
     if len(rows) > 1:
         rows.append({k: "total" if k == "flight" else sum(r[k] for r in rows) for k in rows[0]})
     corrupt = any(r["corrupt"] for r in rows)
-    background = any(r["background"] for r in rows)
+    extra = [c for c in ("unselected", "background") if any(r[c] for r in rows)]
     table = Table(title="vswarm label")
     table.add_column("flight", no_wrap=True)
-    for c in ("read", "labelled", *(["background"] if background else [])):
+    for c in ("read", "labelled", *extra):
         table.add_column(c, justify="right")
     table.add_column("skipped, by reason")
     if corrupt:
         table.add_column("corrupt", justify="right")
     for r in rows:
         counts = sorted(((r[k], k) for k in REASONS if r[k]), key=lambda c: (-c[0], c[1]))
-        cells = [r["flight"], str(r["read"]), str(r["labelled"])]
-        cells += [str(r["background"])] if background else []
+        cells = [r["flight"], str(r["read"]), str(r["labelled"]), *(str(r[c]) for c in extra)]
         cells.append(", ".join(f"{reason} {n}" for n, reason in counts) or "-")
         table.add_row(*cells, *([str(r["corrupt"])] if corrupt else []))
     return table

@@ -83,6 +83,16 @@ class LabelConfig:
     )
     every: int = setting(1, "label every n-th frame (the subtractor still sees every frame)")
     max_frames: int | None = setting(None, "stop after this many source frames")
+    select: int | None = setting(
+        None,
+        "keep at most this many labelled frames per flight, spread over it, near-duplicates "
+        "left out (the others are reported `unselected`); empty: every labelled frame",
+    )
+    duplicate_shift: float = setting(
+        0.25,
+        "--select: a box within this share of its size of a kept one, in position and size, "
+        "is a near-duplicate",
+    )
     prime_seconds: float = setting(
         5.0,
         "s of first frames whose per-pixel median starts the slow background (they wait in "
@@ -139,6 +149,7 @@ class LabelConfig:
                 "track_gap_frames",
                 "max_size_change",
                 "max_frames",
+                "select",
             ),
             positive=(
                 "dist2_threshold",
@@ -147,6 +158,7 @@ class LabelConfig:
                 "clutter_onsets",
                 "clutter_share",
                 "history_seconds",
+                "duplicate_shift",
             ),
             non_negative=(
                 "dilate_iterations",
@@ -219,7 +231,8 @@ def labelled_fps(path) -> float | None:
 class Decision:
     """What the labeller did with one frame."""
 
-    status: str  # "labelled" or "skipped"
+    # "labelled", "skipped", "background", or "unselected": labelled, left out by `select`
+    status: str
     reason: str  # "" when labelled, else a Skip
     box: BoxXYXY | None  # the label (after the size map), pixel xyxy
     raw_box: BoxXYXY | None = None  # the undilated extent before the size map, pixel xyxy

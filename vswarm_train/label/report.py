@@ -36,6 +36,11 @@ class FlightResult:
         """Frames written as background images (``vswarm label --background``)."""
         return sum(d.status == "background" for _, _, d in self.decisions)
 
+    @property
+    def unselected(self) -> int:
+        """Labelled frames that ``select`` left out (no files written)."""
+        return sum(d.status == "unselected" for _, _, d in self.decisions)
+
     def skipped_by_reason(self) -> Counter:
         return Counter(d.reason for _, _, d in self.decisions if d.status == "skipped")
 
@@ -130,6 +135,7 @@ def summary_rows(results: Sequence[FlightResult]) -> list[dict]:
         skipped = r.skipped_by_reason()
         row = {"flight": r.name, "read": r.frames_read, "labelled": r.labelled}
         row["background"] = r.background
+        row["unselected"] = r.unselected
         row.update({reason: skipped.get(reason, 0) for reason in REASONS})
         row["corrupt"] = r.corrupt_frames
         rows.append(row)
