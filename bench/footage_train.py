@@ -1,0 +1,189 @@
+"""Footage to detector, as a user runs it, judged on clips it never saw: the raw video of the
+81 Halmstad clips through `vswarm label` (its defaults, `--select N` frames per clip), `vswarm
+train --time T` from the COCO weights (`--recipe auto`), scored on the held-out clips' hand
+boxes, cross-validated by clip (the folds of train_quality.py).
+
+    .venv/bin/python bench/footage_train.py [--per-clip 4 16 64] [--time 10] [--folds 3]
+        [--fold-seed 0] [--img 416] [--batch 16] [--jobs N] [--background] [--runs DIR]
+
+The clips are labelled once, with ``--select`` the largest N; a smaller N keeps the spread
+``select_spread`` makes of those frames. Each fold trains on the other folds' clips and
+validates (best.pt, its recommended confidence) on 4 hand-boxed frames of each held-out clip;
+``vswarm eval`` then scores best.pt there (AP@0.5, P / R at 0.5 and at the recommended
+confidence) and counts its false positives per frame on half the negative clips (birds,
+airplanes, helicopters: every 10th frame). ``--background`` also trains on the other half's
+every 10th frame as background images (empty label files).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from results import record  # bench/, beside this file
+from train_quality import MORE, REAL, assign_folds, clip_frames, clip_rows
+
+from vswarm_train.boxes import BoxXYXY
+from vswarm_train.evaluate import EvalConfig, run_eval
+from vswarm_train.formats import write_data_yaml
+from vswarm_train.label.autolabel import label_dataset
+from vswarm_train.label.config import LabelConfig
+from vswarm_train.label.parallel import default_jobs
+from vswarm_train.label.select import select_spread
+from vswarm_train.recipes import run_hyperparameters
+from vswarm_train.train import TrainConfig, train
+
+COCO = REAL.parents[1] / "weights" / "yolov3-tiny.weights"
+NEGATIVES = MORE.parent / "halmstad-negatives" / "videos"
+HAND_PER_CLIP = 4  # validation frames of each held-out clip, as train_quality.py --folds
+
+
+def kept_frames(root: Path, clip: str, n: int) -> list[str]:
+    """The images of ``clip`` in the autolabelled dataset at ``root`` that ``--select n``
+    keeps of those written (their boxes from the report), relative to ``root``."""
+    with (root / "report" / f"{clip}.csv").open(newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r["status"] == "labelled"]
+    boxes = [
+        (int(r["index"]), BoxXYXY(*(float(r[k]) for k in ("x1", "y1", "x2", "y2")))) for r in rows
+    ]
+    return [f"auto/images/{clip}/frame_{i:06d}.png" for i in select_spread(boxes, n, 0.25)]
+
+
+def split_negatives(tmp: Path) -> tuple[list[Path], Path]:
+    """(the negative clips to train on as background, a folder linking the others to score)."""
+    videos = sorted(NEGATIVES.glob("*.mp4"))
+    scored = tmp / "negatives"
+    scored.mkdir()
+    for v in videos[1::2]:
+        (scored / v.name).symlink_to(v)
+    return videos[::2], scored
+
+
+def run_fold(args, root: Path, data: Path, name: str, negatives: Path) -> dict:
+    """Train for ``args.time`` minutes on ``data``, then `vswarm eval` best.pt on its val
+    split and the negatives; the figures of the fold."""
+    cfg = TrainConfig(
+        data=data,
+        weights=COCO,
+        time=args.time,
+        batch=args.batch,
+        img=args.img,
+        workers=args.workers,
+        project=args.runs or root / "runs",
+        name=name,
+        seed=args.seed,
+    )
+
+    def recipe(epochs: float):
+        hyp, why = run_hyperparameters("auto", data=data, epochs=epochs, pretrained=True)
+        print(why, flush=True)
+        return hyp
+
+    t0 = time.time()
+    result = train(cfg, recipe, log=print)
+    minutes = (time.time() - t0) / 60
+    ecfg = EvalConfig(
+        long_side=args.img, negatives=negatives, project=root / "eval", name=name, previews=0
+    )
+    report = run_eval(result.run_dir / "weights" / "best.pt", data, cfg.cfg, ecfg, log=print)
+    m, rec = report.metrics, report.metrics["recommended"]
+    return {
+        "AP50": m["AP50"],
+        "P": m["P"],
+        "R": m["R"],
+        "conf": rec["confidence"],
+        "P_rec": rec["P"],
+        "R_rec": rec["R"],
+        "fp": rec["false_positives_per_frame"],
+        "epochs": float(result.last_epoch["epoch"]),
+        "minutes": minutes,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--per-clip", type=int, nargs="+", default=[4, 16, 64])
+    parser.add_argument("--time", type=float, default=10.0, help="minutes of training per fold")
+    parser.add_argument("--folds", type=int, default=3)
+    parser.add_argument("--fold-seed", type=int, default=0)
+    parser.add_argument("--img", type=int, default=416)
+    parser.add_argument("--batch", type=int, default=16)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--jobs", type=int, default=default_jobs())
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--background", action="store_true", help="train on negatives too")
+    parser.add_argument("--runs", type=Path, default=None, help="keep the runs in this folder")
+    parser.add_argument("--clips", type=int, default=None, help="only the first N (a quick check)")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        rows = clip_rows()[: args.clips]
+        folds = assign_folds(rows, args.folds, args.fold_seed)
+        clip_frames(root / "hand", rows, HAND_PER_CLIP)
+        t0 = time.time()
+        videos = [r["root"] / "videos" / r["video"] for r in rows]
+        flights = label_dataset(
+            videos, root / "auto", LabelConfig(select=max(args.per_clip)), jobs=args.jobs
+        )
+        print(
+            f"labelled {len(videos)} clips with --select {max(args.per_clip)}: "
+            f"{sum(f.labelled for f in flights)} frames in {(time.time() - t0) / 60:.1f} min",
+            flush=True,
+        )
+        background, scored = split_negatives(root)
+        extra = []
+        if args.background:
+            label_dataset(
+                background, root / "auto", LabelConfig(every=10), background=True, jobs=args.jobs
+            )
+            extra = [f"auto/images/{v.stem}" for v in background]
+        for n in sorted(args.per_clip):
+            results = []
+            for k in range(args.folds):
+                train_list = root / f"train_n{n}_fold{k}.txt"
+                trained = [c for c in sorted(folds) if folds[c] != k]
+                images = [f for c in trained for f in kept_frames(root / "auto", c, n)]
+                train_list.write_text("\n".join(images) + "\n")
+                val = [f"hand/images/{c}" for c in sorted(folds) if folds[c] == k]
+                data = root / f"n{n}_fold{k}.yaml"
+                write_data_yaml(data, root.resolve(), [train_list.name, *extra], val)
+                results.append(run_fold(args, root, data, f"n{n}_fold{k}", scored))
+                r = results[-1]
+                print(
+                    f"--select {n}, fold {k + 1}/{args.folds}: {len(images)} frames, "
+                    f"{r['epochs']:.0f} epochs in {r['minutes']:.1f} min: AP@0.5 {r['AP50']:.3f}, "
+                    f"P / R at 0.5 {r['P']:.3f} / {r['R']:.3f}, at the recommended "
+                    f"{r['conf']:.2f} {r['P_rec']:.3f} / {r['R_rec']:.3f}, "
+                    f"{r['fp']:.4f} false positives per negative frame",
+                    flush=True,
+                )
+            summarise(args, n, results)
+
+
+def summarise(args, n: int, results: list[dict]) -> None:
+    """Print and record the mean and spread (sd) over folds of each figure."""
+    setting = (
+        f"real footage, vswarm label --select {n}, {args.folds} folds by clip (fold seed "
+        f"{args.fold_seed}), --time {args.time:g} at {args.img} px, batch {args.batch}, from "
+        f"COCO{', with background images' if args.background else ''}"
+    )
+    parts = []
+    for key, what in (
+        ("AP50", "AP@0.5"),
+        ("R", "recall at 0.5"),
+        ("R_rec", "recall at the recommended confidence"),
+        ("fp", "false positives per negative frame at the recommended confidence"),
+    ):
+        values = np.array([r[key] for r in results])
+        sd = values.std(ddof=1) if len(values) > 1 else 0.0
+        record("footage_train", f"{setting}: {what}, mean of folds", float(values.mean()), "share")
+        parts.append(f"{what} {values.mean():.3f} +- {sd:.3f}")
+    print(f"{setting}: " + ", ".join(parts), flush=True)
+
+
+if __name__ == "__main__":
+    main()
