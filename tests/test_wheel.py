@@ -44,6 +44,8 @@ def test_a_wheel_installed_elsewhere_trains(tmp_path):
     recipes = {f"vswarm_train/configs/{name}.yaml" for name in ("paper", "short", "scratch")}
     assert recipes <= set(names)
     assert "vswarm_train/configs/yolov3-tiny.cfg" in names
+    page = {f"vswarm_train/review/static/review.{ext}" for ext in ("html", "js")}
+    assert page <= set(names)  # the review page, served from the package
     site = tmp_path / "site"
     run(
         [

@@ -16,6 +16,7 @@ import typer
 from . import options as o
 from . import terminal as show
 from .cli_label import dataset_app, label_app, synth
+from .cli_review import review_app
 from .detect import DetectConfig, detect_source_boxes, run_detect
 from .errors import SettingsError
 from .evaluate import EvalConfig, run_eval
@@ -41,6 +42,7 @@ app.command()(synth)
 app.add_typer(label_app, name="label")
 app.add_typer(train_app, name="train")
 app.add_typer(dataset_app, name="dataset")
+app.add_typer(review_app, name="review")
 
 
 @app.callback()

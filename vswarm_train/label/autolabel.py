@@ -7,7 +7,6 @@ interrupted run leaves no half flight; an existing flight is replaced only with 
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import json
 import queue
@@ -41,7 +40,7 @@ from .dataset import (
 from .labeller import FrameLabeller
 from .parallel import WorkerDied, run_in_order
 from .report import ContactSheet, FlightResult, report_csv
-from .select import select_spread
+from .select import selected_frames
 from .size_map import SizeMap, fit_size_map
 from .sources import Frame, FrameSource, SourceError, open_source
 
@@ -218,42 +217,6 @@ def decide_frames(
             progress(result.frames_read)
     yield from record(labeller.flush())
     result.corrupt_frames = source.corrupt_frames
-
-
-def selected_frames(
-    source: FrameSource,
-    decided: Iterator[tuple[Frame, Decision]],
-    cfg: LabelConfig,
-    result: FlightResult,
-) -> Iterator[tuple[Frame, Decision]]:
-    """The ``cfg.select`` frames that ``select.select_spread`` keeps of ``decided`` (the
-    labeller's decisions over the whole flight, which it needs first), with the skipped
-    frames' decisions; the labelled frames left out become ``unselected`` in ``result``. The
-    images are not held meanwhile: the kept frames are read from the source a second time
-    (its corrupt frames were warned about and counted the first)."""
-    verdicts = [(frame.index, decision) for frame, decision in decided]
-    labelled = [(i, d.box) for i, d in verdicts if d.labelled]
-    kept = set(select_spread(labelled, cfg.select, cfg.duplicate_shift))
-    for k, (index, t, d) in enumerate(result.decisions):
-        if d.labelled and index not in kept:
-            result.decisions[k] = (index, t, dataclasses.replace(d, status="unselected"))
-    wanted = {i: d for i, d in verdicts if not d.labelled or i in kept}  # skipped: the sheet
-    missing, last = set(kept), max(wanted, default=-1)
-    corrupt, warn = source.corrupt_frames, source.on_warning
-    source.on_warning = lambda _: None
-    try:
-        for frame in source.frames():
-            if frame.index > last:
-                break
-            if frame.index in wanted:
-                missing.discard(frame.index)
-                yield frame, wanted[frame.index]
-    finally:
-        source.corrupt_frames, source.on_warning = corrupt, warn
-    if missing:
-        raise SourceError(
-            f"{source.path}: frame {min(missing)} decoded once but not a second time (--select)"
-        )
 
 
 def background_frames(

@@ -14,11 +14,15 @@ decision, for ``calibrate`` and review), and get no image or label file.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import dataclasses
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 
 from ..boxes import BoxXYXY
+from .config import Decision, LabelConfig
+from .report import FlightResult
+from .sources import Frame, FrameSource, SourceError
 
 
 def near_duplicates(box: BoxXYXY, kept: np.ndarray, shift: float) -> bool:
@@ -68,3 +72,39 @@ def select_spread(labelled: Sequence[tuple[int, BoxXYXY]], n: int, shift: float)
                 kept_boxes = np.vstack([kept_boxes, np.asarray(box.as_list())])
                 break
     return sorted(kept)
+
+
+def selected_frames(
+    source: FrameSource,
+    decided: Iterator[tuple[Frame, Decision]],
+    cfg: LabelConfig,
+    result: FlightResult,
+) -> Iterator[tuple[Frame, Decision]]:
+    """The ``cfg.select`` frames that ``select_spread`` keeps of ``decided`` (the
+    labeller's decisions over the whole flight, which it needs first), with the skipped
+    frames' decisions; the labelled frames left out become ``unselected`` in ``result``. The
+    images are not held meanwhile: the kept frames are read from the source a second time
+    (its corrupt frames were warned about and counted the first)."""
+    verdicts = [(frame.index, decision) for frame, decision in decided]
+    labelled = [(i, d.box) for i, d in verdicts if d.labelled]
+    kept = set(select_spread(labelled, cfg.select, cfg.duplicate_shift))
+    for k, (index, t, d) in enumerate(result.decisions):
+        if d.labelled and index not in kept:
+            result.decisions[k] = (index, t, dataclasses.replace(d, status="unselected"))
+    wanted = {i: d for i, d in verdicts if not d.labelled or i in kept}  # skipped: the sheet
+    missing, last = set(kept), max(wanted, default=-1)
+    corrupt, warn = source.corrupt_frames, source.on_warning
+    source.on_warning = lambda _: None
+    try:
+        for frame in source.frames():
+            if frame.index > last:
+                break
+            if frame.index in wanted:
+                missing.discard(frame.index)
+                yield frame, wanted[frame.index]
+    finally:
+        source.corrupt_frames, source.on_warning = corrupt, warn
+    if missing:
+        raise SourceError(
+            f"{source.path}: frame {min(missing)} decoded once but not a second time (--select)"
+        )
