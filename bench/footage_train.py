@@ -6,8 +6,11 @@ boxes, cross-validated by clip (the folds of train_quality.py).
     .venv/bin/python bench/footage_train.py [--per-clip 4 16 64] [--time 10] [--folds 3]
         [--fold-seed 0] [--img 416] [--batch 16] [--jobs N] [--background] [--runs DIR]
 
-The clips are labelled once, with ``--select`` the largest N; a smaller N keeps the spread
-``select_spread`` makes of those frames. Each fold trains on the other folds' clips and
+Per fold, the training clips are labelled once, with ``--select`` the largest N and a size map
+calibrated on their 4 hand-boxed frames each (the hand labelling of train_quality.py --folds;
+``--no-size-map``: the labeller's own boxes, which on these clips are the warm parts of the
+drone, 5 px where a hand draws 30); a smaller N keeps the spread ``select_spread`` makes of
+those frames. Each fold trains on the other folds' clips and
 validates (best.pt, its recommended confidence) on 4 hand-boxed frames of each held-out clip;
 ``vswarm eval`` then scores best.pt there (AP@0.5, P / R at 0.5 and at the recommended
 confidence) and counts its false positives per frame on half the negative clips (birds,
@@ -30,10 +33,11 @@ from train_quality import MORE, REAL, assign_folds, clip_frames, clip_rows
 from vswarm_train.boxes import BoxXYXY
 from vswarm_train.evaluate import EvalConfig, run_eval
 from vswarm_train.formats import write_data_yaml
-from vswarm_train.label.autolabel import label_dataset
+from vswarm_train.label.autolabel import calibrate_sources, label_dataset
 from vswarm_train.label.config import LabelConfig
 from vswarm_train.label.parallel import default_jobs
 from vswarm_train.label.select import select_spread
+from vswarm_train.label.size_map import SizeMap
 from vswarm_train.recipes import run_hyperparameters
 from vswarm_train.train import TrainConfig, train
 
@@ -99,7 +103,7 @@ def run_fold(args, root: Path, data: Path, name: str, negatives: Path) -> dict:
         "P_rec": rec["P"],
         "R_rec": rec["R"],
         "fp": rec["false_positives_per_frame"],
-        "epochs": float(result.last_epoch["epoch"]),
+        "epochs": float(result.last_epoch["epoch"]) + 1,  # the row counts from 0
         "minutes": minutes,
     }
 
@@ -117,6 +121,12 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--background", action="store_true", help="train on negatives too")
     parser.add_argument("--runs", type=Path, default=None, help="keep the runs in this folder")
+    parser.add_argument(
+        "--size-map",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="label with a size map calibrated on the training clips' hand frames",
+    )
     parser.add_argument("--clips", type=int, default=None, help="only the first N (a quick check)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
@@ -124,16 +134,6 @@ def main() -> None:
         rows = clip_rows()[: args.clips]
         folds = assign_folds(rows, args.folds, args.fold_seed)
         clip_frames(root / "hand", rows, HAND_PER_CLIP)
-        t0 = time.time()
-        videos = [r["root"] / "videos" / r["video"] for r in rows]
-        flights = label_dataset(
-            videos, root / "auto", LabelConfig(select=max(args.per_clip)), jobs=args.jobs
-        )
-        print(
-            f"labelled {len(videos)} clips with --select {max(args.per_clip)}: "
-            f"{sum(f.labelled for f in flights)} frames in {(time.time() - t0) / 60:.1f} min",
-            flush=True,
-        )
         background, scored = split_negatives(root)
         extra = []
         if args.background:
@@ -141,18 +141,35 @@ def main() -> None:
                 background, root / "auto", LabelConfig(every=10), background=True, jobs=args.jobs
             )
             extra = [f"auto/images/{v.stem}" for v in background]
-        for n in sorted(args.per_clip):
-            results = []
-            for k in range(args.folds):
+        results: dict[int, list[dict]] = {n: [] for n in args.per_clip}
+        for k in range(args.folds):
+            trained = [r for r in rows if folds[r["clip"]] != k]
+            size_map = fold_size_map(args, root, trained, k)
+            t0 = time.time()
+            videos = [r["root"] / "videos" / r["video"] for r in trained]
+            flights = label_dataset(
+                videos,
+                root / "auto",
+                LabelConfig(select=max(args.per_clip)),
+                size_map=size_map,
+                overwrite=True,
+                jobs=args.jobs,
+            )
+            print(
+                f"fold {k + 1}: labelled {len(videos)} clips with --select "
+                f"{max(args.per_clip)}: {sum(f.labelled for f in flights)} frames in "
+                f"{(time.time() - t0) / 60:.1f} min",
+                flush=True,
+            )
+            val = [f"hand/images/{c}" for c in sorted(folds) if folds[c] == k]
+            for n in sorted(args.per_clip):
+                images = [f for r in trained for f in kept_frames(root / "auto", r["clip"], n)]
                 train_list = root / f"train_n{n}_fold{k}.txt"
-                trained = [c for c in sorted(folds) if folds[c] != k]
-                images = [f for c in trained for f in kept_frames(root / "auto", c, n)]
                 train_list.write_text("\n".join(images) + "\n")
-                val = [f"hand/images/{c}" for c in sorted(folds) if folds[c] == k]
                 data = root / f"n{n}_fold{k}.yaml"
                 write_data_yaml(data, root.resolve(), [train_list.name, *extra], val)
-                results.append(run_fold(args, root, data, f"n{n}_fold{k}", scored))
-                r = results[-1]
+                r = run_fold(args, root, data, f"n{n}_fold{k}", scored)
+                results[n].append(r)
                 print(
                     f"--select {n}, fold {k + 1}/{args.folds}: {len(images)} frames, "
                     f"{r['epochs']:.0f} epochs in {r['minutes']:.1f} min: AP@0.5 {r['AP50']:.3f}, "
@@ -161,7 +178,25 @@ def main() -> None:
                     f"{r['fp']:.4f} false positives per negative frame",
                     flush=True,
                 )
-            summarise(args, n, results)
+        for n in sorted(args.per_clip):
+            summarise(args, n, results[n])
+
+
+def fold_size_map(args, root: Path, trained: list[dict], k: int) -> SizeMap | None:
+    """The size map a user calibrates once on other clips: fitted (``vswarm label
+    calibrate``) on the training clips' ``HAND_PER_CLIP`` hand-boxed frames each, the frames
+    train_quality.py --folds trains on; None with ``--no-size-map`` (the labeller's boxes)."""
+    if not args.size_map:
+        return None
+    videos = [r["root"] / "videos" / r["video"] for r in trained]
+    refs = [root / "hand" / "labels" / r["clip"] for r in trained]
+    fit = calibrate_sources(videos, refs, LabelConfig())
+    print(
+        f"fold {k + 1}: size map from {fit.pairs} hand boxes of {len(videos)} clips: mean IoU "
+        f"{fit.iou_before:.3f} raw, {fit.iou_after:.3f} mapped",
+        flush=True,
+    )
+    return fit.size_map
 
 
 def summarise(args, n: int, results: list[dict]) -> None:
@@ -170,6 +205,7 @@ def summarise(args, n: int, results: list[dict]) -> None:
         f"real footage, vswarm label --select {n}, {args.folds} folds by clip (fold seed "
         f"{args.fold_seed}), --time {args.time:g} at {args.img} px, batch {args.batch}, from "
         f"COCO{', with background images' if args.background else ''}"
+        f"{'' if args.size_map else ', no size map'}"
     )
     parts = []
     for key, what in (
