@@ -10,7 +10,8 @@ where a person would look twice (``SCALES``):
   (``WINDOW`` on each side), in box diagonals: a label that left the drone's track;
 - ``size``: |log| of its area over the median area around it: a box that grew or shrank alone;
 - ``raw_ratio``: |log| of its label-to-raw area ratio over the flight's median ratio: where
-  the size map (or the widening over faint rotor pixels) moved this box unlike the others;
+  the size map (or the widening over faint rotor pixels) moved this box more than the others,
+  as a map's offset does to a small raw blob, whose label is the least sure;
 - ``border``: the box within ``BORDER_SIDES`` of its own size of the image edge: cut off;
 - ``isolated``: a labelled frame with skipped frames on both sides: the labeller doubted the
   frames around it, where it is at its margins (``jump``, ``size_change``, ``ambiguous``);
@@ -18,7 +19,9 @@ where a person would look twice (``SCALES``):
   at IoU >= 0.5), plus 1 where it is confident (>= ``CONFIDENT``) of a drone the label misses.
 
 The suspect score is their sum, each capped at 3 so no one signal swamps the others. The
-calibration frames are chosen among the unsuspect ones (score below 1): ``per_flight`` strata
+calibration frames are chosen among those the track does not doubt (the score without
+``raw_ratio`` below 1: a box the map moves most is one its correction teaches most about):
+``per_flight`` strata
 of equal count in raw-size order, from each the frame farthest in time from those already
 chosen: spread over box sizes (which a linear map needs) and over the flight (whose early
 frames are not like its late ones).
@@ -181,7 +184,7 @@ def frame_signals(
     status = {r.index: r.status for r in rows}
     centres = np.array([r.box.center for r in labelled])
     areas = np.array([max(r.box.area, 1e-9) for r in labelled])
-    ratios = np.array([r.box.area / max(r.raw.area, 1e-9) if r.raw else 1.0 for r in labelled])
+    ratios = np.log([r.box.area / max(r.raw.area, 1e-9) if r.raw else 1.0 for r in labelled])
     usual_ratio = float(np.median(ratios))
     out = {}
     for k, r in enumerate(labelled):
@@ -201,7 +204,7 @@ def frame_signals(
         out[r.index] = {
             "jump": jump,
             "size": size,
-            "raw_ratio": abs(math.log(ratios[k] / usual_ratio)),
+            "raw_ratio": abs(float(ratios[k]) - usual_ratio),
             "border": border,
             "isolated": isolated,
             "detector": 0.0,
@@ -222,16 +225,19 @@ def detector_signal(label: BoxXYXY, detections: np.ndarray) -> float:
     return missed + (1.0 if elsewhere else 0.0)
 
 
-def suspect_score(signals: dict[str, float]) -> float:
-    """Sum over the signals of each in its unit (``SCALES``), capped at ``CAP``."""
-    return float(sum(min(signals.get(k, 0.0) / SCALES[k], CAP) for k in SIGNALS))
+def suspect_score(signals: dict[str, float], without: tuple[str, ...] = ()) -> float:
+    """Sum over the signals (but those ``without``) of each in its unit (``SCALES``), capped
+    at ``CAP``."""
+    return float(
+        sum(min(signals.get(k, 0.0) / SCALES[k], CAP) for k in SIGNALS if k not in without)
+    )
 
 
 def calibration_picks(rows: Sequence[ReportRow], scores: dict[int, float], k: int) -> list[int]:
-    """The frame indices to correct first (``k`` at most): among the labelled frames scoring
-    below 1, ``k`` strata of equal count in raw-area order; from each stratum the frame
-    farthest in time from those chosen (the first: the stratum's frame nearest the flight's
-    middle), ties to the earlier frame.
+    """The frame indices to correct first (``k`` at most): among the labelled frames whose
+    ``scores`` are below 1, ``k`` strata of equal count in raw-area order; from each stratum
+    the frame farthest in time from those chosen (the first: the stratum's frame nearest the
+    flight's middle), ties to the earlier frame.
 
     E.g. raw areas 10, 20, ..., 60 at frames 0-5, k 2: strata {0, 1, 2} and {3, 4, 5}; the
     flight's middle is frame 2.5: frame 2 first, then of 3-5 the one farthest from 2: 5."""
@@ -259,7 +265,8 @@ def flight_queue(
 ) -> list[QueueItem]:
     """The calibration picks, then the most suspect others (score >= 1, worst first)."""
     scores = {i: suspect_score(s) for i, s in signals.items()}
-    picks = calibration_picks(rows, scores, cfg.per_flight)
+    doubted = {i: suspect_score(s, without=("raw_ratio",)) for i, s in signals.items()}
+    picks = calibration_picks(rows, doubted, cfg.per_flight)
     items = [
         QueueItem(flight, f"frame_{i:06d}", "calibrate", n, scores[i], signals[i])
         for n, i in enumerate(picks, start=1)
