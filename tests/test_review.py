@@ -14,12 +14,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from pycocotools.coco import COCO
 from typer.testing import CliRunner
 
 from tests.conftest import video_of
 from vswarm_train import cli
 from vswarm_train.boxes import BoxXYXY
+from vswarm_train.darknet import build_model
 from vswarm_train.formats import read_json, read_labelme, read_yolo
 from vswarm_train.label.autolabel import label_dataset
 from vswarm_train.label.config import LabelConfig
@@ -31,13 +33,17 @@ from vswarm_train.review.queue import (
     ReviewError,
     build_queue,
     calibration_picks,
+    detector_opinion,
     detector_signal,
     frame_signals,
     item_paths,
     read_queue,
+    read_report,
     suspect_score,
 )
 from vswarm_train.review.server import ReviewState, make_server, page_url
+
+CFG = Path(__file__).resolve().parents[1] / "configs" / "yolov3-tiny.cfg"
 
 
 def _row(index: int, cx: float, side: float = 10.0, status: str = "labelled", raw=None):
@@ -128,6 +134,40 @@ def test_queue_on_a_labelled_flight(dataset):
     assert [i.score for i in again] == pytest.approx([i.score for i in items], abs=1e-4)
     with pytest.raises(ReviewError, match="a queue exists"):
         build_queue(dataset, ReviewConfig())
+
+
+def test_weights_give_a_second_opinion(dataset, tmp_path):
+    """A detector that finds each label exactly (score 0.9) but on one frame, where it finds
+    nothing: that frame alone gets the detector signal (1, a suspect), and every queued frame
+    carries its detection for the page. `detector_opinion` runs a real .pt (random weights:
+    any boxes, (k, 5) each) over image files."""
+    report = {r.index: r for r in read_report(dataset / "report" / "f0.csv")}
+    labelled = sorted(i for i, r in report.items() if r.status == "labelled")
+    blind = labelled[len(labelled) // 2]
+
+    def detections(images: list[Path]) -> list[np.ndarray]:
+        out = []
+        for path in images:
+            i = int(path.stem.split("_")[1])
+            box = report[i].box
+            out.append(np.zeros((0, 5)) if i == blind else np.array([[*box.as_list(), 0.9]]))
+        return out
+
+    items = build_queue(dataset, ReviewConfig(), detections)
+    flagged = [i for i in items if i.signals["detector"] > 0]
+    assert [i.frame for i in flagged] == [f"frame_{blind:06d}"] and flagged[0].score >= 1
+    assert flagged[0].purpose == "suspect" and flagged[0].detection == ()
+    other = next(i for i in items if i.purpose == "calibrate")
+    box = report[int(other.frame.split("_")[1])].box
+    assert read_queue(dataset)[items.index(other)].detection == pytest.approx(
+        (*box.as_list(), 0.9), abs=0.01
+    )
+    torch.manual_seed(0)
+    weights = tmp_path / "w.pt"
+    torch.save({"model": build_model(CFG).state_dict()}, weights)
+    images = sorted((dataset / "images" / "f0").glob("*.png"))[:2]
+    found = detector_opinion(weights, CFG, 0.001)(images)
+    assert len(found) == 2 and all(d.ndim == 2 and d.shape[1] == 5 for d in found)
 
 
 def _edit(json_path: Path, boxes: list[BoxXYXY]) -> None:

@@ -60,7 +60,18 @@ CAP = 3.0  # no signal counts for more than three units
 WINDOW = 5  # labelled frames on each side that make the track around a frame
 BORDER_SIDES = 0.25  # the box closer to the edge than this share of its side
 CONFIDENT = 0.5  # a detection this confident where no label is counts against the label
-QUEUE_COLUMNS = ("flight", "frame", "purpose", "rank", "score", *SIGNALS, "json_sha256")
+# det_*: the detector's most confident box (--weights), drawn on the page beside the label
+DETECTION_COLUMNS = ("det_x1", "det_y1", "det_x2", "det_y2", "det_score")
+QUEUE_COLUMNS = (
+    "flight",
+    "frame",
+    "purpose",
+    "rank",
+    "score",
+    *SIGNALS,
+    "json_sha256",
+    *DETECTION_COLUMNS,
+)
 
 
 class ReviewError(VswarmError, ValueError):
@@ -113,6 +124,7 @@ class QueueItem:
     score: float
     signals: dict[str, float] = field(default_factory=dict)
     json_sha256: str = ""  # of the LabelMe document as written: changed = reviewed
+    detection: tuple[float, ...] = ()  # the detector's best [x1, y1, x2, y2, score], or none
 
     def row(self) -> dict[str, str]:
         out = {
@@ -124,6 +136,8 @@ class QueueItem:
             "json_sha256": self.json_sha256,
         }
         out.update({k: f"{self.signals.get(k, 0.0):.4f}" for k in SIGNALS})
+        values = [f"{v:.2f}" for v in self.detection] or [""] * len(DETECTION_COLUMNS)
+        out.update(zip(DETECTION_COLUMNS, values, strict=True))
         return out
 
 
@@ -331,13 +345,17 @@ def build_queue(
         rows = read_report(root / "report" / f"{flight}.csv")
         width, height = image_size(root, flight)
         signals = frame_signals(rows, width, height)
+        best: dict[int, tuple[float, ...]] = {}
         if detections is not None and signals:
             stems = sorted(signals)
             images = [root / "images" / flight / f"frame_{i:06d}.png" for i in stems]
             boxes = {r.index: r.box for r in rows}
             for i, dets in zip(stems, detections(images), strict=True):
                 signals[i]["detector"] = detector_signal(boxes[i], dets)
+                best[i] = tuple(float(v) for v in dets[np.argmax(dets[:, 4])]) if len(dets) else ()
         queued = flight_queue(flight, rows, signals, cfg)
+        for item in queued:
+            item.detection = best.get(int(item.frame.split("_")[1]), ())
         log(f"{flight}: {len(signals)} labelled frames, {len(queued)} queued")
         items += queued
     if not items:
@@ -392,6 +410,7 @@ def read_queue(root: Path) -> list[QueueItem]:
                     float(r["score"]),
                     {k: float(r[k]) for k in SIGNALS},
                     r["json_sha256"],
+                    tuple(float(r[k]) for k in DETECTION_COLUMNS) if r.get("det_x1") else (),
                 )
                 for r in csv.DictReader(f)
             ]

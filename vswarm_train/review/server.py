@@ -77,6 +77,7 @@ class ReviewState:
             "height": height,
             "boxes": [b.as_list() for b in boxes],
             "autolabel": [b.as_list() for b in autolabel],
+            "detection": list(item.detection),  # [x1, y1, x2, y2, score] or []
             "answer": answer.answer if answer else None,
             "reason": ((doc.get("flags") or {}).get("vswarm") or {}).get("reason"),
         }

@@ -61,6 +61,15 @@ function draw() {
   ctx.setLineDash([6, 4]);
   ctx.strokeStyle = "#7c7";
   for (const b of item.autolabel) rect(b);
+  if (item.detection.length) {
+    ctx.strokeStyle = "#6af";
+    ctx.setLineDash([2, 3]);
+    rect(item.detection);
+    ctx.fillStyle = "#6af";
+    ctx.font = "14px system-ui";
+    const d = item.detection;
+    ctx.fillText(d[4].toFixed(2), (d[0] - view.x0) * s, (d[1] - view.y0) * s - 4);
+  }
   ctx.setLineDash([]);
   ctx.strokeStyle = item.answer === "reject" ? "#f77" : "#fc6";
   for (const b of boxes) {
