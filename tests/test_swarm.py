@@ -1,0 +1,155 @@
+"""The flight stack's tracker and flocking against hand-worked cases, the sensor's geometry, and
+the simulation: seeded runs identical twice, and the paper's figures with an ideal sensor."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from vswarm_train.swarm.flocking import FlockingConfig, limit_speed, migration, reynolds, route
+from vswarm_train.swarm.phd import TRACKERS, GmPhdFilter, TrackerConfig, to_polar
+from vswarm_train.swarm.sensor import SENSORS, SensorModel, in_view, measure
+from vswarm_train.swarm.simulate import SimConfig, fly, summary
+
+DT = 0.1
+
+
+def _scan(*xy) -> np.ndarray:
+    return to_polar(np.array(xy, float).reshape(-1, 2))
+
+
+def test_one_static_target_is_tracked_at_once_without_clutter():
+    """The flight stack's filter (no clutter): a measurement's own birth component, alone,
+    takes the whole weight, w = p_d w q / (0 + p_d w q) = 1: a track at the first scan, where
+    the drone is, and it stays one track."""
+    f = GmPhdFilter(TRACKERS["flightstack"])
+    tracks = f.step(_scan((5, 0)), np.zeros(2), DT)
+    assert len(tracks) == 1 and tracks[0, :2] == pytest.approx([5, 0], abs=1e-6)
+    assert f.w.max() == pytest.approx(1.0)
+    for _ in range(20):
+        tracks = f.step(_scan((5, 0)), np.zeros(2), DT)
+    assert len(tracks) == 1 and tracks[0, :2] == pytest.approx([5, 0], abs=0.05)
+
+
+def test_a_birth_under_the_papers_clutter_takes_scans_to_become_a_track():
+    """The paper's clutter intensity 0.01 per m^2 and p_d 0.9: the first scan's birth weight
+    1e-6 becomes 0.9 1e-6 q / (0.01 + 0.9 1e-6 q), q the Gaussian at its mean: for a drone at
+    (5, 0) and the birth covariance I, S = H I H' + R = diag(1 + 0.2^2, 1 / 25 + (3 deg)^2) =
+    diag(1.04, 0.04274), q = 1 / (2 pi sqrt(1.04 x 0.04274)) = 0.7550: w = 6.795e-5; no track
+    yet. With p_s 1 and
+    the covariance shrinking each scan, it is a track within five scans."""
+    f = GmPhdFilter(TRACKERS["paper"])
+    assert len(f.step(_scan((5, 0)), np.zeros(2), DT)) == 0
+    s = np.array([1.04, 1 / 25 + math.radians(3) ** 2])
+    q = 1 / (2 * math.pi * math.sqrt(s.prod()))
+    assert f.w.max() == pytest.approx(0.9e-6 * q / (0.01 + 0.9e-6 * q), rel=1e-3)
+    assert f.w.max() == pytest.approx(6.795e-5, rel=1e-3)
+    found = [len(f.step(_scan((5, 0)), np.zeros(2), DT)) for _ in range(4)]
+    assert found[-1] == 1
+
+
+def test_clutter_alone_gives_no_track():
+    """A scan of three false measurements in new places each step, under the paper's clutter
+    intensity: every birth stays far below 0.5, so no track is ever reported."""
+    rng = np.random.default_rng(0)
+    f = GmPhdFilter(TRACKERS["paper"])
+    for _ in range(50):
+        xy = rng.uniform(-10, 10, (3, 2))
+        assert len(f.step(to_polar(xy), np.zeros(2), DT)) == 0
+
+
+def test_a_miss_drops_the_track_for_that_scan():
+    """p_d 1 (the code): a scan without the drone leaves weight (1 - 1) w = 0, so the track is
+    gone at once and born again, at weight 1, from the next measurement. p_d 0.9 (the paper):
+    (1 - 0.9) x 1 = 0.1 < 0.5, no track that scan either; the next scan brings it back."""
+    for name in ("flightstack", "paper"):
+        f = GmPhdFilter(TRACKERS[name])
+        for _ in range(10):
+            f.step(_scan((4, 3)), np.zeros(2), DT)
+        assert len(f.step(_scan(), np.zeros(2), DT)) == 0, name
+        assert len(f.step(_scan((4, 3)), np.zeros(2), DT)) == 1, name
+
+
+def test_two_targets_crossing_keep_two_tracks():
+    """Two drones 4 m apart in range, moving across the field of view in opposite directions
+    at 1 m/s, crossing in bearing: two tracks before and after, each within 0.3 m."""
+    f = GmPhdFilter(TrackerConfig())
+    for k in range(60):
+        t = k * DT
+        a, b = np.array([3.0, -3 + t]), np.array([7.0, 3 - t])
+        tracks = f.step(_scan(a, b), np.zeros(2), DT)
+    assert len(tracks) == 2
+    for truth in (a, b):
+        assert np.linalg.norm(tracks[:, :2] - truth, axis=1).min() < 0.3
+
+
+def test_egomotion_keeps_a_static_target_in_place():
+    """The drone flies at 1 m/s along x past a drone hovering at (5, 2) in the world: with its
+    velocity as the control input the filter predicts the relative position 0.1 m nearer each
+    scan, so the track's velocity stays near (-1, 0) relative and its position on the truth."""
+    f = GmPhdFilter(TrackerConfig())
+    own = np.array([1.0, 0.0])
+    for k in range(30):
+        rel = np.array([5.0 - k * DT, 2.0])
+        tracks = f.step(_scan(rel), own, DT)
+    assert tracks[0, :2] == pytest.approx(rel, abs=0.05)
+
+
+def test_reynolds_hand_worked():
+    """k_sep 7, k_coh 1: a neighbour at distance d along x gives -7 / d + d: zero at
+    d = sqrt(7) = 2.646 m, a push away nearer (d 1: -6), a pull farther (d 4: 4 - 1.75 =
+    2.25); beyond the perception radius (10 m) nothing. Migration is k_mig along the
+    waypoint; the sum is capped at 0.5 m/s."""
+    cfg = FlockingConfig()
+    assert reynolds(np.array([[math.sqrt(7), 0]]), cfg) == pytest.approx([0, 0], abs=1e-12)
+    assert reynolds(np.array([[1.0, 0]]), cfg) == pytest.approx([-6, 0])
+    assert reynolds(np.array([[4.0, 0]]), cfg) == pytest.approx([2.25, 0])
+    assert reynolds(np.array([[11.0, 0]]), cfg) == pytest.approx([0, 0])
+    two = np.array([[2.0, 0], [0, 2.0]])  # mean of -7 r / |r|^2 and of r
+    assert reynolds(two, cfg) == pytest.approx([-1.75 + 1, -1.75 + 1])
+    assert migration(np.array([3.0, 4.0]), cfg) == pytest.approx([0.6, 0.8])
+    assert limit_speed(np.array([3.0, 4.0]), 0.5) == pytest.approx([0.3, 0.4])
+    assert len(route("circle")) == 12 and np.linalg.norm(route("circle"), axis=1) == pytest.approx(
+        5
+    )
+
+
+def test_cameras_see_every_bearing_and_a_nearer_drone_hides_one_behind():
+    """Four 166-degree cameras 90 degrees apart: every bearing is in view, bearings within
+    7 degrees of a seam in two. A drone right behind another (same bearing, farther) is not
+    measured; with the ideal sensor the others are measured exactly."""
+    views = in_view(np.radians(np.arange(-180, 180, 1.0))).sum(1)
+    assert views.min() >= 1 and views.max() == 2
+    assert in_view(np.radians(np.array([45.0])))[0].tolist() == [True, True, False, False]
+    rng = np.random.default_rng(0)
+    z = measure(np.array([[3.0, 0.0], [6.0, 0.0], [0.0, 4.0]]), SENSORS["ideal"], rng, 10.0)
+    assert sorted(z[:, 0].round(6).tolist()) == [3.0, 4.0]  # the drone at 6 m is hidden
+
+
+def test_sensor_file_round_trip(tmp_path):
+    sensor = SensorModel((1.0, 5.0, 10.0), (1.0, 0.9, 0.5), (0.0, 0.05, 0.1), (0.02, 0.05, 0.1))
+    sensor.save(tmp_path / "sensor.yaml")
+    assert SensorModel.load(tmp_path / "sensor.yaml") == sensor
+
+
+def test_a_seeded_run_is_identical_twice():
+    cfg = SimConfig(agents=3, route="rectangle", minutes=0.2)
+    a = fly(cfg, SENSORS["paper"], TRACKERS["paper"], FlockingConfig(), seed=4)
+    b = fly(cfg, SENSORS["paper"], TRACKERS["paper"], FlockingConfig(), seed=4)
+    assert np.array_equal(a.positions, b.positions) and np.array_equal(a.tracks, b.tracks)
+    c = fly(cfg, SENSORS["paper"], TRACKERS["paper"], FlockingConfig(), seed=5)
+    assert not np.array_equal(a.positions, c.positions)
+
+
+def test_ideal_sensor_flies_like_the_paper_on_the_linear_route():
+    """Three agents, the ideal sensor and the paper's tracker on the linear route for the
+    paper's 2.5 min: minimum and mean inter-agent distance within 30 % of the paper's 1.82 /
+    2.42 m (measured: 1.54 / 2.51 with seed 0), nobody closer than 1 m."""
+    cfg = SimConfig(agents=3, route="linear")
+    f = fly(cfg, SENSORS["ideal"], TRACKERS["paper"], FlockingConfig(), seed=0)
+    s = summary(f, 10.0)
+    assert s["min_distance"] == pytest.approx(1.82, rel=0.3)
+    assert s["mean_distance"] == pytest.approx(2.42, rel=0.3)
+    assert s["seconds_below_1m"] == 0 and s["collisions"] == 0

@@ -1,0 +1,131 @@
+"""The detector as the simulation's sensor: what a drone's four cameras report of its neighbours,
+from measured figures (``sensor.yaml``) or a preset.
+
+Per neighbour in view of a camera (four, 90 degrees apart, 166 degrees each: every bearing is
+seen, the overlaps twice) and not hidden behind a nearer drone: detected with probability
+``detection_prob`` at its distance (interpolated in the table by distance); range measured as
+the true range times (1 + bias) plus normal noise of ``range_spread`` times the range (both by
+distance), bearing with normal noise of ``bearing_std_deg``; each camera also reports Poisson
+``false_positives`` per frame at a uniform bearing in its view and a uniform range up to the
+perception radius. ``latency`` s: the measurement is of where the neighbour was that long ago.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..formats import FormatError, read_yaml, write_yaml
+from ..settings import check_settings, setting
+
+CAMERAS = 4
+FOV_DEG = 166.0  # each camera's horizontal field of view (reference §9)
+DRONE_WIDTH = 0.5  # m, what hides a drone behind it
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    """The detector's errors, each a table over ``distances`` where it varies with distance."""
+
+    distances: tuple[float, ...] = setting((1.0, 10.0), "m, where the tables below are given")
+    detection_prob: tuple[float, ...] = setting((1.0, 1.0), "probability of detection there")
+    range_bias: tuple[float, ...] = setting((0.0, 0.0), "range error's mean, share of range")
+    range_spread: tuple[float, ...] = setting((0.0, 0.0), "range error's sd, share of range")
+    bearing_std_deg: float = setting(0.0, "degrees, bearing error's sd")
+    false_positives: float = setting(0.0, "false detections per camera frame")
+    latency: float = setting(0.0, "s, from the frame to the tracker")
+
+    def __post_init__(self) -> None:
+        n = len(self.distances)
+        tables = (self.detection_prob, self.range_bias, self.range_spread)
+        check_settings(
+            "sensor settings",
+            self,
+            non_negative=("bearing_std_deg", "false_positives", "latency"),
+            problems=(
+                ["distances, detection_prob, range_bias and range_spread must be equally long"]
+                if any(len(t) != n for t in tables) or n == 0
+                else []
+            ),
+        )
+
+    def at(self, table: tuple[float, ...], d: np.ndarray) -> np.ndarray:
+        return np.interp(d, self.distances, table)
+
+    def save(self, path: Path) -> None:
+        values = {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        write_yaml(path, {"sensor": values})
+
+    @classmethod
+    def load(cls, path: Path) -> SensorModel:
+        doc = read_yaml(path)
+        try:
+            values = doc["sensor"].items()
+            return cls(
+                **{k: tuple(map(float, v)) if isinstance(v, list) else float(v) for k, v in values}
+            )
+        except (KeyError, TypeError, ValueError) as e:
+            raise FormatError(f"{path}: not a sensor file ({e!r})") from e
+
+
+# ``ideal``: every neighbour seen where it is; ``flightstack``: what the flight stack's tracker
+# assumes (every drone seen, R constant: 0.2 m, 3 degrees); ``paper``: the paper's simulation
+# (p_d 0.9, clutter of 1 per 10 x 10 m^2: about one false detection a frame over the four
+# cameras, R as the tracker's), at the TX2's 10 Hz.
+SENSORS = {
+    "ideal": SensorModel(),
+    "flightstack": SensorModel(range_spread=(0.02, 0.02), bearing_std_deg=3.0),
+    "paper": SensorModel(
+        detection_prob=(0.9, 0.9),
+        range_spread=(0.02, 0.02),
+        bearing_std_deg=3.0,
+        false_positives=0.25,
+    ),
+}
+
+
+def sensor_from(name_or_path: str) -> SensorModel:
+    if name_or_path in SENSORS:
+        return SENSORS[name_or_path]
+    path = Path(name_or_path)
+    if not path.exists():
+        raise FormatError(f"{path}: no such sensor file (or a preset: {', '.join(SENSORS)})")
+    return SensorModel.load(path)
+
+
+def in_view(bearing: np.ndarray) -> np.ndarray:
+    """(..., CAMERAS) whether each camera (facing 0, 90, 180, 270 degrees) sees ``bearing``."""
+    facing = np.arange(CAMERAS) * 2 * math.pi / CAMERAS
+    off = (bearing[..., None] - facing + math.pi) % (2 * math.pi) - math.pi
+    return np.abs(off) <= math.radians(FOV_DEG) / 2
+
+
+def measure(
+    rel: np.ndarray, sensor: SensorModel, rng: np.random.Generator, max_range: float
+) -> np.ndarray:
+    """What one drone's cameras report of neighbours at ``rel`` (K, 2) relative positions:
+    (M, 2) [range, bearing] measurements, the false ones among them."""
+    d = np.hypot(rel[:, 0], rel[:, 1])
+    bearing = np.arctan2(rel[:, 1], rel[:, 0])
+    half = np.arctan2(DRONE_WIDTH / 2, np.maximum(d, 1e-9))  # angular half-width
+    gap = np.abs((bearing[:, None] - bearing[None] + math.pi) % (2 * math.pi) - math.pi)
+    hidden = ((gap < half[None, :] + half[:, None]) & (d[None, :] < d[:, None])).any(1)
+    cams = in_view(bearing) & ~hidden[:, None]  # (K, CAMERAS)
+    seen = cams & (rng.random(cams.shape) < sensor.at(sensor.detection_prob, d)[:, None])
+    k = np.nonzero(seen)[0]
+    r = d[k] * (1 + sensor.at(sensor.range_bias, d[k]))
+    r = r + rng.normal(0, 1, len(k)) * sensor.at(sensor.range_spread, d[k]) * d[k]
+    b = bearing[k] + rng.normal(0, math.radians(sensor.bearing_std_deg), len(k))
+    out = [np.stack([np.maximum(r, 0.05), b], 1)]
+    n_false = rng.poisson(sensor.false_positives * CAMERAS)
+    if n_false:
+        cam = rng.integers(0, CAMERAS, n_false)
+        fov = math.radians(FOV_DEG)
+        fb = cam * 2 * math.pi / CAMERAS + rng.uniform(-fov / 2, fov / 2, n_false)
+        out.append(np.stack([rng.uniform(0.5, max_range, n_false), fb], 1))
+    z = np.concatenate(out)
+    z[:, 1] = (z[:, 1] + math.pi) % (2 * math.pi) - math.pi
+    return z
