@@ -77,7 +77,16 @@ def test_imports_form_no_circle():
 
 def test_the_library_never_imports_the_command_line():
     """Data flows one way: the CLI (cli, options, terminal) calls the library, never back."""
-    front = {"cli", "cli_label", "cli_review", "options", "terminal", "__main__", "demo"}
+    front = {
+        "cli",
+        "cli_label",
+        "cli_review",
+        "cli_swarm",
+        "options",
+        "terminal",
+        "__main__",
+        "demo",
+    }
     for module, targets in import_graph().items():
         if module not in front:
             assert not targets & front, f"{module} imports {sorted(targets & front)}"

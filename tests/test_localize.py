@@ -32,6 +32,7 @@ from vswarm_train.localize import (
     run_localize,
 )
 from vswarm_train.ranging import RANGE_MODELS, localize_boxes
+from vswarm_train.swarm.sensor import SensorModel
 from vswarm_train.synth import FlightConfig, write_flight
 
 # Firefly S 19308182 as calibrated for the vswarm drones (lis-epfl/vswarm
@@ -334,6 +335,16 @@ def test_localize_cli_on_a_synthetic_flight(tmp_path, flight, monkeypatch):
     assert noise["range_model"] == "flightstack" and noise["range_sigma_m"]["a"] >= 0
     constant = noise["flightstack_constant"]
     assert (constant["range_sigma_m"], constant["bearing_sigma_deg"]) == (0.2, 3.0)
+    # the detector as `vswarm simulate` flies it: exact boxes, every drone in view detected
+    sensor = SensorModel.load(run / "sensor.yaml")
+    chosen = summary["bins"]["flightstack"]
+    assert sensor.distances == tuple(float(np.mean(b["range_m"])) for b in chosen)
+    assert sensor.detection_prob == pytest.approx([1.0] * len(chosen))
+    assert sensor.false_positives == 0 and sensor.bearing_std_deg < 2.0
+    first = next(b for b in chosen if b["matched"] >= 3)
+    assert sensor.range_bias[chosen.index(first)] == pytest.approx(
+        first["range_bias_m"] / float(np.mean(first["range_m"])), abs=1e-9
+    )
     for png in ("range_error.png", "bearing_error.png"):
         image = cv2.imread(str(run / png))
         assert image is not None and image.shape[1] > 400

@@ -3,13 +3,19 @@ the simulation: seeded runs identical twice, and the paper's figures with an ide
 
 from __future__ import annotations
 
+import csv
+import json
 import math
 
+import cv2
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
+from vswarm_train import cli, cli_swarm
 from vswarm_train.swarm.flocking import FlockingConfig, limit_speed, migration, reynolds, route
 from vswarm_train.swarm.phd import TRACKERS, GmPhdFilter, TrackerConfig, to_polar
+from vswarm_train.swarm.report import SimulateConfig, SimulateReport, run_simulate
 from vswarm_train.swarm.sensor import SENSORS, SensorModel, in_view, measure
 from vswarm_train.swarm.simulate import SimConfig, fly, summary
 
@@ -153,3 +159,88 @@ def test_ideal_sensor_flies_like_the_paper_on_the_linear_route():
     assert s["min_distance"] == pytest.approx(1.82, rel=0.3)
     assert s["mean_distance"] == pytest.approx(2.42, rel=0.3)
     assert s["seconds_below_1m"] == 0 and s["collisions"] == 0
+
+
+def test_simulate_writes_its_run(tmp_path):
+    """Two sensors (a preset and a sensor.yaml) over two seeds: summary.json holds each seed's
+    figures and their mean and sd side by side, the steps CSV a row per agent and step, the
+    plots and the video open."""
+    measured = SensorModel((1.0, 10.0), (0.9, 0.5), (0.0, 0.1), (0.05, 0.1), 2.0, 0.1, 0.1)
+    measured.save(tmp_path / "mine.yaml")
+    sim = SimConfig(agents=3, minutes=0.1)
+    cfg = SimulateConfig(seeds=2, project=tmp_path / "runs", name="s")
+    report = run_simulate(["ideal", str(tmp_path / "mine.yaml")], sim, cfg)
+    run = tmp_path / "runs" / "s"
+    doc = json.loads((run / "summary.json").read_text())
+    assert set(doc["sensors"]) == {"ideal", "mine"}
+    assert doc == json.loads(json.dumps(report.summary))
+    mine = doc["sensors"]["mine"]
+    assert len(mine["seeds"]) == 2 and SensorModel(**_tuples(mine["sensor"])) == measured
+    values = [r["min_distance"] for r in mine["seeds"]]
+    assert mine["mean"]["min_distance"] == pytest.approx(np.mean(values))
+    assert mine["sd"]["min_distance"] == pytest.approx(np.std(values, ddof=1))
+    rows = list(csv.DictReader((run / "steps_mine.csv").open()))
+    assert len(rows) == sim.steps * 3 and {"x", "tracks", "nearest_m"} <= set(rows[0])
+    for png in ("trajectories.png", "distances.png"):
+        assert cv2.imread(str(run / png)) is not None
+    video = cv2.VideoCapture(str(next(run.glob("flock.*"))))
+    assert video.read()[0]
+
+
+def _tuples(d: dict) -> dict:
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+
+
+def test_cli_simulate_passes_its_options(monkeypatch, tmp_path):
+    seen = {}
+
+    def fake(sensors, sim, cfg, **kwargs):
+        seen.update(sensors=sensors, sim=sim, cfg=cfg)
+        row = dict.fromkeys(
+            (
+                "min_distance",
+                "mean_distance",
+                "seconds_below_1m",
+                "collisions",
+                "track_loss",
+                "false_tracks_per_agent_step",
+                "order",
+            ),
+            0.0,
+        )
+        summary = {
+            "settings": {"agents": 10, "route": "circle", "seeds": 3, "tracker": "x"},
+            "sensors": {"ideal": {"mean": row, "sd": row}},
+        }
+        return SimulateReport(tmp_path, summary)
+
+    monkeypatch.setattr(cli_swarm, "run_simulate", fake)
+    args = [
+        "simulate",
+        "--sensor",
+        "ideal",
+        "--sensor",
+        "paper",
+        "--agents",
+        "10",
+        "--route",
+        "circle",
+        "--seeds",
+        "3",
+        "--tracker",
+        "flightstack",
+        "--name",
+        "x",
+        "--no-video",
+    ]
+    result = CliRunner().invoke(cli.app, args)
+    assert result.exit_code == 0, result.output
+    assert seen["sensors"] == ["ideal", "paper"]
+    assert (seen["sim"].agents, seen["sim"].route) == (10, "circle")
+    assert (seen["cfg"].seeds, seen["cfg"].tracker, seen["cfg"].video) == (3, "flightstack", False)
+    bad = CliRunner().invoke(cli.app, ["simulate", "--route", "zigzag"])
+    assert bad.exit_code == 1
+    assert "route must be one of linear, rectangle, circle (got 'zigzag')" in bad.output
+    monkeypatch.undo()  # the library's own check: a sensor file that is not there
+    bad = CliRunner().invoke(cli.app, ["simulate", "--sensor", str(tmp_path / "no.yaml")])
+    assert bad.exit_code == 1 and "no such sensor file" in bad.output

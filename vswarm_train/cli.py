@@ -17,6 +17,7 @@ from . import options as o
 from . import terminal as show
 from .cli_label import dataset_app, label_app, synth
 from .cli_review import review_app
+from .cli_swarm import simulate
 from .detect import DetectConfig, detect_source_boxes, run_detect
 from .errors import SettingsError
 from .evaluate import EvalConfig, run_eval
@@ -39,6 +40,7 @@ train_app = typer.Typer(
     help="Train a detector (vswarm train --data DATA.yaml ...); list the hyperparameters.",
 )
 app.command()(synth)
+app.command()(simulate)
 app.add_typer(label_app, name="label")
 app.add_typer(train_app, name="train")
 app.add_typer(dataset_app, name="dataset")

@@ -27,6 +27,7 @@ from .plots import box_plot
 from .ranging import RANGE_MODELS, bearing_angles_deg, localize_boxes
 from .runs import RunOutput, staged_folder
 from .settings import check_settings, setting
+from .swarm.sensor import sensor_from_bins
 
 FLIGHTSTACK_RANGE_SIGMA_M = 0.2  # the flight stack's tracker R (extended_gmphd_filter_2d_polar)
 FLIGHTSTACK_BEARING_SIGMA_DEG = 3.0
@@ -471,6 +472,11 @@ def run_localize(
         atomic_write_text(tmp / "errors.csv", _errors_csv(chosen, matches))
         atomic_write_text(tmp / "summary.json", json.dumps(summary, indent=2) + "\n")
         write_yaml(tmp / "noise.yaml", _noise_document(noise, lcfg.range_model, size))
+        # the detector as `vswarm simulate --sensor` flies it
+        sensor = sensor_from_bins(
+            bins[lcfg.range_model], false_positives, len(truth), noise.bearing_sigma_deg
+        )
+        sensor.save(tmp / "sensor.yaml")
         _write_plots(tmp, chosen, lcfg.bin_m, noise, lcfg.range_model)
     return LocalizeResult(
         final,

@@ -46,7 +46,7 @@ class SensorModel:
             self,
             non_negative=("bearing_std_deg", "false_positives", "latency"),
             problems=(
-                ["distances, detection_prob, range_bias and range_spread must be equally long"]
+                ["distances must be as many as detection_prob, range_bias and range_spread"]
                 if any(len(t) != n for t in tables) or n == 0
                 else []
             ),
@@ -85,6 +85,42 @@ SENSORS = {
         false_positives=0.25,
     ),
 }
+
+
+def sensor_from_bins(
+    bins: list[dict],
+    false_positives: int,
+    frames: int,
+    bearing_std_deg: float,
+    latency: float = 0.1,
+    min_matched: int = 3,
+) -> SensorModel:
+    """The sensor ``vswarm localize`` measured: per distance bin (its ``bins_by_range`` rows)
+    the detection rate, the range error's mean and spread (sqrt(RMS^2 - mean^2)) as shares of
+    the bin's centre (bins with fewer than ``min_matched`` matches take the nearest bin's);
+    false positives per frame; the bearing sigma of its noise fit. ``latency``: one frame at
+    the TX2's 10 Hz, which localize cannot see."""
+    centres = [float(np.mean(b["range_m"])) for b in bins]
+    rate = [float(b["detection_rate"]) for b in bins]
+    good = [k for k, b in enumerate(bins) if b["matched"] >= min_matched]
+    if not good:
+        raise FormatError(f"no distance bin has {min_matched} matched detections")
+    bias, spread = [], []
+    for k in range(len(centres)):
+        g = bins[min(good, key=lambda j, k=k: abs(j - k))]
+        b, rms = float(g["range_bias_m"]), float(g["range_rms_m"])
+        centre = float(np.mean(g["range_m"]))
+        bias.append(b / centre)
+        spread.append(math.sqrt(max(rms**2 - b**2, 0.0)) / centre)
+    return SensorModel(
+        tuple(centres),
+        tuple(rate),
+        tuple(bias),
+        tuple(spread),
+        bearing_std_deg=float(bearing_std_deg),
+        false_positives=false_positives / max(frames, 1),
+        latency=latency,
+    )
 
 
 def sensor_from(name_or_path: str) -> SensorModel:

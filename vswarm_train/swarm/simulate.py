@@ -20,6 +20,7 @@ from .flocking import ROUTE_MINUTES, FlockingConfig, limit_speed, migration, rey
 from .phd import GmPhdFilter, TrackerConfig
 from .sensor import SensorModel, measure
 
+ROUTES = ", ".join(ROUTE_MINUTES)
 COLLISION = 0.5  # m: closer than this is a collision (drones 0.5 m wide)
 NEAR = 1.0  # m: time closer than this is reported too
 TRACK_MATCH = 1.0  # m: a track this near a neighbour is that neighbour's
@@ -42,7 +43,7 @@ class SimConfig:
             self,
             at_least_one=("agents",),
             positive=("rate", "response", "spacing"),
-            problems=[] if self.route in ROUTE_MINUTES else [f"unknown route {self.route!r}"],
+            problems=[] if self.route in ROUTE_MINUTES else [f"route must be one of {ROUTES}"],
         )
 
     @property
