@@ -19,7 +19,7 @@ the state; its velocity topic is in the body frame, a sign its tests never met).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -79,103 +79,138 @@ def from_polar(z: np.ndarray) -> np.ndarray:
     return np.stack([z[..., 0] * np.cos(z[..., 1]), z[..., 0] * np.sin(z[..., 1])], -1)
 
 
-@dataclass
-class GmPhdFilter:
-    """The filter's Gaussian mixture: weights (J,), means (J, 4), covariances (J, 4, 4)."""
+class GmPhdFilters:
+    """The GM-PHD filters of ``n`` drones, stepped together: each drone's mixture is a row of
+    padded arrays, weights (n, J), means (n, J, 4), covariances (n, J, 4, 4), a weight of 0
+    marking padding. Every drone's filter is the same arithmetic as one filter alone."""
 
-    cfg: TrackerConfig = field(default_factory=TrackerConfig)
-    w: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    m: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
-    P: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
+    def __init__(self, cfg: TrackerConfig, n: int = 1):
+        self.cfg = cfg
+        self.w = np.zeros((n, 0))
+        self.m = np.zeros((n, 0, 4))
+        self.P = np.zeros((n, 0, 4, 4))
 
     @property
     def R(self) -> np.ndarray:
         return np.diag([self.cfg.std_range, math.radians(self.cfg.std_bearing_deg)]) ** 2
 
-    def step(self, z: np.ndarray, own_velocity: np.ndarray, dt: float) -> np.ndarray:
-        """One scan: ``z`` (M, 2) measurements [range m, bearing rad], the drone's velocity
-        over the step (2,), ``dt`` s; returns the tracks' states (K, 4)."""
-        z = np.asarray(z, float).reshape(-1, 2)
-        self.predict(own_velocity, dt)
-        self.birth(z)
-        self.update(z)
+    def step(self, scans: list[np.ndarray], own_velocity: np.ndarray, dt: float):
+        """One scan of every drone: ``scans[i]`` (M_i, 2) measurements [range m, bearing rad],
+        ``own_velocity`` (n, 2) each drone's velocity, ``dt`` s; returns each drone's tracks'
+        states, a list of (K_i, 4)."""
+        n, most = len(scans), max((len(z) for z in scans), default=0)
+        z = np.zeros((n, most, 2))
+        valid = np.zeros((n, most), bool)
+        for i, zi in enumerate(scans):
+            z[i, : len(zi)] = np.asarray(zi, float).reshape(-1, 2)
+            valid[i, : len(zi)] = True
+        self.predict(np.asarray(own_velocity, float).reshape(n, 2), dt)
+        self.birth(z, valid)
+        self.update(z, valid)
         self.prune()
-        return self.m[self.w >= self.cfg.weight_thresh]
+        strong = self.w >= self.cfg.weight_thresh
+        return [self.m[i, strong[i]] for i in range(n)]
 
     def predict(self, own_velocity: np.ndarray, dt: float) -> None:
         F = np.eye(4)
         F[0, 2] = F[1, 3] = dt
         self.m = self.m @ F.T
-        self.m[:, :2] -= np.asarray(own_velocity, float)[:2] * dt  # the drone moved
+        self.m[..., :2] -= own_velocity[:, None, :] * dt  # the drone moved
         self.P = F @ self.P @ F.T + process_noise(dt, self.cfg.std_process)
         self.w = self.w * self.cfg.survival_prob
 
-    def birth(self, z: np.ndarray) -> None:
+    def birth(self, z: np.ndarray, valid: np.ndarray) -> None:
         """A component at each measurement's position, at rest, of weight ``birth_weight``."""
-        if not len(z):
-            return
         c = self.cfg
-        m = np.zeros((len(z), 4))
-        m[:, :2] = from_polar(z)
+        m = np.zeros((*z.shape[:2], 4))
+        m[..., :2] = from_polar(z)
         P = np.diag([c.birth_std_pos**2] * 2 + [c.birth_std_vel**2] * 2)
-        self.w = np.concatenate([self.w, np.full(len(z), c.birth_weight)])
-        self.m = np.concatenate([self.m, m])
-        self.P = np.concatenate([self.P, np.repeat(P[None], len(z), 0)])
+        self.w = np.concatenate([self.w, np.where(valid, c.birth_weight, 0.0)], 1)
+        self.m = np.concatenate([self.m, m], 1)
+        self.P = np.concatenate([self.P, np.broadcast_to(P, (*z.shape[:2], 4, 4))], 1)
 
-    def update(self, z: np.ndarray) -> None:
+    def update(self, z: np.ndarray, valid: np.ndarray) -> None:
         c = self.cfg
         missed = (1 - c.detection_prob) * self.w
-        if not len(z) or not len(self.w):
+        n, J = self.w.shape
+        M = z.shape[1]
+        if not M or not J:
             self.w = missed
             return
-        px, py = self.m[:, 0], self.m[:, 1]
+        px, py = self.m[..., 0], self.m[..., 1]
         r2 = np.maximum(px**2 + py**2, 1e-12)
         r = np.sqrt(r2)
-        H = np.zeros((len(self.w), 2, 4))
-        H[:, 0, 0], H[:, 0, 1] = px / r, py / r
-        H[:, 1, 0], H[:, 1, 1] = -py / r2, px / r2
-        S = H @ self.P @ H.transpose(0, 2, 1) + self.R
+        H = np.zeros((n, J, 2, 4))
+        H[..., 0, 0], H[..., 0, 1] = px / r, py / r
+        H[..., 1, 0], H[..., 1, 1] = -py / r2, px / r2
+        Ht = np.swapaxes(H, -1, -2)
+        S = H @ self.P @ Ht + self.R
         S_inv = np.linalg.inv(S)
-        K = self.P @ H.transpose(0, 2, 1) @ S_inv  # (J, 4, 2)
+        K = self.P @ Ht @ S_inv  # (n, J, 4, 2)
         P_upd = (np.eye(4) - K @ H) @ self.P
-        eta = to_polar(self.m[:, :2])  # (J, 2)
-        nu = z[None, :, :] - eta[:, None, :]  # (J, M, 2)
+        eta = to_polar(self.m[..., :2])  # (n, J, 2)
+        nu = z[:, None, :, :] - eta[:, :, None, :]  # (n, J, M, 2)
         nu[..., 1] = (nu[..., 1] + np.pi) % (2 * np.pi) - np.pi  # bearing residual wrapped
-        maha = np.einsum("jmi,jik,jmk->jm", nu, S_inv, nu)
-        q = np.exp(-0.5 * maha) / (2 * np.pi * np.sqrt(np.linalg.det(S)))[:, None]
-        wz = c.detection_prob * self.w[:, None] * q  # (J, M)
-        wz = wz / (c.clutter_per_m2 + wz.sum(0, keepdims=True))
-        mz = self.m[:, None, :] + np.einsum("jik,jmk->jmi", K, nu)  # (J, M, 4)
-        self.w = np.concatenate([missed, wz.T.reshape(-1)])
-        self.m = np.concatenate([self.m, mz.transpose(1, 0, 2).reshape(-1, 4)])
-        self.P = np.concatenate([self.P, np.tile(P_upd, (len(z), 1, 1))])
+        maha = np.einsum("njmi,njik,njmk->njm", nu, S_inv, nu)
+        q = np.exp(-0.5 * maha) / (2 * np.pi * np.sqrt(np.linalg.det(S)))[..., None]
+        wz = c.detection_prob * self.w[..., None] * q * valid[:, None, :]  # (n, J, M)
+        total = c.clutter_per_m2 + wz.sum(1, keepdims=True)
+        wz = np.divide(wz, total, out=np.zeros_like(wz), where=total > 0)
+        mz = self.m[:, :, None, :] + np.einsum("njik,njmk->njmi", K, nu)  # (n, J, M, 4)
+        self.w = np.concatenate([missed, wz.transpose(0, 2, 1).reshape(n, -1)], 1)
+        self.m = np.concatenate([self.m, mz.transpose(0, 2, 1, 3).reshape(n, -1, 4)], 1)
+        self.P = np.concatenate([self.P, np.tile(P_upd, (1, M, 1, 1))], 1)
+
+    def _compact(self, keep: np.ndarray) -> None:
+        """Each drone's components where ``keep``, heaviest first, the padding cut."""
+        w = np.where(keep, self.w, 0.0)
+        order = np.argsort(-w, axis=1, kind="stable")[:, : int(keep.sum(1).max(initial=0))]
+        self.w = np.take_along_axis(w, order, 1)
+        pad = self.w <= 0  # padding: at rest at the origin, unit covariance (inverted in prune)
+        self.m = np.where(pad[..., None], 0.0, np.take_along_axis(self.m, order[..., None], 1))
+        P = np.take_along_axis(self.P, order[..., None, None], 1)
+        self.P = np.where(pad[..., None, None], np.eye(4), P)
 
     def prune(self) -> None:
-        """Truncate below ``trunc_thresh``, merge within ``merge_thresh`` of the heaviest left
-        (its covariance's Mahalanobis distance), keep the ``max_components`` heaviest."""
+        """Truncate below ``trunc_thresh``; merge, the heaviest left first, every component
+        within ``merge_thresh`` of it in its covariance's Mahalanobis distance (weights
+        summed, means and covariances weight-averaged); keep the ``max_components`` heaviest,
+        their weights scaled to the sum of all."""
         c = self.cfg
-        keep = self.w > c.trunc_thresh
-        w, m, P = self.w[keep], self.m[keep], self.P[keep]
-        if not len(w):
-            self.w, self.m, self.P = w, m, P
+        self._compact(self.w > c.trunc_thresh)
+        J = self.w.shape[1]
+        if not J:
             return
-        # gap[j, i]: component i's squared distance from j in j's covariance, all pairs at once
-        d = m[None, :, :] - m[:, None, :]
-        gap = np.einsum("jik,jkl,jil->ji", d, np.linalg.inv(P), d)
-        group = np.full(len(w), -1)
-        for j in np.argsort(-w, kind="stable"):  # the heaviest left first
-            if group[j] < 0:
-                group[(group < 0) & (gap[j] <= c.merge_thresh)] = j
-        heads, group = np.unique(group, return_inverse=True)
-        total = np.bincount(group, w, len(heads))
-        m = np.zeros((len(heads), 4))
-        np.add.at(m, group, w[:, None] * self.m[keep])
-        m /= np.maximum(total, 1e-300)[:, None]
-        P_sum = np.zeros((len(heads), 4, 4))
-        np.add.at(P_sum, group, w[:, None, None] * P)
-        w, P = total, P_sum / np.maximum(total, 1e-300)[:, None, None]
-        if len(w) > c.max_components:
-            order = np.argsort(-w)[: c.max_components]
-            w_kept = w[order] * (w.sum() / w[order].sum())
-            w, m, P = w_kept, m[order], P[order]
-        self.w, self.m, self.P = w, m, P
+        d = self.m[:, None, :, :] - self.m[:, :, None, :]  # d[n, j, i] = m_i - m_j
+        gap = ((d @ np.linalg.inv(self.P)) * d).sum(-1)  # (n, j, i)
+        valid = self.w > 0
+        group = np.where(valid, -1, J)  # padding in no group
+        for j in range(J):  # heaviest first: the rows are sorted by weight
+            head = group[:, j] < 0
+            joins = head[:, None] & (group < 0) & (gap[:, j] <= c.merge_thresh)
+            group[joins] = j
+        heads = (group[:, None, :] == np.arange(J)[None, :, None]).astype(float)  # (n, head, j)
+        weighted = heads * self.w[:, None, :]
+        w = weighted.sum(2)
+        safe = np.where(w > 0, w, 1.0)
+        self.m = (weighted @ self.m) / safe[..., None]
+        self.P = (weighted @ self.P.reshape(len(w), J, 16)).reshape(-1, J, 4, 4)
+        self.P /= safe[..., None, None]
+        self.w = w
+        total = self.w.sum(1, keepdims=True)
+        self._compact(self.w > 0)
+        if self.w.shape[1] > c.max_components:
+            kept = self.w[:, : c.max_components]
+            self.w = kept * (total / np.maximum(kept.sum(1, keepdims=True), 1e-300))
+            self.m = self.m[:, : c.max_components]
+            self.P = self.P[:, : c.max_components]
+
+
+class GmPhdFilter(GmPhdFilters):
+    """One drone's filter: ``step(z, own_velocity, dt)`` with ``z`` (M, 2), returns (K, 4)."""
+
+    def __init__(self, cfg: TrackerConfig | None = None):
+        super().__init__(cfg or TrackerConfig(), 1)
+
+    def step(self, z: np.ndarray, own_velocity: np.ndarray, dt: float) -> np.ndarray:
+        return super().step([np.asarray(z, float).reshape(-1, 2)], own_velocity, dt)[0]

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..settings import check_settings, setting
 from .flocking import ROUTE_MINUTES, FlockingConfig, limit_speed, migration, reynolds, route
-from .phd import GmPhdFilter, TrackerConfig
+from .phd import GmPhdFilters, TrackerConfig
 from .sensor import SensorModel, measure
 
 ROUTES = ", ".join(ROUTE_MINUTES)
@@ -86,7 +86,7 @@ def fly(
     pos = start_positions(n, cfg.spacing, waypoints[0], rng)
     vel = np.zeros((n, 2))
     target = np.zeros(n, int)
-    filters = [GmPhdFilter(tracker) for _ in range(n)]
+    filters = GmPhdFilters(tracker, n)
     lag = round(sensor.latency * cfg.rate)
     history = [pos.copy()] * (lag + 1)
     out = {k: np.zeros((steps, n, 2)) for k in ("positions", "velocities")}
@@ -96,11 +96,13 @@ def fly(
     for t in range(steps):
         seen = history[0]  # where the others were ``latency`` ago
         commands = np.zeros((n, 2))
+        others = [np.delete(np.arange(n), i) for i in range(n)]
+        radius = flocking.perception_radius
+        scans = [measure(seen[o] - seen[i], sensor, rng, radius) for i, o in enumerate(others)]
+        all_tracks = filters.step(scans, vel, dt)
         for i in range(n):
-            others = np.delete(np.arange(n), i)
-            z = measure(seen[others] - seen[i], sensor, rng, flocking.perception_radius)
-            tracks = filters[i].step(z, vel[i], dt)[:, :2]
-            true_rel = pos[others] - pos[i]
+            tracks = all_tracks[i][:, :2]
+            true_rel = pos[others[i]] - pos[i]
             _count(counts, t, i, tracks, true_rel, flocking.perception_radius)
             to_wp = waypoints[target[i]] - pos[i]
             if np.linalg.norm(to_wp) < flocking.acceptance_radius:
