@@ -137,6 +137,8 @@ def apply_review(
             result.pending += 1
         else:
             answers.setdefault(item.flight, {})[item.frame] = a
+    if not answers:
+        raise ReviewError(f"{root}: no queued frame is reviewed yet (nothing to apply)")
     flights = sorted({item.flight for item in items})
     pairs = {f: _pairs(root, f, answers.get(f, {})) for f in flights}
     everyone = [p for f in flights for p in pairs[f]]
@@ -157,8 +159,6 @@ def apply_review(
         _apply_flight(root, flight, answers.get(flight, {}), size_map, change)
         result.flights.append(change)
         log(_summary(change))
-    if not any(answers.values()):
-        raise ReviewError(f"{root}: no queued frame is reviewed yet (nothing to apply)")
     return result
 
 
@@ -303,7 +303,7 @@ def _summary(c: FlightChange) -> str:
         before = "-" if c.loo_iou_before is None else f"{c.loo_iou_before:.3f}"
         after = "-" if c.loo_iou_after is None else f"{c.loo_iou_after:.3f}"
         text += (
-            f"; refitted ({c.map_from} map, {c.pairs} reviewed boxes): leave-one-out IoU "
-            f"{before} -> {after}"
+            f"; refitted ({c.map_from} map, {c.pairs} reviewed boxes): IoU with the reviewed "
+            f"boxes {before} (the labels before) -> {after} (the refit, each left out)"
         )
     return text
