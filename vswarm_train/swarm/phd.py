@@ -14,6 +14,12 @@ bearing residual is wrapped to [-pi, pi] (the code subtracts raw angles, so a ne
 the drone, where atan2 jumps from pi to -pi, gets a residual of 2 pi and is lost), and the
 egomotion moves the neighbour by minus the drone's own displacement (the code adds ``u dt`` to
 the state; its velocity topic is in the body frame, a sign its tests never met).
+
+Written here rather than taken from Stone Soup (whose GM-PHD updater is MIT and on PyPI): the
+point is the flight stack's filter exactly (its births at every measurement, its merge of
+means and covariances without the spread term, its cap's reweighting, its extraction by
+weight), which Stone Soup composes differently, and one numpy module steps all the drones'
+filters at once, which a per-filter object does not.
 """
 
 from __future__ import annotations
