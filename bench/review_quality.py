@@ -36,8 +36,8 @@ from vswarm_train.review.queue import (
     SIGNALS,
     ReviewConfig,
     build_queue,
+    dataset_flights,
     frame_signals,
-    image_size,
     item_paths,
     read_report,
     suspect_score,
@@ -100,7 +100,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         rows = clip_rows()[: args.clips]
-        by_clip = {r["clip"]: r for r in rows}
+        every_clip = {r["clip"]: r for r in rows}
         folds = assign_folds(rows, args.folds, args.fold_seed)
         clip_frames(root / "hand", rows, 4)
         ds = root / "ds"
@@ -118,10 +118,15 @@ def main() -> None:
                 f"fold {k + 1}: map from {fit.pairs} boxes, {len(mine)} clips labelled", flush=True
             )
         items = build_queue(ds, ReviewConfig(per_flight=args.per_flight))
+        # every clip's report, also of those whose every frame the labeller skipped (not in
+        # data.yaml, not queued): their hand boxes count as missed
+        by_clip = {c: r for c, r in every_clip.items() if (ds / "report" / f"{c}.csv").exists()}
+        labelled = set(dataset_flights(ds))
+        print(f"{len(labelled)} of {len(by_clip)} clips have labels", flush=True)
         before = {c: label_boxes(ds, c) for c in by_clip}
         hands, signals = {}, {}
         for clip, row in by_clip.items():
-            width, height = image_size(ds, clip)
+            width, height = int(row["width"]), int(row["height"])  # the manifest's
             report = read_report(ds / "report" / f"{clip}.csv")
             hands[clip] = {r.index: hand_box(row, r.index, width, height) for r in report}
             signals[clip] = frame_signals(report, width, height)

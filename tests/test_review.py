@@ -170,6 +170,22 @@ def test_weights_give_a_second_opinion(dataset, tmp_path):
     assert len(found) == 2 and all(d.ndim == 2 and d.shape[1] == 5 for d in found)
 
 
+def test_a_flight_with_no_labelled_frame_is_passed_over(dataset, synthetic_flight):
+    """A flight of the dataset with no labelled frame left (here every one rejected in an
+    earlier review, so its COCO file holds no image) has nothing to review: the queue holds
+    the other flight's frames and says so of this one."""
+    label_dataset([video_of(synthetic_flight)], dataset, LabelConfig(max_frames=40), names=["e"])
+    report = dataset / "report" / "e.csv"
+    report.write_text(report.read_text().replace(",labelled,", ",rejected,"))
+    coco = read_json(dataset / "annotations" / "e.json")
+    coco["images"], coco["annotations"] = [], []
+    (dataset / "annotations" / "e.json").write_text(json.dumps(coco))
+    lines: list[str] = []
+    items = build_queue(dataset, ReviewConfig(), log=lines.append)
+    assert {i.flight for i in items} == {"f0"}
+    assert "e: no labelled frame, nothing to review" in lines
+
+
 def _edit(json_path: Path, boxes: list[BoxXYXY]) -> None:
     """What a save in LabelMe does: the rectangles replaced."""
     doc = read_json(json_path)

@@ -343,6 +343,9 @@ def build_queue(
     items: list[QueueItem] = []
     for flight in dataset_flights(root):
         rows = read_report(root / "report" / f"{flight}.csv")
+        if not any(r.status == "labelled" for r in rows):  # e.g. every frame rejected before
+            log(f"{flight}: no labelled frame, nothing to review")
+            continue
         width, height = image_size(root, flight)
         signals = frame_signals(rows, width, height)
         best: dict[int, tuple[float, ...]] = {}
