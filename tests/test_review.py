@@ -66,6 +66,8 @@ def test_signals_hand_worked():
     assert signals[0]["jump"] < 0.5 and suspect_score(signals[0]) < 1
     gaps = [_row(5, 100, status="skipped"), _row(6, 101), _row(7, 102, status="skipped")]
     assert frame_signals(gaps, 640, 480)[6]["isolated"] == 1.0
+    every_third = [_row(3, 100, status="skipped"), _row(6, 101), _row(9, 102, status="skipped")]
+    assert frame_signals(every_third, 640, 480)[6]["isolated"] == 1.0  # neighbours 3 apart
     edge = frame_signals([_row(0, 633)], 640, 480)[0]  # x2 = 638: 2 px < 2.5 px from the edge
     assert edge["border"] == 1.0 and frame_signals([_row(0, 630)], 640, 480)[0]["border"] == 0
 

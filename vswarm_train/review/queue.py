@@ -13,7 +13,8 @@ where a person would look twice (``SCALES``):
   the size map (or the widening over faint rotor pixels) moved this box more than the others,
   as a map's offset does to a small raw blob, whose label is the least sure;
 - ``border``: the box within ``BORDER_SIDES`` of its own size of the image edge: cut off;
-- ``isolated``: a labelled frame with skipped frames on both sides: the labeller doubted the
+- ``isolated``: a labelled frame whose decided neighbours (the report's rows before and after
+  it, ``every`` frames apart) were both skipped: the labeller doubted the
   frames around it, where it is at its margins (``jump``, ``size_change``, ``ambiguous``);
 - ``detector`` (``--weights``): 1 where the detector finds nothing at the label (no detection
   at IoU >= 0.5), plus 1 where it is confident (>= ``CONFIDENT``) of a drone the label misses.
@@ -51,7 +52,9 @@ SIGNALS = ("jump", "size", "raw_ratio", "border", "isolated", "detector")
 SCALES = {
     "jump": 0.5,  # half a box diagonal off the track around it
     "size": math.log(1.5),  # area 1.5x (or 1 / 1.5) that of the frames around it
-    "raw_ratio": math.log(1.3),  # label / raw area 1.3x the flight's usual
+    # label / raw area twice the flight's usual: at 1.3x it flagged 43 % of the 81 Halmstad
+    # clips' labels, bad ones hardly more often than good (1.14x), and ruled the score
+    "raw_ratio": math.log(2.0),
     "border": 1.0,
     "isolated": 1.0,
     "detector": 1.0,
@@ -195,7 +198,14 @@ def frame_signals(
     labelled = [r for r in rows if r.status == "labelled" and r.box is not None]
     if not labelled:
         return {}
-    status = {r.index: r.status for r in rows}
+    # the decided frames before and after each (with `every` n, n frames apart)
+    neighbours = {
+        r.index: (
+            rows[k - 1].status if k else None,
+            rows[k + 1].status if k + 1 < len(rows) else None,
+        )
+        for k, r in enumerate(rows)
+    }
     centres = np.array([r.box.center for r in labelled])
     areas = np.array([max(r.box.area, 1e-9) for r in labelled])
     ratios = np.log([r.box.area / max(r.raw.area, 1e-9) if r.raw else 1.0 for r in labelled])
@@ -213,7 +223,7 @@ def frame_signals(
             jump = size = 0.0
         edge = min(b.x1, b.y1, width - b.x2, height - b.y2)
         border = 1.0 if edge < BORDER_SIDES * min(b.width, b.height) else 0.0
-        before, after = status.get(r.index - 1), status.get(r.index + 1)
+        before, after = neighbours.get(r.index, (None, None))
         isolated = 1.0 if before == "skipped" and after == "skipped" else 0.0
         out[r.index] = {
             "jump": jump,
