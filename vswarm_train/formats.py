@@ -136,6 +136,19 @@ def read_yolo(path: Path, with_score: bool = False) -> list[YoloLabel]:
 # LabelMe JSON
 
 
+def labelme_rectangle(b: BoxXYXY, label: str = "drone") -> dict:
+    """One LabelMe rectangle shape of a pixel box."""
+    return {
+        "label": label,
+        "points": [[b.x1, b.y1], [b.x2, b.y2]],
+        "group_id": None,
+        "description": "",
+        "shape_type": "rectangle",
+        "flags": {},
+        "mask": None,
+    }
+
+
 def labelme_document(
     image_relpath: str, image_w: int, image_h: int, boxes: Sequence[BoxXYXY], label="drone"
 ) -> dict:
@@ -143,18 +156,7 @@ def labelme_document(
     return {
         "version": "5.5.0",
         "flags": {},
-        "shapes": [
-            {
-                "label": label,
-                "points": [[b.x1, b.y1], [b.x2, b.y2]],
-                "group_id": None,
-                "description": "",
-                "shape_type": "rectangle",
-                "flags": {},
-                "mask": None,
-            }
-            for b in boxes
-        ],
+        "shapes": [labelme_rectangle(b, label) for b in boxes],
         "imagePath": image_relpath,
         "imageData": None,
         "imageHeight": image_h,

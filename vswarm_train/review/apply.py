@@ -32,7 +32,15 @@ from ..files import atomic_write_bytes
 from ..formats import format_yolo_line, labelme_document, read_json, read_labelme, write_json
 from ..label.config import LabelConfig, labelled_fps
 from ..label.size_map import SizeMap, fit_size_map
-from .queue import QueueItem, ReviewError, file_sha256, image_size, item_paths, read_queue
+from .queue import (
+    QueueItem,
+    ReviewError,
+    file_sha256,
+    image_size,
+    item_paths,
+    read_queue,
+    report_box,
+)
 
 MIN_FLIGHT_PAIRS = 4  # reviewed boxes a flight needs for a map of its own (and one to leave out)
 ANSWERS = ("accept", "fix", "reject")
@@ -97,11 +105,6 @@ def _write_if_changed(path: Path, data: bytes) -> bool:
         return False
     atomic_write_bytes(path, data)
     return True
-
-
-def _box_of(row: dict, prefix: str = "") -> BoxXYXY | None:
-    values = [row.get(f"{prefix}{k}", "") for k in ("x1", "y1", "x2", "y2")]
-    return BoxXYXY(*map(float, values)) if all(values) else None
 
 
 def _set_box(row: dict, box: BoxXYXY | None) -> None:
@@ -184,10 +187,10 @@ def _pairs(root: Path, flight: str, answers: dict[str, Answer]) -> list:
     out = []
     for row in rows:
         a = answers.get(f"frame_{int(row['index']):06d}")
-        raw = _box_of(row, "raw_")
+        raw = report_box(row, "raw_")
         if a is None or a.answer == "reject" or len(a.boxes) != 1 or raw is None:
             continue
-        out.append((raw, a.boxes[0], _box_of(row) or raw))
+        out.append((raw, a.boxes[0], report_box(row) or raw))
     return out
 
 
@@ -205,7 +208,7 @@ def _apply_flight(
     new_boxes: dict[str, list[BoxXYXY] | None] = {}  # COCO file name -> boxes; None: removed
     for row in rows:
         stem = f"frame_{int(row['index']):06d}"
-        a, raw = answers.get(stem), _box_of(row, "raw_")
+        a, raw = answers.get(stem), report_box(row, "raw_")
         if a is not None and a.answer == "reject":
             change.rejected += 1
             row["status"], row["reason"] = "rejected", "review"

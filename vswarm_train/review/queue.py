@@ -154,7 +154,8 @@ def item_paths(root: Path, item: QueueItem) -> tuple[Path, Path]:
     return folder / f"{item.frame}.json", folder / f"{item.frame}.png"
 
 
-def _box(row: dict, prefix: str) -> BoxXYXY | None:
+def report_box(row: dict, prefix: str = "") -> BoxXYXY | None:
+    """The box of a report CSV row (``x1``..``y2``, or ``raw_x1``.. with ``prefix`` raw_)."""
     values = [row.get(f"{prefix}{k}", "") for k in ("x1", "y1", "x2", "y2")]
     return BoxXYXY(*map(float, values)) if all(values) else None
 
@@ -164,7 +165,9 @@ def read_report(path: Path) -> list[ReportRow]:
     try:
         with Path(path).open(newline="") as f:
             return [
-                ReportRow(int(r["index"]), r["status"], r["reason"], _box(r, ""), _box(r, "raw_"))
+                ReportRow(
+                    int(r["index"]), r["status"], r["reason"], report_box(r), report_box(r, "raw_")
+                )
                 for r in csv.DictReader(f)
             ]
     except (KeyError, ValueError, TypeError) as e:

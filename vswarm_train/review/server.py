@@ -25,7 +25,7 @@ from urllib.parse import parse_qs, urlsplit
 
 from ..boxes import BoxXYXY
 from ..files import atomic_write_text
-from ..formats import read_json, read_labelme
+from ..formats import labelme_rectangle, read_json, read_labelme
 from .apply import ANSWERS, read_answer
 from .queue import QueueItem, item_paths, read_queue, review_folder
 
@@ -97,7 +97,7 @@ class ReviewState:
                 "flags": doc.get("flags") or {},
             }
             boxes = [] if answer == "reject" else [_box(b, doc) for b in body.get("boxes", [])]
-            doc["shapes"] = [_shape(b) for b in boxes]
+            doc["shapes"] = [labelme_rectangle(b) for b in boxes]
             flags = dict(doc.get("flags") or {})
             if answer == "undo":  # back to the document as `vswarm review` wrote it
                 flags.pop("vswarm", None)
@@ -126,18 +126,6 @@ def _box(values, doc: dict) -> BoxXYXY:
     if box.width < 1 or box.height < 1:
         raise ValueError(f"a box must be at least 1 px wide and high, got {values}")
     return box
-
-
-def _shape(b: BoxXYXY) -> dict:
-    return {
-        "label": "drone",
-        "points": [[b.x1, b.y1], [b.x2, b.y2]],
-        "group_id": None,
-        "description": "",
-        "shape_type": "rectangle",
-        "flags": {},
-        "mask": None,
-    }
 
 
 def make_handler(state: ReviewState):
