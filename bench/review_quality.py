@@ -5,6 +5,12 @@ queued calibration frames corrected to their hand boxes (written into each queue
 as a save in LabelMe would), then `vswarm review apply --refit`.
 
     .venv/bin/python bench/review_quality.py [--folds 3] [--every 3] [--per-flight 5] [--jobs N]
+        [--weights 'runs/train/n32_fold{fold}/weights/best.pt']
+
+``--weights``: the detector's second opinion (`vswarm review --weights`), one per fold with
+``{fold}`` in the path (0-based), e.g. the fold runs of ``footage_train.py --runs``: each
+fold's clips judged by a detector that never saw them, trained on the other folds'
+autolabels, so no clip's own hand boxes enter its ranking.
 
 Reports, over the frames nobody corrected, precision and recall at IoU 0.5 against the hand
 boxes before and after (pooled over the frames, and the mean over clips), and how well the
@@ -34,14 +40,18 @@ from vswarm_train.review.apply import apply_review
 from vswarm_train.review.queue import (
     SCALES,
     SIGNALS,
+    Detections,
     ReviewConfig,
     build_queue,
     dataset_flights,
+    detector_opinion,
+    detector_signal,
     frame_signals,
     item_paths,
     read_report,
     suspect_score,
 )
+from vswarm_train.train import TrainConfig
 
 
 def hand_box(row: dict, index: int, width: int, height: int) -> BoxXYXY | None:
@@ -87,6 +97,22 @@ def enrichment(scores: list[float], bad: list[bool], top: float = 0.1) -> float:
     return float(np.mean(np.asarray(bad)[order[:k]])) / overall if overall else float("nan")
 
 
+def fold_opinion(pattern: str, folds: dict[str, int], found: dict) -> Detections:
+    """`vswarm review --weights` with the detector of each flight's fold (``{fold}`` in
+    ``pattern``); keeps every answer in ``found`` (image path -> detections)."""
+    opinions = {}
+
+    def detect(images: list[Path]) -> list[np.ndarray]:
+        k = folds[images[0].parent.name]  # build_queue asks one flight at a time
+        if k not in opinions:
+            opinions[k] = detector_opinion(Path(pattern.format(fold=k)), TrainConfig.cfg, 0.1)
+        out = opinions[k](images)
+        found.update(zip(images, out, strict=True))
+        return out
+
+    return detect
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--folds", type=int, default=3)
@@ -95,6 +121,10 @@ def main() -> None:
     parser.add_argument("--per-flight", type=int, default=5)
     parser.add_argument("--jobs", type=int, default=default_jobs())
     parser.add_argument("--clips", type=int, default=None, help="only the first N (a quick check)")
+    parser.add_argument("--weights", default=None, help="a detector per fold: a path with {fold}")
+    parser.add_argument(
+        "--save", type=Path, default=None, help="every label's signals, hand IoU and detections"
+    )
     args = parser.parse_args()
     t0 = time.time()
     with tempfile.TemporaryDirectory() as tmp:
@@ -117,7 +147,9 @@ def main() -> None:
             print(
                 f"fold {k + 1}: map from {fit.pairs} boxes, {len(mine)} clips labelled", flush=True
             )
-        items = build_queue(ds, ReviewConfig(per_flight=args.per_flight))
+        found: dict[Path, np.ndarray] = {}  # every labelled frame's detections, for the figures
+        opinion = fold_opinion(args.weights, folds, found) if args.weights else None
+        items = build_queue(ds, ReviewConfig(per_flight=args.per_flight), opinion, log=print)
         # every clip's report, also of those whose every frame the labeller skipped (not in
         # data.yaml, not queued): their hand boxes count as missed
         by_clip = {c: r for c, r in every_clip.items() if (ds / "report" / f"{c}.csv").exists()}
@@ -130,6 +162,10 @@ def main() -> None:
             report = read_report(ds / "report" / f"{clip}.csv")
             hands[clip] = {r.index: hand_box(row, r.index, width, height) for r in report}
             signals[clip] = frame_signals(report, width, height)
+            for i in signals[clip]:
+                image = ds / "images" / clip / f"frame_{i:06d}.png"
+                if image in found:
+                    signals[clip][i]["detector"] = detector_signal(before[clip][i], found[image])
         corrected = {c: set() for c in by_clip}
         for item in items:
             if item.purpose != "calibrate":
@@ -146,7 +182,28 @@ def main() -> None:
         apply_review(ds, refit=True, log=print)
         after = {c: label_boxes(ds, c) for c in by_clip}
         report_figures(by_clip, hands, before, after, corrected, items, signals)
+        if args.save:
+            save_labels(args.save, ds, hands, before, signals, found)
     print(f"{(time.time() - t0) / 60:.1f} min")
+
+
+def save_labels(path: Path, ds: Path, hands, before, signals, found) -> None:
+    """One JSON line per label before review: its signals, its IoU with the hand box (-1: no
+    hand box) and the detector's boxes, to try other scores without labelling again."""
+    with path.open("w") as f:
+        for clip, labels in before.items():
+            for i, box in labels.items():
+                hand = hands[clip].get(i)
+                dets = found.get(ds / "images" / clip / f"frame_{i:06d}.png")
+                row = {
+                    "clip": clip,
+                    "index": i,
+                    "hand_iou": box.iou(hand) if hand else -1.0,
+                    "signals": signals[clip].get(i, {}),
+                    "detections": [] if dets is None else np.asarray(dets).tolist(),
+                    "box": [box.x1, box.y1, box.x2, box.y2],
+                }
+                f.write(json.dumps(row) + "\n")
 
 
 def report_figures(by_clip, hands, before, after, corrected, items, signals) -> None:
