@@ -162,19 +162,32 @@ class GmPhdFilters:
         wz = c.detection_prob * self.w[..., None] * q * valid[:, None, :]  # (n, J, M)
         total = c.clutter_per_m2 + wz.sum(1, keepdims=True)
         wz = np.divide(wz, total, out=np.zeros_like(wz), where=total > 0)
-        mz = self.m[:, :, None, :] + np.einsum("njik,njmk->njmi", K, nu)  # (n, J, M, 4)
-        self.w = np.concatenate([missed, wz.transpose(0, 2, 1).reshape(n, -1)], 1)
-        self.m = np.concatenate([self.m, mz.transpose(0, 2, 1, 3).reshape(n, -1, 4)], 1)
-        self.P = np.concatenate([self.P, np.tile(P_upd, (1, M, 1, 1))], 1)
+        # The mixture is [the J missed terms, then per measurement its J terms]; truncated
+        # here (as prune would, heaviest first), so that only the kept terms' means are formed:
+        # of the J x (M + 1) terms most weigh nothing (a component far from a measurement).
+        w = np.concatenate([missed, wz.transpose(0, 2, 1).reshape(n, -1)], 1)
+        order, w = heaviest(w, w > c.trunc_thresh)
+        detected = order >= J
+        j = np.where(detected, (order - J) % J, order)  # the component each term comes from
+        zi = np.where(detected, (order - J) // J, 0)  # and its measurement
+        rows = np.arange(n)[:, None]
+        gain = np.einsum("nqik,nqk->nqi", K[rows, j], nu[rows, j, zi])
+        m = self.m[rows, j] + np.where(detected[..., None], gain, 0.0)
+        P = np.where(detected[..., None, None], P_upd[rows, j], self.P[rows, j])
+        self._assign(w, m, P)
 
     def _compact(self, keep: np.ndarray) -> None:
         """Each drone's components where ``keep``, heaviest first, the padding cut."""
-        w = np.where(keep, self.w, 0.0)
-        order = np.argsort(-w, axis=1, kind="stable")[:, : int(keep.sum(1).max(initial=0))]
-        self.w = np.take_along_axis(w, order, 1)
-        pad = self.w <= 0  # padding: at rest at the origin, unit covariance (inverted in prune)
-        self.m = np.where(pad[..., None], 0.0, np.take_along_axis(self.m, order[..., None], 1))
-        P = np.take_along_axis(self.P, order[..., None, None], 1)
+        order, w = heaviest(self.w, keep)
+        m = np.take_along_axis(self.m, order[..., None], 1)
+        self._assign(w, m, np.take_along_axis(self.P, order[..., None, None], 1))
+
+    def _assign(self, w: np.ndarray, m: np.ndarray, P: np.ndarray) -> None:
+        """The mixture ``w, m, P``; padding (weight 0) at rest at the origin with a unit
+        covariance (inverted in prune)."""
+        pad = w <= 0
+        self.w = w
+        self.m = np.where(pad[..., None], 0.0, m)
         self.P = np.where(pad[..., None, None], np.eye(4), P)
 
     def prune(self) -> None:
@@ -193,6 +206,10 @@ class GmPhdFilters:
         group = np.where(valid, -1, J)  # padding in no group
         for j in range(J):  # heaviest first: the rows are sorted by weight
             head = group[:, j] < 0
+            if not head.any():
+                if not (group < 0).any():  # every component has its group
+                    break
+                continue
             joins = head[:, None] & (group < 0) & (gap[:, j] <= c.merge_thresh)
             group[joins] = j
         heads = (group[:, None, :] == np.arange(J)[None, :, None]).astype(float)  # (n, head, j)
@@ -210,6 +227,14 @@ class GmPhdFilters:
             self.w = kept * (total / np.maximum(kept.sum(1, keepdims=True), 1e-300))
             self.m = self.m[:, : c.max_components]
             self.P = self.P[:, : c.max_components]
+
+
+def heaviest(w: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per row of ``w`` (n, J), the indices of the entries where ``keep``, heaviest first
+    (ties in index order), padded to the longest row, and their weights (0 for padding)."""
+    w = np.where(keep, w, 0.0)
+    order = np.argsort(-w, axis=1, kind="stable")[:, : int(keep.sum(1).max(initial=0))]
+    return order, np.take_along_axis(w, order, 1)
 
 
 class GmPhdFilter(GmPhdFilters):

@@ -144,12 +144,48 @@ def measure(
 ) -> np.ndarray:
     """What one drone's cameras report of neighbours at ``rel`` (K, 2) relative positions:
     (M, 2) [range, bearing] measurements, the false ones among them."""
-    d = np.hypot(rel[:, 0], rel[:, 1])
-    bearing = np.arctan2(rel[:, 1], rel[:, 0])
+    d, bearing, cams = sight(np.asarray(rel, float)[None])
+    return draw(d[0], bearing[0], cams[0], sensor, rng, max_range)
+
+
+def measure_flock(
+    positions: np.ndarray, sensor: SensorModel, rng: np.random.Generator, max_range: float
+) -> list[np.ndarray]:
+    """``measure`` of every drone of the flock at ``positions`` (n, 2), each of the others
+    (in index order), with the same draws of ``rng`` as one drone after another."""
+    n = len(positions)
+    others = ~np.eye(n, dtype=bool)
+    rel = (positions[None, :, :] - positions[:, None, :])[others].reshape(n, n - 1, 2)
+    d, bearing, cams = sight(rel)
+    return [draw(d[i], bearing[i], cams[i], sensor, rng, max_range) for i in range(n)]
+
+
+def sight(rel: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Of each of n drones' neighbours at ``rel`` (n, K, 2): distance and bearing (n, K) and
+    which cameras see it (n, K, CAMERAS): in a camera's field of view and not hidden behind a
+    nearer neighbour (their angular half-widths overlap)."""
+    d = np.hypot(rel[..., 0], rel[..., 1])
+    bearing = np.arctan2(rel[..., 1], rel[..., 0])
     half = np.arctan2(DRONE_WIDTH / 2, np.maximum(d, 1e-9))  # angular half-width
-    gap = np.abs((bearing[:, None] - bearing[None] + math.pi) % (2 * math.pi) - math.pi)
-    hidden = ((gap < half[None, :] + half[:, None]) & (d[None, :] < d[:, None])).any(1)
-    cams = in_view(bearing) & ~hidden[:, None]  # (K, CAMERAS)
+    gap = np.abs(
+        (bearing[..., :, None] - bearing[..., None, :] + math.pi) % (2 * math.pi) - math.pi
+    )
+    nearer = d[..., None, :] < d[..., :, None]
+    hidden = ((gap < half[..., None, :] + half[..., :, None]) & nearer).any(-1)
+    return d, bearing, in_view(bearing) & ~hidden[..., None]
+
+
+def draw(
+    d: np.ndarray,
+    bearing: np.ndarray,
+    cams: np.ndarray,
+    sensor: SensorModel,
+    rng: np.random.Generator,
+    max_range: float,
+) -> np.ndarray:
+    """One drone's measurements of the neighbours ``sight`` gave: each camera that sees one
+    detects it with the sensor's probability at its distance (range biased and spread,
+    bearing spread), then the false detections, uniform over each camera's view."""
     seen = cams & (rng.random(cams.shape) < sensor.at(sensor.detection_prob, d)[:, None])
     k = np.nonzero(seen)[0]
     r = d[k] * (1 + sensor.at(sensor.range_bias, d[k]))

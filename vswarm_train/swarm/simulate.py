@@ -18,7 +18,7 @@ import numpy as np
 from ..settings import check_settings, setting
 from .flocking import ROUTE_MINUTES, FlockingConfig, limit_speed, migration, reynolds, route
 from .phd import GmPhdFilters, TrackerConfig
-from .sensor import SensorModel, measure
+from .sensor import SensorModel, measure_flock
 
 ROUTES = ", ".join(ROUTE_MINUTES)
 COLLISION = 0.5  # m: closer than this is a collision (drones 0.5 m wide)
@@ -98,7 +98,7 @@ def fly(
         commands = np.zeros((n, 2))
         others = [np.delete(np.arange(n), i) for i in range(n)]
         radius = flocking.perception_radius
-        scans = [measure(seen[o] - seen[i], sensor, rng, radius) for i, o in enumerate(others)]
+        scans = measure_flock(seen, sensor, rng, radius)
         all_tracks = filters.step(scans, vel, dt)
         for i in range(n):
             tracks = all_tracks[i][:, :2]
