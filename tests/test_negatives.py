@@ -59,10 +59,34 @@ def test_false_positives_per_frame_hand_worked():
         calls.append(tuple(x.shape))
         return torch.tensor([rows[len(calls) - 1]], dtype=torch.float32)
 
-    frames = iter([np.zeros((48, 64), np.uint8), np.zeros((48, 64), np.uint8)])
-    n, rates = false_positives_per_frame(predict, frames, (64, 64), 1, [0.5, 0.25])
-    assert n == 2 and rates == [1.0, 1.5]
+    frames = iter([np.zeros((48, 64), np.uint8), np.full((48, 64), 9, np.uint8)])
+    found = false_positives_per_frame(predict, frames, (64, 64), 1, [0.5, 0.25], keep=1)
+    assert found.frames == 2 and found.rates == [1.0, 1.5]
     assert calls == [(1, 3, 64, 64), (1, 3, 64, 64)]
+    # keep=1: the frame of the most confident false positive (0.9, the first frame, the black one,
+    # as the network saw it), with its boxes above the lowest cut (0.9 and 0.3, corners)
+    ((score, image, boxes),) = found.worst
+    assert score == pytest.approx(0.9) and image.shape == (64, 64) and image.max() == 0
+    np.testing.assert_allclose(boxes, [[6, 6, 14, 14, 0.9], [46, 46, 54, 54, 0.3]], atol=1e-6)
+
+
+def test_false_positives_keep_the_most_confident_frames_in_order():
+    """Four frames whose best false positives score 0.3, 0.8, none, 0.6: keep=2 holds the
+    frames of 0.8 and 0.6, in that order; keep=0 none."""
+    best = [0.3, 0.8, None, 0.6]
+
+    def predict(x):
+        k = len(seen)
+        seen.append(k)
+        rows = [_row(30, 30, 8, 8, best[k] or 0.0)]
+        return torch.tensor([rows], dtype=torch.float32)
+
+    for keep, expected in ((2, [0.8, 0.6]), (0, [])):
+        seen: list[int] = []
+        frames = iter([np.full((32, 32), v, np.uint8) for v in (1, 2, 3, 4)])
+        found = false_positives_per_frame(predict, frames, (32, 32), 1, [0.1], keep=keep)
+        assert [round(s, 6) for s, _, _ in found.worst] == expected
+        assert [int(im.max()) for _, im, _ in found.worst] == [2, 4][: len(expected)]
 
 
 def test_negative_frames_read_images_and_every_nth_video_frame(tmp_path):
@@ -131,6 +155,9 @@ def test_eval_recommends_the_checkpoints_threshold_and_counts_negatives(tmp_path
         above = sum(p["score"] > point["confidence"] for p in predictions)
         assert point["rate"] == pytest.approx(above / len(val.images)), key
     rates = {k: p["rate"] for k, p in neg["false_positives_per_frame"].items()}
+    # the picture of the worst: one tile per frame with a false positive, 16 at most
+    sheet = cv2.imread(str(r.run_dir / neg["sheet"]))
+    assert neg["sheet"] == "negatives.jpg" and sheet.shape[1] == 160 * min(len(val.images), 4)
     assert rates["deploy"] > rates["recommended"] > 0  # 0.5 keeps more than 0.6, and some
     assert (
         rec["false_positives_per_frame"] == neg["false_positives_per_frame"]["recommended"]["rate"]

@@ -31,7 +31,7 @@ from .metrics import (
 )
 from .negatives import expected_frames, false_positives_per_frame, negative_frames, negative_media
 from .nms import COCO_MAX_DETS, postprocess
-from .plots import batch_sheet, xy_chart
+from .plots import SHEET_TILES, batch_sheet, xy_chart
 from .runs import RunOutput, staged_folder
 from .runtime import EvalError, latency_ms, make_predictor
 from .settings import check_settings, setting
@@ -44,6 +44,8 @@ from .thresholds import (
     PREVIEW_CONF,
     recommended_thresholds,
 )
+
+NEGATIVES_SHEET = "negatives.jpg"  # --negatives: the frames of the most confident false positives
 
 
 @torch.no_grad()
@@ -265,8 +267,9 @@ def run_eval(
             "deploy": {"confidence": DEPLOY_CONF, "nms_iou": DEPLOY_IOU},
             "recommended": recommended_point(weights, scores),
         }
+        worst = []  # the negatives' most confident false positives, for negatives.jpg
         if ecfg.negatives:
-            report["negatives"] = score_negatives(main_predict, ecfg, report, on_batch)
+            report["negatives"], worst = score_negatives(main_predict, ecfg, report, on_batch)
         rows = []
         for w, h in ecfg.sizes:  # the main size is scored once, not again in the sweep
             is_main = (w, h) == (ecfg.width, ecfg.height)
@@ -275,6 +278,10 @@ def run_eval(
     with staged_folder(out) as tmp:
         write_json(tmp / "predictions.json", scores.results)
         _write_figures(tmp, scores, m)
+        if worst:
+            rec = report["recommended"]["confidence"]
+            negatives_sheet(tmp / NEGATIVES_SHEET, worst, rec)
+            report["negatives"]["sheet"] = NEGATIVES_SHEET
         if rows:
             report["sizes"] = rows
             _write_sizes(tmp, rows, ecfg)
@@ -321,10 +328,11 @@ def recommended_point(weights: Path, scores: SplitScores) -> dict:
     return {**thresholds, "P": q.precision, "R": q.recall, "F1": q.f1}
 
 
-def score_negatives(predict, ecfg: EvalConfig, report: dict, on_batch=None) -> dict:
+def score_negatives(predict, ecfg: EvalConfig, report: dict, on_batch=None):
     """False positives per frame on ``ecfg.negatives`` (frames with no drone) at the
     recommended confidence, the paper's and this split's best F1; the recommended one also
-    goes into ``report["recommended"]``. Frames skipped as corrupt are named in "warnings"."""
+    goes into ``report["recommended"]``. Frames skipped as corrupt are named in "warnings".
+    Returns (metrics.json's "negatives", the frames of the most confident false positives)."""
     media = negative_media(ecfg.negatives)
     every = ecfg.negatives_every
     batches = -(-expected_frames(media, every) // ecfg.batch)
@@ -337,24 +345,36 @@ def score_negatives(predict, ecfg: EvalConfig, report: dict, on_batch=None) -> d
         "best_f1": report["best_f1"]["confidence"],
     }
     warnings: list[str] = []
-    frames, rates = false_positives_per_frame(
+    found = false_positives_per_frame(
         predict,
         negative_frames(media, every, warnings.append),
         (ecfg.width, ecfg.height),
         ecfg.batch,
         list(at.values()),
         progress,
+        keep=SHEET_TILES,
     )
-    report["recommended"]["false_positives_per_frame"] = rates[0]
+    report["recommended"]["false_positives_per_frame"] = found.rates[0]
+    rates = zip(at.items(), found.rates, strict=True)
     return {
         "folder": str(ecfg.negatives),
-        "frames": frames,
+        "frames": found.frames,
         "videos_every": every,
-        "false_positives_per_frame": {
-            k: {"confidence": c, "rate": r} for (k, c), r in zip(at.items(), rates, strict=True)
-        },
+        "false_positives_per_frame": {k: {"confidence": c, "rate": r} for (k, c), r in rates},
         "warnings": warnings,
-    }
+    }, found.worst
+
+
+def negatives_sheet(path: Path, worst, confidence: float) -> None:
+    """The frames with no drone that hold the most confident false positives, as the network
+    saw them, each box with its score: red at or above ``confidence`` (flown with: each one a
+    neighbour the tracker follows), orange below."""
+    h = max(image.shape[0] for _, image, _ in worst)
+    w = max(image.shape[1] for _, image, _ in worst)
+    images = np.zeros((len(worst), 1, h, w), np.uint8)
+    for k, (_, image, _) in enumerate(worst):
+        images[k, 0, : image.shape[0], : image.shape[1]] = image
+    batch_sheet(path, images, np.zeros((0, 6)), [d for _, _, d in worst], strong=confidence)
 
 
 def _sweep_row(width: int, height: int, predict, ap50: float, ecfg: EvalConfig) -> dict:

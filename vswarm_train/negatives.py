@@ -7,7 +7,9 @@ a neighbour to flock with: the rate that matters is the one at the confidence fl
 
 from __future__ import annotations
 
+import heapq
 from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -71,6 +73,18 @@ def negative_frames(
                 yield frame.image
 
 
+@dataclass
+class NegativeScores:
+    """What ``false_positives_per_frame`` found."""
+
+    frames: int  # scored
+    rates: list[float]  # detections per frame above each confidence asked
+    # the frames of the most confident false positives, most confident first: (score, the
+    # frame as the network saw it (H, W) uint8, its (k, 5) boxes [x1, y1, x2, y2 in input px,
+    # score] above the lowest confidence asked)
+    worst: list[tuple[float, np.ndarray, np.ndarray]] = field(default_factory=list)
+
+
 @torch.no_grad()
 def false_positives_per_frame(
     predict,
@@ -79,23 +93,29 @@ def false_positives_per_frame(
     batch: int,
     confidences: Sequence[float],
     on_batch: Callable[[int], None] | None = None,
-) -> tuple[int, list[float]]:
-    """(frames scored, detections per frame above each of ``confidences``) of ``predict`` on
-    ``frames`` stretched to ``size`` (width, height) as the flight stack feeds them, after NMS
-    at the deployment IoU. Every detection on a frame with no drone is a false positive.
+    keep: int = 0,
+) -> NegativeScores:
+    """Detections per frame above each of ``confidences`` of ``predict`` on ``frames``
+    stretched to ``size`` (width, height) as the flight stack feeds them, after NMS at the
+    deployment IoU, and the ``keep`` frames of the most confident ones. Every detection on a
+    frame with no drone is a false positive.
 
     NMS before the confidence cut counts the same boxes as after it: a box is suppressed only
     by a higher-scoring one, which passes any cut the suppressed one passes."""
     width, height = size
     counts = np.zeros(len(confidences))
     n = 0
+    worst: list[tuple[float, int, np.ndarray, np.ndarray]] = []  # a heap, least confident on top
 
     def run(chunk: list[np.ndarray]) -> None:
-        images = torch.from_numpy(np.stack([flight_input(g, width, height) for g in chunk]))
-        rows = predict(to_input(images[:, None], "cpu")).float().cpu()
-        for d in postprocess(rows, min(confidences), DEPLOY_IOU, COCO_MAX_DETS):
+        inputs = np.stack([flight_input(g, width, height) for g in chunk])
+        rows = predict(to_input(torch.from_numpy(inputs)[:, None], "cpu")).float().cpu()
+        for k, d in enumerate(postprocess(rows, min(confidences), DEPLOY_IOU, COCO_MAX_DETS)):
             scores = d[:, 4].numpy()
             counts[:] += [(scores > c).sum() for c in confidences]
+            if keep and len(scores):
+                entry = (float(scores.max()), n + k, inputs[k], d[:, :5].numpy())
+                (heapq.heappush if len(worst) < keep else heapq.heappushpop)(worst, entry)
 
     chunk: list[np.ndarray] = []
     for gray in frames:
@@ -111,4 +131,5 @@ def false_positives_per_frame(
         n += len(chunk)
     if n == 0:
         raise NegativesError("no frame of the negatives could be read")
-    return n, (counts / n).tolist()
+    ranked = sorted(worst, key=lambda e: (-e[0], e[1]))
+    return NegativeScores(n, (counts / n).tolist(), [(e[0], e[2], e[3]) for e in ranked])

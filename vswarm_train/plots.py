@@ -111,6 +111,7 @@ def xy_chart(
 
 
 TRUE_COLOUR = (0, 220, 0)  # BGR
+SHEET_TILES = 16  # images on one sheet of batch_sheet
 PREDICTED_COLOUR = (40, 40, 255)  # at or above the deployment threshold
 WEAK_COLOUR = (0, 160, 255)  # below it
 
@@ -147,13 +148,13 @@ def batch_sheet(
     strong: float = 0.5,
     columns: int = 4,
 ) -> None:
-    """A grid of up to 16 images of a batch with their boxes, as a JPEG.
+    """A grid of up to ``SHEET_TILES`` images of a batch with their boxes, as a JPEG.
 
     ``images``: (N, 1, H, W) uint8; ``targets``: (M, 6) [image index, class, cx, cy, w, h]
     normalised to H, W (drawn green); ``predictions``: per image (k, 5) [x1, y1, x2, y2 in
     input px, score] (drawn with the score: red at or above ``strong``, orange below).
     """
-    n = min(len(images), 16)
+    n = min(len(images), SHEET_TILES)
     h, w = images.shape[-2:]
     rows = math.ceil(n / columns)
     sheet = np.full((rows * h, min(n, columns) * w, 3), 40, np.uint8)
