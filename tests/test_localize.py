@@ -23,8 +23,10 @@ from vswarm_train.formats import FormatError
 from vswarm_train.localize import (
     Errors,
     LocalizeConfig,
+    Match,
     TruthFrame,
     bins_by_range,
+    edge_detection,
     fit_noise,
     fit_range_sigma,
     match_truth_frames,
@@ -257,6 +259,24 @@ def test_matching_takes_iou_or_centre_inside_and_counts_the_rest():
     assert false_positives == 2
 
 
+def test_detection_at_the_image_edge_against_the_centre():
+    """A 1000 px wide image: the edge is a centre more than 0.8 x 500 = 400 px from x = 500
+    (x < 100 or x > 900). 10 frames at x = 950 (edge), 4 detected; 10 at x = 500, 8 detected;
+    one at x = 880 (not the edge), detected: edge 4 / 10 = 0.4, centre 9 / 11, ratio
+    0.4 / (9 / 11) = 0.4889. With min_frames 11 the edge's 10 frames are too few: ratio 1."""
+    edge = [TruthFrame(k, BoxXYXY(940, 0, 960, 20), np.zeros(3), 5.0) for k in range(10)]
+    centre = [TruthFrame(10 + k, BoxXYXY(490, 0, 510, 20), np.zeros(3), 5.0) for k in range(10)]
+    inner = TruthFrame(20, BoxXYXY(870, 0, 890, 20), np.zeros(3), 5.0)
+    truth = [*edge, *centre, inner]
+    found = [*edge[:4], *centre[:8], inner]
+    matches = [Match(t, np.zeros(4), 0.9, 1.0) for t in found]
+    e = edge_detection(truth, matches, 1000)
+    assert (e["edge_frames"], e["centre_frames"]) == (10, 11)
+    assert e["edge_rate"] == pytest.approx(0.4) and e["centre_rate"] == pytest.approx(9 / 11)
+    assert e["ratio"] == pytest.approx(0.4 / (9 / 11))
+    assert edge_detection(truth, matches, 1000, min_frames=11)["ratio"] == 1.0
+
+
 def test_read_detections_needs_the_source_when_a_file_holds_several(tmp_path):
     path = tmp_path / "detections.jsonl"
     lines = [
@@ -341,6 +361,7 @@ def test_localize_cli_on_a_synthetic_flight(tmp_path, flight, monkeypatch):
     assert sensor.distances == tuple(float(np.mean(b["range_m"])) for b in chosen)
     assert sensor.detection_prob == pytest.approx([1.0] * len(chosen))
     assert sensor.false_positives == 0 and sensor.bearing_std_deg < 2.0
+    assert sensor.edge_ratio == summary["edge"]["ratio"]
     first = next(b for b in chosen if b["matched"] >= 3)
     assert sensor.range_bias[chosen.index(first)] == pytest.approx(
         first["range_bias_m"] / float(np.mean(first["range_m"])), abs=1e-9

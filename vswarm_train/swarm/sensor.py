@@ -5,9 +5,14 @@ Per neighbour in view of a camera (four, 90 degrees apart, 166 degrees each: eve
 seen, the overlaps twice) and not hidden behind a nearer drone: detected with probability
 ``detection_prob`` at its distance (interpolated in the table by distance); range measured as
 the true range times (1 + bias) plus normal noise of ``range_spread`` times the range (both by
-distance), bearing with normal noise of ``bearing_std_deg``; each camera also reports Poisson
+distance), bearing with normal noise of ``bearing_std_deg``; in the outer ``EDGE_SHARE`` of a
+camera's half-view the probability is ``edge_ratio`` times that (a drone cut by the image's
+edge, or where a wide lens squeezes it); each camera also reports Poisson
 ``false_positives`` per frame at a uniform bearing in its view and a uniform range up to the
 perception radius. ``latency`` s: the measurement is of where the neighbour was that long ago.
+
+Every bearing is within 45 degrees of some camera's axis, inside its centre, so ``edge_ratio``
+thins only the second detection a neighbour in two cameras' overlap gets.
 """
 
 from __future__ import annotations
@@ -24,6 +29,9 @@ from ..settings import check_settings, setting
 CAMERAS = 4
 FOV_DEG = 166.0  # each camera's horizontal field of view (reference §9)
 DRONE_WIDTH = 0.5  # m, what hides a drone behind it
+# The edge of a view: the outer fifth of each half of the image (of its width, in localize; of
+# the half-angle, here: the same for a pinhole camera only near the axis, a first guess)
+EDGE_SHARE = 0.2
 
 
 @dataclass(frozen=True)
@@ -37,6 +45,9 @@ class SensorModel:
     bearing_std_deg: float = setting(0.0, "degrees, bearing error's sd")
     false_positives: float = setting(0.0, "false detections per camera frame")
     latency: float = setting(0.0, "s, from the frame to the tracker")
+    edge_ratio: float = setting(
+        1.0, "detection probability at a view's edge (outer EDGE_SHARE) over that elsewhere"
+    )
 
     def __post_init__(self) -> None:
         n = len(self.distances)
@@ -44,7 +55,7 @@ class SensorModel:
         check_settings(
             "sensor settings",
             self,
-            non_negative=("bearing_std_deg", "false_positives", "latency"),
+            non_negative=("bearing_std_deg", "false_positives", "latency", "edge_ratio"),
             problems=(
                 ["distances must be as many as detection_prob, range_bias and range_spread"]
                 if any(len(t) != n for t in tables) or n == 0
@@ -94,6 +105,7 @@ def sensor_from_bins(
     bearing_std_deg: float,
     latency: float = 0.1,
     min_matched: int = 3,
+    edge_ratio: float = 1.0,
 ) -> SensorModel:
     """The sensor ``vswarm localize`` measured: per distance bin (its ``bins_by_range`` rows)
     the detection rate, the range error's mean and spread (sqrt(RMS^2 - mean^2)) as shares of
@@ -120,6 +132,7 @@ def sensor_from_bins(
         bearing_std_deg=float(bearing_std_deg),
         false_positives=false_positives / max(frames, 1),
         latency=latency,
+        edge_ratio=edge_ratio,
     )
 
 
@@ -132,11 +145,16 @@ def sensor_from(name_or_path: str) -> SensorModel:
     return SensorModel.load(path)
 
 
-def in_view(bearing: np.ndarray) -> np.ndarray:
-    """(..., CAMERAS) whether each camera (facing 0, 90, 180, 270 degrees) sees ``bearing``."""
+def off_axis(bearing: np.ndarray) -> np.ndarray:
+    """(..., CAMERAS) the angle of ``bearing`` from each camera's axis (0, 90, 180, 270
+    degrees), in [0, pi]."""
     facing = np.arange(CAMERAS) * 2 * math.pi / CAMERAS
-    off = (bearing[..., None] - facing + math.pi) % (2 * math.pi) - math.pi
-    return np.abs(off) <= math.radians(FOV_DEG) / 2
+    return np.abs((bearing[..., None] - facing + math.pi) % (2 * math.pi) - math.pi)
+
+
+def in_view(bearing: np.ndarray) -> np.ndarray:
+    """(..., CAMERAS) whether each camera sees ``bearing``."""
+    return off_axis(bearing) <= math.radians(FOV_DEG) / 2
 
 
 def measure(
@@ -144,8 +162,8 @@ def measure(
 ) -> np.ndarray:
     """What one drone's cameras report of neighbours at ``rel`` (K, 2) relative positions:
     (M, 2) [range, bearing] measurements, the false ones among them."""
-    d, bearing, cams = sight(np.asarray(rel, float)[None])
-    return draw(d[0], bearing[0], cams[0], sensor, rng, max_range)
+    d, bearing, cams, edge = sight(np.asarray(rel, float)[None])
+    return draw(d[0], bearing[0], cams[0], edge[0], sensor, rng, max_range)
 
 
 def measure_flock(
@@ -156,14 +174,14 @@ def measure_flock(
     n = len(positions)
     others = ~np.eye(n, dtype=bool)
     rel = (positions[None, :, :] - positions[:, None, :])[others].reshape(n, n - 1, 2)
-    d, bearing, cams = sight(rel)
-    return [draw(d[i], bearing[i], cams[i], sensor, rng, max_range) for i in range(n)]
+    d, bearing, cams, edge = sight(rel)
+    return [draw(d[i], bearing[i], cams[i], edge[i], sensor, rng, max_range) for i in range(n)]
 
 
-def sight(rel: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Of each of n drones' neighbours at ``rel`` (n, K, 2): distance and bearing (n, K) and
+def sight(rel: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Of each of n drones' neighbours at ``rel`` (n, K, 2): distance and bearing (n, K),
     which cameras see it (n, K, CAMERAS): in a camera's field of view and not hidden behind a
-    nearer neighbour (their angular half-widths overlap)."""
+    nearer neighbour (their angular half-widths overlap), and in which it is at the edge."""
     d = np.hypot(rel[..., 0], rel[..., 1])
     bearing = np.arctan2(rel[..., 1], rel[..., 0])
     half = np.arctan2(DRONE_WIDTH / 2, np.maximum(d, 1e-9))  # angular half-width
@@ -172,21 +190,26 @@ def sight(rel: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     )
     nearer = d[..., None, :] < d[..., :, None]
     hidden = ((gap < half[..., None, :] + half[..., :, None]) & nearer).any(-1)
-    return d, bearing, in_view(bearing) & ~hidden[..., None]
+    off = off_axis(bearing)
+    cams = (off <= math.radians(FOV_DEG) / 2) & ~hidden[..., None]
+    return d, bearing, cams, off > (1 - EDGE_SHARE) * math.radians(FOV_DEG) / 2
 
 
 def draw(
     d: np.ndarray,
     bearing: np.ndarray,
     cams: np.ndarray,
+    edge: np.ndarray,
     sensor: SensorModel,
     rng: np.random.Generator,
     max_range: float,
 ) -> np.ndarray:
     """One drone's measurements of the neighbours ``sight`` gave: each camera that sees one
-    detects it with the sensor's probability at its distance (range biased and spread,
-    bearing spread), then the false detections, uniform over each camera's view."""
-    seen = cams & (rng.random(cams.shape) < sensor.at(sensor.detection_prob, d)[:, None])
+    detects it with the sensor's probability at its distance (times ``edge_ratio`` at the
+    view's edge; range biased and spread, bearing spread), then the false detections, uniform
+    over each camera's view."""
+    p = sensor.at(sensor.detection_prob, d)[:, None] * np.where(edge, sensor.edge_ratio, 1.0)
+    seen = cams & (rng.random(cams.shape) < p)
     k = np.nonzero(seen)[0]
     r = d[k] * (1 + sensor.at(sensor.range_bias, d[k]))
     r = r + rng.normal(0, 1, len(k)) * sensor.at(sensor.range_spread, d[k]) * d[k]
