@@ -34,12 +34,14 @@ format: install
 
 # The demo: five synthetic tripod flights with distractors (a walker, a swaying tree), four to
 # train on and one held out; label, check the labels against truth, train from scratch with the
-# short-run recipe, evaluate, detect and export the held-out flight, then print the summary.
+# short-run recipe, evaluate, detect and export the held-out flight, measure its range and
+# bearing errors and fly three simulated drones on them, then print the summary.
 # About 10 min on 2 CPU cores.
 DEMO_FLIGHTS := flight_000 flight_001 flight_002 flight_003 flight_004
 DEMO_HELD_OUT := flight_004
 demo: install
-	rm -rf $(DEMO) runs/train/demo runs/eval/demo runs/detect/demo runs/export/demo
+	rm -rf $(DEMO) runs/train/demo runs/eval/demo runs/detect/demo runs/export/demo \
+		runs/localize/demo runs/simulate/demo
 	$(BIN)/vswarm synth $(DEMO)/flights --flights 5 --frames 150 --seed 1 --size 320x240 \
 		--max-range 7 --distractors
 	$(BIN)/vswarm label $(foreach f,$(DEMO_FLIGHTS),$(DEMO)/flights/$(f)/flight.*) \
@@ -53,6 +55,12 @@ demo: install
 	$(BIN)/vswarm detect $(DEMO)/flights/$(DEMO_HELD_OUT)/flight.* --source-name $(DEMO_HELD_OUT) \
 		--weights runs/train/demo/weights/best.pt --img 320x240 --name demo --show-fps
 	$(BIN)/vswarm export --weights runs/train/demo/weights/best.pt --name demo
+	$(BIN)/vswarm localize $(DEMO)/flights/$(DEMO_HELD_OUT)/flight.* \
+		--truth $(DEMO)/flights/$(DEMO_HELD_OUT)/truth.json \
+		--camera $(DEMO)/flights/$(DEMO_HELD_OUT)/camera.yaml \
+		--weights runs/train/demo/weights/best.pt --img 320x240 --name demo
+	$(BIN)/vswarm simulate --sensor ideal --sensor runs/localize/demo/sensor.yaml --agents 3 \
+		--seeds 3 --name demo
 	@$(BIN)/python -m vswarm_train.demo $(DEMO) --held-out $(DEMO_HELD_OUT)
 
 bench: install

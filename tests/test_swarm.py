@@ -4,6 +4,7 @@ the simulation: seeded runs identical twice, and the paper's figures with an ide
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 
@@ -13,6 +14,7 @@ import pytest
 from typer.testing import CliRunner
 
 from vswarm_train import cli, cli_swarm
+from vswarm_train.demo import flock_lines
 from vswarm_train.swarm.flocking import FlockingConfig, limit_speed, migration, reynolds, route
 from vswarm_train.swarm.phd import TRACKERS, GmPhdFilter, TrackerConfig, to_polar
 from vswarm_train.swarm.report import SimulateConfig, SimulateReport, run_simulate
@@ -123,8 +125,8 @@ def test_reynolds_hand_worked():
 
 
 def test_cameras_see_every_bearing_and_a_nearer_drone_hides_one_behind():
-    """Four 166-degree cameras 90 degrees apart: every bearing is in view, bearings within
-    7 degrees of a seam in two. A drone right behind another (same bearing, farther) is not
+    """Four 166-degree cameras 90 degrees apart: every bearing is in view, those 7 to 83
+    degrees off an axis in two. A drone right behind another (same bearing, farther) is not
     measured; with the ideal sensor the others are measured exactly."""
     views = in_view(np.radians(np.arange(-180, 180, 1.0))).sum(1)
     assert views.min() >= 1 and views.max() == 2
@@ -134,8 +136,24 @@ def test_cameras_see_every_bearing_and_a_nearer_drone_hides_one_behind():
     assert sorted(z[:, 0].round(6).tolist()) == [3.0, 4.0]  # the drone at 6 m is hidden
 
 
+def test_a_view_edge_thins_the_second_detection_of_the_overlap():
+    """The edge is beyond 0.8 x 83 = 66.4 degrees off a camera's axis. A drone at bearing 75:
+    75 off camera 0 (the edge), 15 off camera 90 (its centre): two detections, one with
+    edge_ratio 0. At bearing 45 (45 off both, neither's edge) two either way."""
+    blind_edges = dataclasses.replace(SENSORS["ideal"], edge_ratio=0.0)
+    for bearing, expected in ((75.0, (2, 1)), (45.0, (2, 2))):
+        rel = 3.0 * np.array([[math.cos(math.radians(bearing)), math.sin(math.radians(bearing))]])
+        counts = [
+            len(measure(rel, s, np.random.default_rng(0), 10.0))
+            for s in (SENSORS["ideal"], blind_edges)
+        ]
+        assert tuple(counts) == expected, bearing
+
+
 def test_sensor_file_round_trip(tmp_path):
-    sensor = SensorModel((1.0, 5.0, 10.0), (1.0, 0.9, 0.5), (0.0, 0.05, 0.1), (0.02, 0.05, 0.1))
+    sensor = SensorModel(
+        (1.0, 5.0, 10.0), (1.0, 0.9, 0.5), (0.0, 0.05, 0.1), (0.02, 0.05, 0.1), edge_ratio=0.7
+    )
     sensor.save(tmp_path / "sensor.yaml")
     assert SensorModel.load(tmp_path / "sensor.yaml") == sensor
 
@@ -185,6 +203,15 @@ def test_simulate_writes_its_run(tmp_path):
         assert cv2.imread(str(run / png)) is not None
     video = cv2.VideoCapture(str(next(run.glob("flock.*"))))
     assert video.read()[0]
+    # make demo's summary reads it: a line per sensor, with the figures of summary.json
+    lines = flock_lines(doc)
+    assert lines[0].startswith("a flock of 3 (linear route, 2 seeds")
+    ideal = doc["sensors"]["ideal"]
+    assert lines[1].startswith(
+        f"  ideal: minimum distance {ideal['mean']['min_distance']:.2f} +- "
+        f"{ideal['sd']['min_distance']:.2f} m"
+    )
+    assert lines[2].startswith("  mine: ")
 
 
 def _tuples(d: dict) -> dict:

@@ -5,7 +5,8 @@ on the held-out flight, and the pictures to open.
 
 ``data/demo`` holds ``flights/<flight>/truth.json`` (``vswarm synth``) and
 ``dataset/labels/<flight>/`` (``vswarm label``); ``runs/<task>/<name>/`` the outputs of
-``vswarm train``, ``eval``, ``detect`` and ``export``.
+``vswarm train``, ``eval``, ``detect`` and ``export``, and where they ran, ``localize`` and
+``simulate`` (the flock flown on the detector's measured errors beside ``ideal``).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ class DemoSummary:
     detected: Comparison  # vswarm detect's boxes (confidence 0.5) against the held-out truth
     flown: dict  # runs/export/<name>/object_detection_node.yaml
     pictures: dict[str, Path]
+    flock: dict | None = None  # runs/simulate/<name>/summary.json, where simulate ran
 
 
 def summarize(demo: Path, held_out: str, runs: Path = Path("runs"), name: str = "demo"):
@@ -52,6 +54,10 @@ def summarize(demo: Path, held_out: str, runs: Path = Path("runs"), name: str = 
         "PR curve": runs / "eval" / name / "pr_curve.png",
         "annotated video": videos[0] if videos else runs / "detect" / name,
     }
+    flock_file = runs / "simulate" / name / "summary.json"
+    flock = read_json(flock_file) if flock_file.exists() else None
+    if flock is not None:
+        pictures["the simulated flock"] = runs / "simulate" / name / "trajectories.png"
     return DemoSummary(
         labels,
         len(flights),
@@ -59,7 +65,22 @@ def summarize(demo: Path, held_out: str, runs: Path = Path("runs"), name: str = 
         detected,
         read_yaml(runs / "export" / name / "object_detection_node.yaml"),
         pictures,
+        flock,
     )
+
+
+def flock_lines(flock: dict) -> list[str]:
+    """One line per sensor of ``vswarm simulate``'s summary: minimum and mean distance and
+    collisions, mean +- sd over the seeds."""
+    s = flock["settings"]
+    lines = [f"a flock of {s['agents']} ({s['route']} route, {s['seeds']} seeds, vswarm simulate):"]
+    for sensor, r in flock["sensors"].items():
+        m, sd = r["mean"], r["sd"]
+        lines.append(
+            f"  {sensor}: minimum distance {m['min_distance']:.2f} +- {sd['min_distance']:.2f} m, "
+            f"mean {m['mean_distance']:.2f} m, {m['collisions']:.1f} collisions a run"
+        )
+    return lines
 
 
 def summary_lines(s: DemoSummary, held_out: str) -> list[str]:
@@ -77,6 +98,7 @@ def summary_lines(s: DemoSummary, held_out: str) -> list[str]:
         f"confidence_threshold {s.flown['confidence_threshold']:g}",
         f"detections against truth on every frame of {held_out} (confidence 0.5): "
         f"precision {s.detected.precision:.3f}, recall {s.detected.recall:.3f}",
+        *(flock_lines(s.flock) if s.flock else []),
         "pictures:",
         *(f"  {what}: {path}" for what, path in s.pictures.items()),
     ]
