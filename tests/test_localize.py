@@ -23,10 +23,8 @@ from vswarm_train.formats import FormatError
 from vswarm_train.localize import (
     Errors,
     LocalizeConfig,
-    Match,
     TruthFrame,
     bins_by_range,
-    edge_detection,
     fit_noise,
     fit_range_sigma,
     match_truth_frames,
@@ -34,7 +32,7 @@ from vswarm_train.localize import (
     run_localize,
 )
 from vswarm_train.ranging import RANGE_MODELS, localize_boxes
-from vswarm_train.swarm.sensor import SensorModel
+from vswarm_train.swarm.sensor import SensorModel, edge_detection
 from vswarm_train.synth import FlightConfig, write_flight
 
 # Firefly S 19308182 as calibrated for the vswarm drones (lis-epfl/vswarm
@@ -264,17 +262,13 @@ def test_detection_at_the_image_edge_against_the_centre():
     (x < 100 or x > 900). 10 frames at x = 950 (edge), 4 detected; 10 at x = 500, 8 detected;
     one at x = 880 (not the edge), detected: edge 4 / 10 = 0.4, centre 9 / 11, ratio
     0.4 / (9 / 11) = 0.4889. With min_frames 11 the edge's 10 frames are too few: ratio 1."""
-    edge = [TruthFrame(k, BoxXYXY(940, 0, 960, 20), np.zeros(3), 5.0) for k in range(10)]
-    centre = [TruthFrame(10 + k, BoxXYXY(490, 0, 510, 20), np.zeros(3), 5.0) for k in range(10)]
-    inner = TruthFrame(20, BoxXYXY(870, 0, 890, 20), np.zeros(3), 5.0)
-    truth = [*edge, *centre, inner]
-    found = [*edge[:4], *centre[:8], inner]
-    matches = [Match(t, np.zeros(4), 0.9, 1.0) for t in found]
-    e = edge_detection(truth, matches, 1000)
+    centres = [950.0] * 10 + [500.0] * 10 + [880.0]
+    detected = [True] * 4 + [False] * 6 + [True] * 8 + [False] * 2 + [True]
+    e = edge_detection(centres, detected, 1000)
     assert (e["edge_frames"], e["centre_frames"]) == (10, 11)
     assert e["edge_rate"] == pytest.approx(0.4) and e["centre_rate"] == pytest.approx(9 / 11)
     assert e["ratio"] == pytest.approx(0.4 / (9 / 11))
-    assert edge_detection(truth, matches, 1000, min_frames=11)["ratio"] == 1.0
+    assert edge_detection(centres, detected, 1000, min_frames=11)["ratio"] == 1.0
 
 
 def test_read_detections_needs_the_source_when_a_file_holds_several(tmp_path):

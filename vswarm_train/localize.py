@@ -27,7 +27,7 @@ from .plots import box_plot
 from .ranging import RANGE_MODELS, bearing_angles_deg, localize_boxes
 from .runs import RunOutput, staged_folder
 from .settings import check_settings, setting
-from .swarm.sensor import EDGE_SHARE, sensor_from_bins
+from .swarm.sensor import EDGE_SHARE, edge_detection, sensor_from_bins
 
 FLIGHTSTACK_RANGE_SIGMA_M = 0.2  # the flight stack's tracker R (extended_gmphd_filter_2d_polar)
 FLIGHTSTACK_BEARING_SIGMA_DEG = 3.0
@@ -232,32 +232,6 @@ def bins_by_range(
             }
         )
     return rows
-
-
-def edge_detection(
-    truth: Sequence[TruthFrame], matches: Sequence[Match], width: int, min_frames: int = 10
-) -> dict[str, float | int]:
-    """Detection rate of the truth frames whose box centre is in the outer ``EDGE_SHARE`` of
-    either half of the image's width (``edge``) and of the others (``centre``), and their
-    ratio (1.0, no evidence of a difference, where either has fewer than ``min_frames``
-    frames or the centre's rate is 0)."""
-    found = {m.truth.frame for m in matches}
-    half = width / 2
-    at_edge = [abs(t.box.center[0] - half) > (1 - EDGE_SHARE) * half for t in truth]
-    counts = {"edge": [0, 0], "centre": [0, 0]}  # [frames, detected]
-    for t, edge in zip(truth, at_edge, strict=True):
-        c = counts["edge" if edge else "centre"]
-        c[0] += 1
-        c[1] += t.frame in found
-    rate = {k: d / f if f else 0.0 for k, (f, d) in counts.items()}
-    enough = min(f for f, _ in counts.values()) >= min_frames and rate["centre"] > 0
-    return {
-        "edge_frames": counts["edge"][0],
-        "centre_frames": counts["centre"][0],
-        "edge_rate": rate["edge"],
-        "centre_rate": rate["centre"],
-        "ratio": rate["edge"] / rate["centre"] if enough else 1.0,
-    }
 
 
 @dataclass(frozen=True)
@@ -478,7 +452,9 @@ def run_localize(
     chosen = per_model[lcfg.range_model]
     noise = fit_noise(chosen, bins[lcfg.range_model])
     overall = {m: _overall(e) for m, e in per_model.items()}
-    edge = edge_detection(truth, matches, flight.width)
+    found = {m.truth.frame for m in matches}
+    centres = [t.box.center[0] for t in truth]
+    edge = edge_detection(centres, [t.frame in found for t in truth], flight.width)
     summary = {
         "inputs": {**(inputs or {}), "truth": str(truth_path), "camera": str(camera_path)},
         "drone_size_m": size,

@@ -18,6 +18,7 @@ thins only the second detection a neighbour in two cameras' overlap gets.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -134,6 +135,30 @@ def sensor_from_bins(
         latency=latency,
         edge_ratio=edge_ratio,
     )
+
+
+def edge_detection(
+    centres_x: Sequence[float], detected: Sequence[bool], width: int, min_frames: int = 10
+) -> dict[str, float | int]:
+    """Of frames whose drone's box centre is at ``centres_x`` (px) in an image ``width`` wide,
+    ``detected`` or not: the detection rate of those in the outer ``EDGE_SHARE`` of either
+    half of the width (``edge``) and of the others (``centre``), and their ratio (1.0, no
+    evidence of a difference, where either has fewer than ``min_frames`` frames or the
+    centre's rate is 0)."""
+    half = width / 2
+    at_edge = np.abs(np.asarray(centres_x, float) - half) > (1 - EDGE_SHARE) * half
+    hit = np.asarray(detected, bool)
+    frames = {"edge": int(at_edge.sum()), "centre": int((~at_edge).sum())}
+    found = {"edge": int(hit[at_edge].sum()), "centre": int(hit[~at_edge].sum())}
+    rate = {k: found[k] / frames[k] if frames[k] else 0.0 for k in frames}
+    enough = min(frames.values()) >= min_frames and rate["centre"] > 0
+    return {
+        "edge_frames": frames["edge"],
+        "centre_frames": frames["centre"],
+        "edge_rate": rate["edge"],
+        "centre_rate": rate["centre"],
+        "ratio": rate["edge"] / rate["centre"] if enough else 1.0,
+    }
 
 
 def sensor_from(name_or_path: str) -> SensorModel:
