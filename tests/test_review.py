@@ -73,14 +73,19 @@ def test_signals_hand_worked():
 
 
 def test_detector_signal_hand_worked():
-    """Label (0, 0, 10, 10): a detection at IoU 1 agrees (0); none, or one at IoU 0.25, is a
-    miss (1); a confident detection elsewhere adds 1."""
+    """Label (0, 0, 10, 10), signal 0.5 - IoU with the detector's most confident box, one
+    unit 1/6: a top box at IoU 1 agrees (0); none is 0.5 (3 units); a top box (5, 0, 15, 10)
+    at IoU 50 / 150 = 1/3 is 1/6 (one unit); a top box elsewhere (0.9) beside a weaker exact
+    one (0.3) is 0.5: the detector's own opinion is elsewhere."""
     label = BoxXYXY(0, 0, 10, 10)
     assert detector_signal(label, np.array([[0, 0, 10, 10, 0.9]])) == 0
-    assert detector_signal(label, np.zeros((0, 5))) == 1
-    assert detector_signal(label, np.array([[5, 0, 15, 10, 0.3]])) == pytest.approx(1)  # 1/3
-    both = np.array([[0, 0, 10, 10, 0.9], [100, 100, 110, 110, 0.8]])
-    assert detector_signal(label, both) == 1
+    assert detector_signal(label, np.zeros((0, 5))) == 0.5
+    assert suspect_score({"detector": detector_signal(label, np.zeros((0, 5)))}) == 3
+    half = detector_signal(label, np.array([[5, 0, 15, 10, 0.3]]))
+    assert half == pytest.approx(1 / 6) and suspect_score({"detector": half}) == pytest.approx(1)
+    both = np.array([[0, 0, 10, 10, 0.3], [100, 100, 110, 110, 0.9]])
+    assert detector_signal(label, both) == 0.5
+    assert detector_signal(label, both[::-1]) == 0.5  # in either order
 
 
 def test_calibration_picks_hand_worked():
@@ -140,7 +145,7 @@ def test_queue_on_a_labelled_flight(dataset):
 
 def test_weights_give_a_second_opinion(dataset, tmp_path):
     """A detector that finds each label exactly (score 0.9) but on one frame, where it finds
-    nothing: that frame alone gets the detector signal (1, a suspect), and every queued frame
+    nothing: that frame alone gets the detector signal (3 units, a suspect), and every queued frame
     carries its detection for the page. `detector_opinion` runs a real .pt (random weights:
     any boxes, (k, 5) each) over image files."""
     report = {r.index: r for r in read_report(dataset / "report" / "f0.csv")}

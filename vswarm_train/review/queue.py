@@ -16,8 +16,14 @@ where a person would look twice (``SCALES``):
 - ``isolated``: a labelled frame whose decided neighbours (the report's rows before and after
   it, ``every`` frames apart) were both skipped: the labeller doubted the
   frames around it, where it is at its margins (``jump``, ``size_change``, ``ambiguous``);
-- ``detector`` (``--weights``): 1 where the detector finds nothing at the label (no detection
-  at IoU >= 0.5), plus 1 where it is confident (>= ``CONFIDENT``) of a drone the label misses.
+- ``detector`` (``--weights``): how far the detector's most confident box is from the label,
+  ``0.5 - IoU`` (0 from IoU 0.5 on): three units (the cap) where it finds nothing or puts the
+  drone elsewhere, one at IoU 1/3. Its most confident box and not its best match: on the 81
+  Halmstad clips the label's IoU with any of the detector's boxes hardly told bad labels
+  (the detector, trained on autolabels, repeats their sizes), its top box elsewhere did (26 %
+  of those labels bad, 2.8x the share): the queue's top 10 % held 3.23x the bad share with
+  it, 2.24x with "no box at IoU >= 0.5 plus one where a confident box is elsewhere"
+  (bench/review_quality.py --weights, each fold's detector one that never saw its clips).
 
 The suspect score is their sum, each capped at 3 so no one signal swamps the others. The
 calibration frames are chosen among those the track does not doubt (the score without
@@ -57,12 +63,11 @@ SCALES = {
     "raw_ratio": math.log(2.0),
     "border": 1.0,
     "isolated": 1.0,
-    "detector": 1.0,
+    "detector": 0.5 / 3,  # IoU 1/3 with the detector's most confident box: 3 units at none
 }
 CAP = 3.0  # no signal counts for more than three units
 WINDOW = 5  # labelled frames on each side that make the track around a frame
 BORDER_SIDES = 0.25  # the box closer to the edge than this share of its side
-CONFIDENT = 0.5  # a detection this confident where no label is counts against the label
 # det_*: the detector's most confident box (--weights), drawn on the page beside the label
 DETECTION_COLUMNS = ("det_x1", "det_y1", "det_x2", "det_y2", "det_score")
 QUEUE_COLUMNS = (
@@ -240,16 +245,12 @@ def frame_signals(
 
 
 def detector_signal(label: BoxXYXY, detections: np.ndarray) -> float:
-    """1 where no detection ((k, 5) [x1, y1, x2, y2, score]) covers ``label`` at IoU >= 0.5,
-    plus 1 where a detection of score >= ``CONFIDENT`` overlaps it by less than 0.1 (a drone
-    the label missed)."""
+    """``0.5 - IoU`` of ``label`` with the most confident of ``detections`` ((k, 5) [x1, y1,
+    x2, y2, score]; the first of equals), 0 at IoU >= 0.5, 0.5 with no detection."""
     if not len(detections):
-        return 1.0
-    ious = [label.iou(BoxXYXY(*d[:4])) for d in detections]
-    missed = 0.0 if max(ious) >= 0.5 else 1.0
-    pairs = zip(detections, ious, strict=True)
-    elsewhere = any(d[4] >= CONFIDENT and iou < 0.1 for d, iou in pairs)
-    return missed + (1.0 if elsewhere else 0.0)
+        return 0.5
+    top = detections[int(np.argmax(detections[:, 4]))]
+    return max(0.0, 0.5 - label.iou(BoxXYXY(*top[:4])))
 
 
 def suspect_score(signals: dict[str, float], without: tuple[str, ...] = ()) -> float:
