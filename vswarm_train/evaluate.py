@@ -369,11 +369,7 @@ def negatives_sheet(path: Path, worst, confidence: float) -> None:
     """The frames with no drone that hold the most confident false positives, as the network
     saw them, each box with its score: red at or above ``confidence`` (flown with: each one a
     neighbour the tracker follows), orange below."""
-    h = max(image.shape[0] for _, image, _ in worst)
-    w = max(image.shape[1] for _, image, _ in worst)
-    images = np.zeros((len(worst), 1, h, w), np.uint8)
-    for k, (_, image, _) in enumerate(worst):
-        images[k, 0, : image.shape[0], : image.shape[1]] = image
+    images = np.stack([image for _, image, _ in worst])[:, None]  # one input size for all
     batch_sheet(path, images, np.zeros((0, 6)), [d for _, _, d in worst], strong=confidence)
 
 

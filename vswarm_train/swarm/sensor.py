@@ -29,6 +29,7 @@ from ..settings import check_settings, setting
 
 CAMERAS = 4
 FOV_DEG = 166.0  # each camera's horizontal field of view (reference §9)
+HALF_VIEW = math.radians(FOV_DEG) / 2  # rad, a bearing this far off a camera's axis is in view
 DRONE_WIDTH = 0.5  # m, what hides a drone behind it
 # The edge of a view: the outer fifth of each half of the image (of its width, in localize; of
 # the half-angle, here: the same for a pinhole camera only near the axis, a first guess)
@@ -179,7 +180,7 @@ def off_axis(bearing: np.ndarray) -> np.ndarray:
 
 def in_view(bearing: np.ndarray) -> np.ndarray:
     """(..., CAMERAS) whether each camera sees ``bearing``."""
-    return off_axis(bearing) <= math.radians(FOV_DEG) / 2
+    return off_axis(bearing) <= HALF_VIEW
 
 
 def measure(
@@ -216,8 +217,8 @@ def sight(rel: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarr
     nearer = d[..., None, :] < d[..., :, None]
     hidden = ((gap < half[..., None, :] + half[..., :, None]) & nearer).any(-1)
     off = off_axis(bearing)
-    cams = (off <= math.radians(FOV_DEG) / 2) & ~hidden[..., None]
-    return d, bearing, cams, off > (1 - EDGE_SHARE) * math.radians(FOV_DEG) / 2
+    cams = (off <= HALF_VIEW) & ~hidden[..., None]
+    return d, bearing, cams, off > (1 - EDGE_SHARE) * HALF_VIEW
 
 
 def draw(
@@ -243,8 +244,7 @@ def draw(
     n_false = rng.poisson(sensor.false_positives * CAMERAS)
     if n_false:
         cam = rng.integers(0, CAMERAS, n_false)
-        fov = math.radians(FOV_DEG)
-        fb = cam * 2 * math.pi / CAMERAS + rng.uniform(-fov / 2, fov / 2, n_false)
+        fb = cam * 2 * math.pi / CAMERAS + rng.uniform(-HALF_VIEW, HALF_VIEW, n_false)
         out.append(np.stack([rng.uniform(0.5, max_range, n_false), fb], 1))
     z = np.concatenate(out)
     z[:, 1] = (z[:, 1] + math.pi) % (2 * math.pi) - math.pi

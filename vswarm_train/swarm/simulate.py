@@ -93,12 +93,11 @@ def fly(
     counts = {
         k: np.zeros((steps, n), int) for k in ("tracks", "tracked", "false_tracks", "visible")
     }
+    others = [np.delete(np.arange(n), i) for i in range(n)]
     for t in range(steps):
         seen = history[0]  # where the others were ``latency`` ago
         commands = np.zeros((n, 2))
-        others = [np.delete(np.arange(n), i) for i in range(n)]
-        radius = flocking.perception_radius
-        scans = measure_flock(seen, sensor, rng, radius)
+        scans = measure_flock(seen, sensor, rng, flocking.perception_radius)
         all_tracks = filters.step(scans, vel, dt)
         for i in range(n):
             tracks = all_tracks[i][:, :2]
