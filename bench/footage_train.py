@@ -4,7 +4,8 @@ train --time T` from the COCO weights (`--recipe auto`), scored on the held-out 
 boxes, cross-validated by clip (the folds of train_quality.py).
 
     .venv/bin/python bench/footage_train.py [--per-clip 4 16 64] [--time 10] [--folds 3]
-        [--fold-seed 0] [--img 416] [--batch 16] [--jobs N] [--background] [--runs DIR]
+        [--fold-seed 0] [--img 416] [--batch 16] [--jobs N] [--background]
+        [--background-every 10] [--runs DIR]
 
 Per fold, the training clips are labelled once, with ``--select`` the largest N and a size map
 calibrated on their 4 hand-boxed frames each (the hand labelling of train_quality.py --folds;
@@ -15,7 +16,7 @@ validates (best.pt, its recommended confidence) on 4 hand-boxed frames of each h
 ``vswarm eval`` then scores best.pt there (AP@0.5, P / R at 0.5 and at the recommended
 confidence) and counts its false positives per frame on half the negative clips (birds,
 airplanes, helicopters: every 10th frame). ``--background`` also trains on the other half's
-every 10th frame as background images (empty label files).
+every ``--background-every``-th frame (default 10) as background images (empty label files).
 """
 
 from __future__ import annotations
@@ -120,6 +121,9 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, default=default_jobs())
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--background", action="store_true", help="train on negatives too")
+    parser.add_argument(
+        "--background-every", type=int, default=10, help="every n-th negative frame as background"
+    )
     parser.add_argument("--runs", type=Path, default=None, help="keep the runs in this folder")
     parser.add_argument(
         "--size-map",
@@ -138,7 +142,11 @@ def main() -> None:
         extra = []
         if args.background:
             label_dataset(
-                background, root / "auto", LabelConfig(every=10), background=True, jobs=args.jobs
+                background,
+                root / "auto",
+                LabelConfig(every=args.background_every),
+                background=True,
+                jobs=args.jobs,
             )
             extra = [f"auto/images/{v.stem}" for v in background]
         results: dict[int, list[dict]] = {n: [] for n in args.per_clip}
@@ -201,10 +209,11 @@ def fold_size_map(args, root: Path, trained: list[dict], k: int) -> SizeMap | No
 
 def summarise(args, n: int, results: list[dict]) -> None:
     """Print and record the mean and spread (sd) over folds of each figure."""
+    background = f", every {args.background_every}th negative frame as background"
     setting = (
         f"real footage, vswarm label --select {n}, {args.folds} folds by clip (fold seed "
         f"{args.fold_seed}), --time {args.time:g} at {args.img} px, batch {args.batch}, from "
-        f"COCO{', with background images' if args.background else ''}"
+        f"COCO{background if args.background else ''}"
         f"{'' if args.size_map else ', no size map'}"
     )
     parts = []
