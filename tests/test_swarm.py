@@ -16,9 +16,16 @@ from typer.testing import CliRunner
 from vswarm_train import cli, cli_swarm
 from vswarm_train.demo import flock_lines
 from vswarm_train.swarm.flocking import FlockingConfig, limit_speed, migration, reynolds, route
-from vswarm_train.swarm.phd import TRACKERS, GmPhdFilter, TrackerConfig, to_polar
+from vswarm_train.swarm.phd import (
+    TRACKERS,
+    GmPhdFilter,
+    TrackerConfig,
+    mahalanobis,
+    merge_groups,
+    to_polar,
+)
 from vswarm_train.swarm.report import SimulateConfig, SimulateReport, run_simulate
-from vswarm_train.swarm.sensor import SENSORS, SensorModel, in_view, measure
+from vswarm_train.swarm.sensor import SENSORS, SensorModel, in_view, measure, measure_flock
 from vswarm_train.swarm.simulate import SimConfig, fly, summary
 
 DT = 0.1
@@ -103,6 +110,88 @@ def test_egomotion_keeps_a_static_target_in_place():
         rel = np.array([5.0 - k * DT, 2.0])
         tracks = f.step(_scan(rel), own, DT)
     assert tracks[0, :2] == pytest.approx(rel, abs=0.05)
+
+
+def _greedy_groups(reach: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """The flight stack's merge as its loop: the first ungrouped component heads a group of
+    every ungrouped one it reaches, then the next."""
+    J = len(valid)
+    group = np.where(valid, -1, J)
+    for j in range(J):
+        if group[j] < 0:
+            group[(group < 0) & reach[j]] = j
+    return group
+
+
+def test_merge_groups_are_the_greedy_loops():
+    """Components 0-3, heaviest first, each reaching itself and the next (a chain): 0 heads
+    a group and takes 1; 1 is taken, so it heads nothing and 2, reached only by 1, heads a
+    group of 2 and 3. Groups [0, 0, 2, 2], not the [0, 0, 0, 0] of joining the chain up,
+    nor [0, 0, 1, 1] of a group per reacher. A padded slot (valid False) is in none (J, 5).
+    Then random gates (asymmetric, as each head's covariance gates) against the loop."""
+    chain = np.eye(5, dtype=bool) | np.eye(5, k=1, dtype=bool)
+    valid = np.array([True, True, True, True, False])
+    assert merge_groups(chain[None], valid[None])[0].tolist() == [0, 0, 2, 2, 5]
+    rng = np.random.default_rng(0)
+    reach = (rng.random((20, 30, 30)) < 0.15) | np.eye(30, dtype=bool)
+    valid = np.arange(30)[None] < rng.integers(0, 31, (20, 1))
+    expected = [_greedy_groups(r, v) for r, v in zip(reach, valid, strict=True)]
+    assert np.array_equal(merge_groups(reach, valid), np.stack(expected))
+
+
+def test_mahalanobis_is_the_gate_of_each_heads_covariance():
+    """gap[j, i] = (m_i - m_j)' P_j^-1 (m_i - m_j): with P_0 = diag(1, 4, 1, 1) and m_1 - m_0
+    = (0, 2, 0, 0), 2^2 / 4 = 1 from component 0; with P_1 = I, 4 from component 1; 0 on
+    the diagonal. And random mixtures against the difference form."""
+    m = np.zeros((1, 2, 4))
+    m[0, 1, 1] = 2.0
+    P = np.stack([np.diag([1.0, 4.0, 1.0, 1.0]), np.eye(4)])[None]
+    assert mahalanobis(m, P)[0] == pytest.approx(np.array([[0.0, 1.0], [4.0, 0.0]]), abs=1e-12)
+    rng = np.random.default_rng(1)
+    m = rng.normal(0, 3, (3, 7, 4))
+    A = rng.normal(0, 0.5, (3, 7, 4, 4))
+    P = A @ np.swapaxes(A, -1, -2) + 0.1 * np.eye(4)
+    d = m[:, None] - m[:, :, None]
+    direct = np.einsum("njia,njab,njib->nji", d, np.linalg.inv(P), d)
+    assert mahalanobis(m, P) == pytest.approx(direct, rel=1e-9, abs=1e-9)
+
+
+def test_the_flocks_commands_are_each_drones():
+    """Commands for drones side by side (padded tracks masked out) are those of each drone
+    alone: reynolds, migration and the speed limit over a leading axis."""
+    cfg = FlockingConfig()
+    drones = [np.array([[2.0, 0.0], [0.0, 3.0]]), np.zeros((0, 2)), np.array([[1.0, 1.0]])]
+    tracks = np.zeros((3, 2, 2))
+    live = np.zeros((3, 2), bool)
+    for i, t in enumerate(drones):
+        tracks[i, : len(t)], live[i, : len(t)] = t, True
+    tracks[1, 0] = (1.0, 0.0)  # padding with a value: the mask keeps it out
+    alone = np.stack([reynolds(t, cfg) for t in drones])
+    assert reynolds(tracks, cfg, mask=live) == pytest.approx(alone)
+    to_wp = np.array([[3.0, 4.0], [0.0, 0.0]])
+    assert migration(to_wp, cfg) == pytest.approx(np.array([[0.6, 0.8], [0.0, 0.0]]))
+    assert limit_speed(np.array([[3.0, 4.0], [0.1, 0.0]]), 0.5) == pytest.approx(
+        np.array([[0.3, 0.4], [0.1, 0.0]])
+    )
+
+
+def test_a_flocks_measurements_are_each_drones():
+    """measure_flock draws for every drone at once; each drone's list holds its own
+    neighbours (with the ideal sensor, exactly those of ``measure`` alone) followed by its
+    false detections (ranges in [0.5 m, the perception radius])."""
+    positions = np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 4.0], [-2.0, -2.0]])
+    others = [np.delete(positions, i, 0) - positions[i] for i in range(4)]
+    ideal = [measure(rel, SENSORS["ideal"], np.random.default_rng(0), 10.0) for rel in others]
+    flock = measure_flock(positions, SENSORS["ideal"], np.random.default_rng(0), 10.0)
+    assert len(flock) == 4
+    for a, b in zip(flock, ideal, strict=True):
+        assert np.array_equal(a, b)
+    noisy = dataclasses.replace(SENSORS["ideal"], false_positives=2.0)
+    flock = measure_flock(positions, noisy, np.random.default_rng(0), 10.0)
+    for z, own in zip(flock, ideal, strict=True):
+        assert np.array_equal(z[: len(own)], own)
+        assert (z[len(own) :, 0] >= 0.5).all() and (z[len(own) :, 0] <= 10.0).all()
+    assert sum(len(z) - len(own) for z, own in zip(flock, ideal, strict=True)) > 0
 
 
 def test_reynolds_hand_worked():

@@ -43,32 +43,44 @@ class FlockingConfig:
 
 
 def reynolds(
-    positions: np.ndarray, cfg: FlockingConfig, velocities: np.ndarray | None = None
+    positions: np.ndarray,
+    cfg: FlockingConfig,
+    velocities: np.ndarray | None = None,
+    mask: np.ndarray | None = None,
 ) -> np.ndarray:
-    """The flocking command (2,) from the neighbours' relative positions (K, 2) (and their
-    velocities); zero with no neighbour in the perception radius."""
-    positions = np.asarray(positions, float).reshape(-1, 2)
-    d = np.linalg.norm(positions, axis=1)
+    """The flocking command (..., 2) from the neighbours' relative positions (..., K, 2) (and
+    their velocities), those where ``mask`` (..., K) when given; zero with no neighbour in the
+    perception radius. Leading axes are drones: the flock's commands in one call."""
+    positions = np.asarray(positions, float)
+    if positions.ndim < 2:
+        positions = positions.reshape(-1, 2)
+    d = np.linalg.norm(positions, axis=-1)
     near = (d < cfg.perception_radius) & (d > 1e-9)
-    if not near.any():
-        return np.zeros(2)
-    r, d = positions[near], d[near]
-    command = -cfg.separation_gain * (r / d[:, None] ** 2).mean(0)
-    command += cfg.cohesion_gain * r.mean(0)
+    if mask is not None:
+        near &= mask
+    count = near.sum(-1)[..., None]
+
+    def mean(x: np.ndarray) -> np.ndarray:  # over the near neighbours
+        return np.where(near[..., None], x, 0.0).sum(-2) / np.maximum(count, 1)
+
+    safe = np.where(near, d, 1.0)[..., None]
+    command = -cfg.separation_gain * mean(positions / safe**2) + cfg.cohesion_gain * mean(positions)
     if velocities is not None and cfg.alignment_gain:
-        command += cfg.alignment_gain * np.asarray(velocities, float)[near].mean(0)
-    return command
+        command += cfg.alignment_gain * mean(np.asarray(velocities, float))
+    return np.where(count > 0, command, 0.0)
 
 
 def migration(to_waypoint: np.ndarray, cfg: FlockingConfig) -> np.ndarray:
-    """``migration_gain`` along the direction to the waypoint (zero on it)."""
-    norm = float(np.linalg.norm(to_waypoint))
-    return np.zeros(2) if norm < 1e-9 else cfg.migration_gain * np.asarray(to_waypoint) / norm
+    """``migration_gain`` along the direction to the waypoint (..., 2) (zero on it)."""
+    to_waypoint = np.asarray(to_waypoint, float)
+    norm = np.linalg.norm(to_waypoint, axis=-1, keepdims=True)
+    return np.where(norm < 1e-9, 0.0, cfg.migration_gain * to_waypoint / np.maximum(norm, 1e-9))
 
 
 def limit_speed(command: np.ndarray, max_speed: float) -> np.ndarray:
-    speed = float(np.linalg.norm(command))
-    return command * (max_speed / speed) if speed > max_speed else command
+    """``command`` (..., 2) scaled down to ``max_speed`` where faster."""
+    speed = np.linalg.norm(command, axis=-1, keepdims=True)
+    return command * np.where(speed > max_speed, max_speed / np.maximum(speed, 1e-300), 1.0)
 
 
 def route(name: str) -> np.ndarray:

@@ -188,20 +188,18 @@ def measure(
 ) -> np.ndarray:
     """What one drone's cameras report of neighbours at ``rel`` (K, 2) relative positions:
     (M, 2) [range, bearing] measurements, the false ones among them."""
-    d, bearing, cams, edge = sight(np.asarray(rel, float)[None])
-    return draw(d[0], bearing[0], cams[0], edge[0], sensor, rng, max_range)
+    return draw(*sight(np.asarray(rel, float).reshape(1, -1, 2)), sensor, rng, max_range)[0]
 
 
 def measure_flock(
     positions: np.ndarray, sensor: SensorModel, rng: np.random.Generator, max_range: float
 ) -> list[np.ndarray]:
     """``measure`` of every drone of the flock at ``positions`` (n, 2), each of the others
-    (in index order), with the same draws of ``rng`` as one drone after another."""
+    (in index order): a list of n (M_i, 2) arrays."""
     n = len(positions)
     others = ~np.eye(n, dtype=bool)
     rel = (positions[None, :, :] - positions[:, None, :])[others].reshape(n, n - 1, 2)
-    d, bearing, cams, edge = sight(rel)
-    return [draw(d[i], bearing[i], cams[i], edge[i], sensor, rng, max_range) for i in range(n)]
+    return draw(*sight(rel), sensor, rng, max_range)
 
 
 def sight(rel: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -229,23 +227,30 @@ def draw(
     sensor: SensorModel,
     rng: np.random.Generator,
     max_range: float,
-) -> np.ndarray:
-    """One drone's measurements of the neighbours ``sight`` gave: each camera that sees one
-    detects it with the sensor's probability at its distance (times ``edge_ratio`` at the
-    view's edge; range biased and spread, bearing spread), then the false detections, uniform
-    over each camera's view."""
-    p = sensor.at(sensor.detection_prob, d)[:, None] * np.where(edge, sensor.edge_ratio, 1.0)
+) -> list[np.ndarray]:
+    """The n drones' measurements of the neighbours ``sight`` gave (n, K): each camera that
+    sees one detects it with the sensor's probability at its distance (times ``edge_ratio``
+    at the view's edge; range biased and spread, bearing spread), then each drone's false
+    detections, uniform over each camera's view. A list of n (M_i, 2) [range, bearing]."""
+    n = len(d)
+    p = sensor.at(sensor.detection_prob, d)[..., None] * np.where(edge, sensor.edge_ratio, 1.0)
     seen = cams & (rng.random(cams.shape) < p)
-    k = np.nonzero(seen)[0]
-    r = d[k] * (1 + sensor.at(sensor.range_bias, d[k]))
-    r = r + rng.normal(0, 1, len(k)) * sensor.at(sensor.range_spread, d[k]) * d[k]
-    b = bearing[k] + rng.normal(0, math.radians(sensor.bearing_std_deg), len(k))
-    out = [np.stack([np.maximum(r, 0.05), b], 1)]
-    n_false = rng.poisson(sensor.false_positives * CAMERAS)
-    if n_false:
-        cam = rng.integers(0, CAMERAS, n_false)
-        fb = cam * 2 * math.pi / CAMERAS + rng.uniform(-HALF_VIEW, HALF_VIEW, n_false)
-        out.append(np.stack([rng.uniform(0.5, max_range, n_false), fb], 1))
-    z = np.concatenate(out)
+    who, k, _ = np.nonzero(seen)  # drone, neighbour, camera; in drone order
+    dk = d[who, k]
+    r = dk * (1 + sensor.at(sensor.range_bias, dk))
+    r = r + rng.normal(0, 1, len(dk)) * sensor.at(sensor.range_spread, dk) * dk
+    b = bearing[who, k] + rng.normal(0, math.radians(sensor.bearing_std_deg), len(dk))
+    n_false = rng.poisson(sensor.false_positives * CAMERAS, n)
+    total = int(n_false.sum())
+    cam = rng.integers(0, CAMERAS, total)
+    fb = cam * 2 * math.pi / CAMERAS + rng.uniform(-HALF_VIEW, HALF_VIEW, total)
+    z = np.concatenate(
+        [
+            np.stack([np.maximum(r, 0.05), b], 1),
+            np.stack([rng.uniform(0.5, max_range, total), fb], 1),
+        ]
+    )
     z[:, 1] = (z[:, 1] + math.pi) % (2 * math.pi) - math.pi
-    return z
+    owner = np.concatenate([who, np.repeat(np.arange(n), n_false)])
+    z = z[np.argsort(owner, kind="stable")]  # each drone's true detections, then its false
+    return np.split(z, np.cumsum(np.bincount(owner, minlength=n))[:-1])

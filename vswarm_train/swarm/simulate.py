@@ -93,22 +93,20 @@ def fly(
     counts = {
         k: np.zeros((steps, n), int) for k in ("tracks", "tracked", "false_tracks", "visible")
     }
-    others = [np.delete(np.arange(n), i) for i in range(n)]
+    others = ~np.eye(n, dtype=bool)
     for t in range(steps):
-        seen = history[0]  # where the others were ``latency`` ago
-        commands = np.zeros((n, 2))
-        scans = measure_flock(seen, sensor, rng, flocking.perception_radius)
-        all_tracks = filters.step(scans, vel, dt)
-        for i in range(n):
-            tracks = all_tracks[i][:, :2]
-            true_rel = pos[others[i]] - pos[i]
-            _count(counts, t, i, tracks, true_rel, flocking.perception_radius)
-            to_wp = waypoints[target[i]] - pos[i]
-            if np.linalg.norm(to_wp) < flocking.acceptance_radius:
-                target[i] = (target[i] + 1) % len(waypoints)
-                to_wp = waypoints[target[i]] - pos[i]
-            command = reynolds(tracks, flocking) + migration(to_wp, flocking)
-            commands[i] = limit_speed(command, flocking.max_speed)
+        scans = measure_flock(history[0], sensor, rng, flocking.perception_radius)  # as they were
+        filters.step(scans, vel, dt)
+        states, live = filters.tracks()
+        tracks = states[..., :2]
+        true_rel = (pos[None] - pos[:, None])[others].reshape(n, n - 1, 2)
+        _count(counts, t, tracks, live, true_rel, flocking.perception_radius)
+        reached = np.linalg.norm(waypoints[target] - pos, axis=1) < flocking.acceptance_radius
+        target = np.where(reached, (target + 1) % len(waypoints), target)
+        command = reynolds(tracks, flocking, mask=live) + migration(
+            waypoints[target] - pos, flocking
+        )
+        commands = limit_speed(command, flocking.max_speed)
         vel = vel + (commands - vel) * min(1.0, dt / cfg.response)
         pos = pos + vel * dt
         history = [*history[1:], pos.copy()]
@@ -118,18 +116,18 @@ def fly(
     return Flight(out["positions"], out["velocities"], **counts)
 
 
-def _count(counts, t, i, tracks, true_rel, radius) -> None:
-    """Tracks of agent ``i`` at step ``t``: how many, how many true neighbours within the
-    perception radius one of them is on (within TRACK_MATCH), how many are on none."""
-    d_true = np.linalg.norm(true_rel, axis=1)
-    visible = d_true < radius
-    counts["tracks"][t, i] = len(tracks)
-    counts["visible"][t, i] = visible.sum()
-    if not len(tracks):
-        return
-    gaps = np.linalg.norm(tracks[:, None, :] - true_rel[None], axis=2)  # (K, N-1)
-    counts["tracked"][t, i] = (gaps.min(0)[visible] < TRACK_MATCH).sum() if visible.any() else 0
-    counts["false_tracks"][t, i] = (gaps.min(1) >= TRACK_MATCH).sum()
+def _count(counts, t, tracks, live, true_rel, radius) -> None:
+    """The drones' tracks at step ``t`` (``tracks`` (n, J, 2) where ``live`` (n, J)), against
+    the true neighbours ``true_rel`` (n, n - 1, 2): how many tracks, how many neighbours
+    within the perception radius one of them is on (within TRACK_MATCH), how many tracks
+    are on none."""
+    visible = np.linalg.norm(true_rel, axis=2) < radius
+    gaps = np.linalg.norm(tracks[:, :, None] - true_rel[:, None], axis=3)  # (n, J, n - 1)
+    gaps = np.where(live[..., None], gaps, np.inf)
+    counts["tracks"][t] = live.sum(1)
+    counts["visible"][t] = visible.sum(1)
+    counts["tracked"][t] = ((gaps.min(1, initial=np.inf) < TRACK_MATCH) & visible).sum(1)
+    counts["false_tracks"][t] = (live & (gaps.min(2, initial=np.inf) >= TRACK_MATCH)).sum(1)
 
 
 def pair_distances(positions: np.ndarray) -> np.ndarray:
