@@ -303,6 +303,36 @@ def test_simulate_writes_its_run(tmp_path):
     assert lines[2].startswith("  mine: ")
 
 
+def test_sensor_files_keep_their_own_names(tmp_path):
+    """Two `vswarm localize` runs each write sensor.yaml: compared in one simulate run they
+    are named by their run folders (first, second), each keeping its own figures, not one
+    "sensor" that the second overwrites. Two files that still share a name are refused,
+    naming both, before anything flies."""
+    for run, p_d in (("first", 1.0), ("second", 0.2)):
+        folder = tmp_path / "localize" / run
+        folder.mkdir(parents=True)
+        dataclasses.replace(SENSORS["ideal"], detection_prob=(p_d, p_d)).save(
+            folder / "sensor.yaml"
+        )
+    files = [str(tmp_path / "localize" / r / "sensor.yaml") for r in ("first", "second")]
+    sim = SimConfig(agents=3, minutes=0.1)
+    cfg = SimulateConfig(seeds=1, project=tmp_path / "runs", name="s", video=False)
+    doc = run_simulate(files, sim, cfg).summary
+    assert list(doc["sensors"]) == ["first", "second"]
+    assert [doc["sensors"][r]["sensor"]["detection_prob"][0] for r in ("first", "second")] == [
+        1.0,
+        0.2,
+    ]
+    assert (tmp_path / "runs" / "s" / "steps_second.csv").is_file()
+    (tmp_path / "other" / "first").mkdir(parents=True)
+    SENSORS["ideal"].save(tmp_path / "other" / "first" / "sensor.yaml")
+    clash = [files[0], str(tmp_path / "other" / "first" / "sensor.yaml")]
+    cfg = SimulateConfig(seeds=1, project=tmp_path / "runs", name="t", video=False)
+    with pytest.raises(ValueError, match="both named 'first'") as e:
+        run_simulate(clash, sim, cfg)
+    assert clash[1] in str(e.value) and not (tmp_path / "runs" / "t").exists()
+
+
 def _tuples(d: dict) -> dict:
     return {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
 

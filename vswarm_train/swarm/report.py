@@ -21,6 +21,7 @@ from typing import ClassVar
 import cv2
 import numpy as np
 
+from ..errors import SettingsError
 from ..files import atomic_write_text
 from ..media import open_video_writer
 from ..runs import RunOutput, staged_folder
@@ -66,7 +67,8 @@ def run_simulate(
     """Fly every sensor (a preset name or a sensor.yaml) ``cfg.seeds`` times and write the run
     folder; ``progress(sensor, steps done, steps in all)``."""
     flocking = flocking or FlockingConfig()
-    models = {name: sensor_from(name) for name in sensors}  # bad names fail before flying
+    # bad names fail before flying; each sensor is known by its label from here on
+    models = {label: sensor_from(name) for label, name in sensor_labels(sensors).items()}
     tracker = TRACKERS[cfg.tracker]
     out = {"settings": {**asdict(sim), "seeds": cfg.seeds, "tracker": cfg.tracker}}
     out["sensors"], first = {}, {}
@@ -77,14 +79,14 @@ def run_simulate(
 
             def tick(t, total, done=done, name=name) -> None:
                 if progress:
-                    progress(_label(name), done + t, total * cfg.seeds)
+                    progress(name, done + t, total * cfg.seeds)
 
             flight = fly(sim, model, tracker, flocking, seed, tick)
             runs.append(summary(flight, sim.rate))
             if seed == 0:
                 first[name] = flight
         keys = runs[0].keys()
-        out["sensors"][_label(name)] = {
+        out["sensors"][name] = {
             "sensor": asdict(model),
             "seeds": runs,
             "mean": {k: float(np.mean([r[k] for r in runs])) for k in keys},
@@ -97,16 +99,29 @@ def run_simulate(
     with staged_folder(run_dir) as tmp:
         atomic_write_text(tmp / "summary.json", json.dumps(out, indent=2) + "\n")
         for name, flight in first.items():
-            atomic_write_text(tmp / f"steps_{_label(name)}.csv", steps_csv(flight, sim.rate))
+            atomic_write_text(tmp / f"steps_{name}.csv", steps_csv(flight, sim.rate))
         _plots(tmp, first, sim)
         if cfg.video:
             flock_video(tmp, next(iter(first.values())), route(sim.route), sim.rate)
     return SimulateReport(run_dir, out)
 
 
-def _label(name: str) -> str:
-    """A sensor's name in the run: the preset's, or its file's stem."""
-    return Path(name).stem if name.endswith((".yaml", ".yml")) else name
+def sensor_labels(sensors: Sequence[str]) -> dict[str, str]:
+    """Each sensor's name in the run (label -> what was given): a preset's own, a file's stem,
+    and for the ``sensor.yaml`` that `vswarm localize` writes its run folder's name (two runs'
+    files would both be "sensor"). The same sensor given twice is flown once."""
+    labels: dict[str, str] = {}
+    for name in dict.fromkeys(sensors):
+        path = Path(name)
+        label = name
+        if name.endswith((".yaml", ".yml")):
+            label = path.parent.name if path.stem == "sensor" and path.parent.name else path.stem
+        if label in labels:
+            raise SettingsError(
+                f"{labels[label]} and {name} are both named {label!r} in the run: rename one"
+            )
+        labels[label] = name
+    return labels
 
 
 def steps_csv(f: Flight, rate: float) -> str:
@@ -165,7 +180,7 @@ def _plots(folder: Path, flights: dict[str, Flight], sim: SimConfig) -> None:
         for i in range(f.positions.shape[1]):
             ax.plot(f.positions[:, i, 0], f.positions[:, i, 1], lw=0.8)
         ax.scatter(waypoints[:, 0], waypoints[:, 1], marker="x", color="k", label="waypoints")
-        ax.set_title(_label(name))
+        ax.set_title(name)
         ax.set_aspect("equal")
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
@@ -176,7 +191,7 @@ def _plots(folder: Path, flights: dict[str, Flight], sim: SimConfig) -> None:
     for name, f in flights.items():
         d = pair_distances(f.positions)
         t = np.arange(len(d)) / sim.rate
-        ax.plot(t, d.min(1) if d.size else t * 0, lw=0.8, label=f"{_label(name)}: closest pair")
+        ax.plot(t, d.min(1) if d.size else t * 0, lw=0.8, label=f"{name}: closest pair")
     for level in (0.5, 1.0):
         ax.axhline(level, color="r" if level < 1 else "orange", lw=0.8, ls="--")
     ax.set_xlabel("time (s)")
