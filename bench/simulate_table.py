@@ -29,6 +29,9 @@ ALONE = {
     "range bias +15 %": dataclasses.replace(IDEAL, range_bias=(0.15, 0.15)),
     "range spread 15 %": dataclasses.replace(IDEAL, range_spread=(0.15, 0.15)),
     "false positives 0.25 per camera frame": dataclasses.replace(IDEAL, false_positives=0.25),
+    "still false positives 0.25 per camera (a lamp a drone)": dataclasses.replace(
+        IDEAL, still_false_positives=0.25
+    ),
     "latency 0.3 s": dataclasses.replace(IDEAL, latency=0.3),
 }
 

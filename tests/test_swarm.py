@@ -25,7 +25,14 @@ from vswarm_train.swarm.phd import (
     to_polar,
 )
 from vswarm_train.swarm.report import SimulateConfig, SimulateReport, run_simulate
-from vswarm_train.swarm.sensor import SENSORS, SensorModel, in_view, measure, measure_flock
+from vswarm_train.swarm.sensor import (
+    SENSORS,
+    SensorModel,
+    in_view,
+    measure,
+    measure_flock,
+    still_detections,
+)
 from vswarm_train.swarm.simulate import SimConfig, fly, summary
 
 DT = 0.1
@@ -237,6 +244,31 @@ def test_a_view_edge_thins_the_second_detection_of_the_overlap():
             for s in (SENSORS["ideal"], blind_edges)
         ]
         assert tuple(counts) == expected, bearing
+
+
+def test_still_false_positives_stay_and_the_tracker_takes_them_for_neighbours():
+    """A still thing (a lamp) is drawn once per flight: none without the setting (and no
+    draw from the generator), else the same [range, bearing] in every scan of its drone,
+    ranges in [0.5 m, the perception radius]. Three drones with one still thing each on
+    average (0.25 per camera) fly with false tracks most of the time: the tracker confirms
+    what comes back every frame. Without them, none."""
+    rng = np.random.default_rng(0)
+    assert still_detections(SENSORS["ideal"], 3, rng, 10.0) is None
+    assert rng.random() == np.random.default_rng(0).random()
+    lamp = dataclasses.replace(SENSORS["ideal"], still_false_positives=0.25)
+    still = still_detections(lamp, 3, np.random.default_rng(0), 10.0)
+    assert len(still) == 3 and sum(map(len, still)) > 0
+    assert all(((z[:, 0] >= 0.5) & (z[:, 0] <= 10.0)).all() for z in still)
+    positions = np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 4.0]])
+    for frame in range(2):
+        flock = measure_flock(positions, lamp, np.random.default_rng(frame), 10.0, still)
+        for z, own in zip(flock, still, strict=True):
+            assert np.array_equal(z[len(z) - len(own) :], own)
+    sim = SimConfig(agents=3, minutes=0.5)
+    with_lamps = fly(sim, lamp, TRACKERS["paper"], FlockingConfig(), seed=0)
+    without = fly(sim, SENSORS["ideal"], TRACKERS["paper"], FlockingConfig(), seed=0)
+    assert without.false_tracks.sum() == 0
+    assert with_lamps.false_tracks.mean() > 0.5
 
 
 def test_sensor_file_round_trip(tmp_path):

@@ -9,7 +9,12 @@ distance), bearing with normal noise of ``bearing_std_deg``; in the outer ``EDGE
 camera's half-view the probability is ``edge_ratio`` times that (a drone cut by the image's
 edge, or where a wide lens squeezes it); each camera also reports Poisson
 ``false_positives`` per frame at a uniform bearing in its view and a uniform range up to the
-perception radius. ``latency`` s: the measurement is of where the neighbour was that long ago.
+perception radius, fresh each frame; ``still_false_positives`` per camera are still things
+taken for a drone (a street lamp's head, a camera on a pole: what the real detectors fire on
+frame after frame, README section 6): drawn once per flight the same way, then reported at
+that range and bearing every frame (far away, they keep their bearing as the drone moves, and
+their box, so their range). ``latency`` s: the measurement is of where the neighbour was that
+long ago.
 
 Every bearing is within 45 degrees of some camera's axis, inside its centre, so ``edge_ratio``
 thins only the second detection a neighbour in two cameras' overlap gets.
@@ -45,7 +50,10 @@ class SensorModel:
     range_bias: tuple[float, ...] = setting((0.0, 0.0), "range error's mean, share of range")
     range_spread: tuple[float, ...] = setting((0.0, 0.0), "range error's sd, share of range")
     bearing_std_deg: float = setting(0.0, "degrees, bearing error's sd")
-    false_positives: float = setting(0.0, "false detections per camera frame")
+    false_positives: float = setting(0.0, "false detections per camera frame, anew each frame")
+    still_false_positives: float = setting(
+        0.0, "still things per camera taken for a drone, at a fixed range and bearing all flight"
+    )
     latency: float = setting(0.0, "s, from the frame to the tracker")
     edge_ratio: float = setting(
         1.0, "detection probability at a view's edge (outer EDGE_SHARE) over that elsewhere"
@@ -57,7 +65,13 @@ class SensorModel:
         check_settings(
             "sensor settings",
             self,
-            non_negative=("bearing_std_deg", "false_positives", "latency", "edge_ratio"),
+            non_negative=(
+                "bearing_std_deg",
+                "false_positives",
+                "still_false_positives",
+                "latency",
+                "edge_ratio",
+            ),
             problems=(
                 ["distances must be as many as detection_prob, range_bias and range_spread"]
                 if any(len(t) != n for t in tables) or n == 0
@@ -175,7 +189,7 @@ def off_axis(bearing: np.ndarray) -> np.ndarray:
     """(..., CAMERAS) the angle of ``bearing`` from each camera's axis (0, 90, 180, 270
     degrees), in [0, pi]."""
     facing = np.arange(CAMERAS) * 2 * math.pi / CAMERAS
-    return np.abs((bearing[..., None] - facing + math.pi) % (2 * math.pi) - math.pi)
+    return np.abs(wrap(bearing[..., None] - facing))
 
 
 def in_view(bearing: np.ndarray) -> np.ndarray:
@@ -192,14 +206,48 @@ def measure(
 
 
 def measure_flock(
-    positions: np.ndarray, sensor: SensorModel, rng: np.random.Generator, max_range: float
+    positions: np.ndarray,
+    sensor: SensorModel,
+    rng: np.random.Generator,
+    max_range: float,
+    still: list[np.ndarray] | None = None,
 ) -> list[np.ndarray]:
     """``measure`` of every drone of the flock at ``positions`` (n, 2), each of the others
-    (in index order): a list of n (M_i, 2) arrays."""
+    (in index order), then its ``still`` false detections (``still_detections``): a list of
+    n (M_i, 2) arrays."""
     n = len(positions)
     others = ~np.eye(n, dtype=bool)
     rel = (positions[None, :, :] - positions[:, None, :])[others].reshape(n, n - 1, 2)
-    return draw(*sight(rel), sensor, rng, max_range)
+    scans = draw(*sight(rel), sensor, rng, max_range)
+    return scans if still is None else [np.concatenate(z) for z in zip(scans, still, strict=True)]
+
+
+def still_detections(
+    sensor: SensorModel, n: int, rng: np.random.Generator, max_range: float
+) -> list[np.ndarray] | None:
+    """Each of n drones' still false detections for a flight, (K_i, 2) [range, bearing]:
+    Poisson ``still_false_positives`` per camera, placed as ``draw`` places its false ones;
+    None without any (and then nothing is drawn from ``rng``)."""
+    if not sensor.still_false_positives:
+        return None
+    counts = rng.poisson(sensor.still_false_positives * CAMERAS, n)
+    out = [_false(int(k), rng, max_range) for k in counts]
+    for z in out:
+        z[:, 1] = wrap(z[:, 1])
+    return out
+
+
+def _false(k: int, rng: np.random.Generator, max_range: float) -> np.ndarray:
+    """``k`` false detections (k, 2) [range, bearing]: a uniform camera, a uniform bearing in
+    its view (not wrapped), a uniform range in [0.5 m, ``max_range``]."""
+    cam = rng.integers(0, CAMERAS, k)
+    bearing = cam * 2 * math.pi / CAMERAS + rng.uniform(-HALF_VIEW, HALF_VIEW, k)
+    return np.stack([rng.uniform(0.5, max_range, k), bearing], 1)
+
+
+def wrap(angle: np.ndarray) -> np.ndarray:
+    """Angles into [-pi, pi)."""
+    return (angle + math.pi) % (2 * math.pi) - math.pi
 
 
 def sight(rel: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -209,9 +257,7 @@ def sight(rel: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarr
     d = np.hypot(rel[..., 0], rel[..., 1])
     bearing = np.arctan2(rel[..., 1], rel[..., 0])
     half = np.arctan2(DRONE_WIDTH / 2, np.maximum(d, 1e-9))  # angular half-width
-    gap = np.abs(
-        (bearing[..., :, None] - bearing[..., None, :] + math.pi) % (2 * math.pi) - math.pi
-    )
+    gap = np.abs(wrap(bearing[..., :, None] - bearing[..., None, :]))
     nearer = d[..., None, :] < d[..., :, None]
     hidden = ((gap < half[..., None, :] + half[..., :, None]) & nearer).any(-1)
     off = off_axis(bearing)
@@ -241,16 +287,10 @@ def draw(
     r = r + rng.normal(0, 1, len(dk)) * sensor.at(sensor.range_spread, dk) * dk
     b = bearing[who, k] + rng.normal(0, math.radians(sensor.bearing_std_deg), len(dk))
     n_false = rng.poisson(sensor.false_positives * CAMERAS, n)
-    total = int(n_false.sum())
-    cam = rng.integers(0, CAMERAS, total)
-    fb = cam * 2 * math.pi / CAMERAS + rng.uniform(-HALF_VIEW, HALF_VIEW, total)
     z = np.concatenate(
-        [
-            np.stack([np.maximum(r, 0.05), b], 1),
-            np.stack([rng.uniform(0.5, max_range, total), fb], 1),
-        ]
+        [np.stack([np.maximum(r, 0.05), b], 1), _false(int(n_false.sum()), rng, max_range)]
     )
-    z[:, 1] = (z[:, 1] + math.pi) % (2 * math.pi) - math.pi
+    z[:, 1] = wrap(z[:, 1])
     owner = np.concatenate([who, np.repeat(np.arange(n), n_false)])
     z = z[np.argsort(owner, kind="stable")]  # each drone's true detections, then its false
     return np.split(z, np.cumsum(np.bincount(owner, minlength=n))[:-1])

@@ -18,7 +18,7 @@ import numpy as np
 from ..settings import check_settings, setting
 from .flocking import ROUTE_MINUTES, FlockingConfig, limit_speed, migration, reynolds, route
 from .phd import GmPhdFilters, TrackerConfig
-from .sensor import SensorModel, measure_flock
+from .sensor import SensorModel, measure_flock, still_detections
 
 ROUTES = ", ".join(ROUTE_MINUTES)
 COLLISION = 0.5  # m: closer than this is a collision (drones 0.5 m wide)
@@ -93,9 +93,11 @@ def fly(
     counts = {
         k: np.zeros((steps, n), int) for k in ("tracks", "tracked", "false_tracks", "visible")
     }
+    still = still_detections(sensor, n, rng, flocking.perception_radius)
     others = ~np.eye(n, dtype=bool)
     for t in range(steps):
-        scans = measure_flock(history[0], sensor, rng, flocking.perception_radius)  # as they were
+        # what each drone's cameras see of where the others were ``latency`` ago
+        scans = measure_flock(history[0], sensor, rng, flocking.perception_radius, still)
         filters.step(scans, vel, dt)
         states, live = filters.tracks()
         tracks = states[..., :2]
