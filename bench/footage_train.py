@@ -104,6 +104,7 @@ def run_fold(args, root: Path, data: Path, name: str, negatives: Path) -> dict:
         "P_rec": rec["P"],
         "R_rec": rec["R"],
         "fp": rec["false_positives_per_frame"],
+        "fp_still": rec["still_false_positives_per_frame"],
         "epochs": float(result.last_epoch["epoch"]) + 1,  # the row counts from 0
         "minutes": minutes,
     }
@@ -183,7 +184,8 @@ def main() -> None:
                     f"{r['epochs']:.0f} epochs in {r['minutes']:.1f} min: AP@0.5 {r['AP50']:.3f}, "
                     f"P / R at 0.5 {r['P']:.3f} / {r['R']:.3f}, at the recommended "
                     f"{r['conf']:.2f} {r['P_rec']:.3f} / {r['R_rec']:.3f}, "
-                    f"{r['fp']:.4f} false positives per negative frame",
+                    f"{r['fp']:.4f} false positives per negative frame ({r['fp_still']:.4f} "
+                    "still)",
                     flush=True,
                 )
         for n in sorted(args.per_clip):
@@ -222,6 +224,7 @@ def summarise(args, n: int, results: list[dict]) -> None:
         ("R", "recall at 0.5"),
         ("R_rec", "recall at the recommended confidence"),
         ("fp", "false positives per negative frame at the recommended confidence"),
+        ("fp_still", "of those, still (at one place in half a clip's frames)"),
     ):
         values = np.array([r[key] for r in results])
         sd = values.std(ddof=1) if len(values) > 1 else 0.0

@@ -515,7 +515,9 @@ def test_eval_passes_its_options(monkeypatch, tmp_path):
         "folder": "neg",
         "frames": 80,
         "videos_every": 5,
-        "false_positives_per_frame": {k: {"confidence": at[k], "rate": rates[k]} for k in at},
+        "false_positives_per_frame": {
+            k: {"confidence": at[k], "rate": rates[k], "still": rates[k] / 2} for k in at
+        },
         "warnings": ["neg/b.png: cannot decode the image: skipped"],
     }
 
@@ -540,6 +542,7 @@ def test_eval_passes_its_options(monkeypatch, tmp_path):
     assert "0.5000" in result.output and "0.850" in result.output
     recommended = next(line for line in result.output.splitlines() if "recommended" in line)
     assert "0.42" in recommended and "0.770" in recommended and "0.0125" in recommended
+    assert "still)" in recommended
     assert "warning: neg/b.png: cannot decode the image: skipped" in result.output
     assert "320x240" in result.output and "80.0" in result.output
 

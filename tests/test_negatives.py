@@ -17,6 +17,7 @@ from vswarm_train.negatives import (
     false_positives_per_frame,
     negative_frames,
     negative_media,
+    still_count,
 )
 
 CFG = Path(__file__).resolve().parents[1] / "configs" / "yolov3-tiny.cfg"
@@ -59,9 +60,10 @@ def test_false_positives_per_frame_hand_worked():
         calls.append(tuple(x.shape))
         return torch.tensor([rows[len(calls) - 1]], dtype=torch.float32)
 
-    frames = iter([np.zeros((48, 64), np.uint8), np.full((48, 64), 9, np.uint8)])
+    frames = iter([("a", np.zeros((48, 64), np.uint8)), ("b", np.full((48, 64), 9, np.uint8))])
     found = false_positives_per_frame(predict, frames, (64, 64), 1, [0.5, 0.25], keep=1)
     assert found.frames == 2 and found.rates == [1.0, 1.5]
+    assert found.still_rates == [0.0, 0.0]  # a source of one frame shows nothing still
     assert calls == [(1, 3, 64, 64), (1, 3, 64, 64)]
     # keep=1: the frame of the most confident false positive (0.9, the first frame, the black one,
     # as the network saw it), with its boxes above the lowest cut (0.9 and 0.3, corners)
@@ -83,10 +85,38 @@ def test_false_positives_keep_the_most_confident_frames_in_order():
 
     for keep, expected in ((2, [0.8, 0.6]), (0, [])):
         seen: list[int] = []
-        frames = iter([np.full((32, 32), v, np.uint8) for v in (1, 2, 3, 4)])
+        frames = iter([("v", np.full((32, 32), v, np.uint8)) for v in (1, 2, 3, 4)])
         found = false_positives_per_frame(predict, frames, (32, 32), 1, [0.1], keep=keep)
         assert [round(s, 6) for s, _, _ in found.worst] == expected
         assert [int(im.max()) for _, im, _ in found.worst] == [2, 4][: len(expected)]
+        # one box at one place in all four frames, above 0.1 in three (0.3, 0.8, 0.6): 3
+        # frames of 4 >= half, so each of the three is still
+        assert found.still_rates == [3 / 4]
+
+
+def _box(x, score):
+    return [x, 10, x + 10, 20, score]
+
+
+def test_still_false_positives_hand_worked():
+    """One video's four frames: a lamp at x 0-10 scoring 0.9, 0.8, 0.3 and absent, and a
+    bird at x 100, 200, 300, 400 (one frame each), 0.95. At 0.5: the lamp above it in frames
+    0 and 1, 2 of 4 >= half: 2 still; the birds, each 1 of 4 at its place: none. At 0.25:
+    the lamp in 3 of 4: 3 still. A lamp at x 0 and 2 in turn (IoU 8 / 12 = 0.67 >= 0.5) is
+    one place: 4 still; at x 0 and 6 in turn (IoU 4 / 16 = 0.25) two places, each in half the
+    frames: 4 still; moving 6 px a frame, each box at its place once: 0. Three frames (fewer
+    than STILL_MIN_FRAMES): 0."""
+    lamp = [_box(0, 0.9), _box(0, 0.8), _box(0, 0.3), None]
+    frames = [
+        np.array([b for b in (lamp[k], _box(100 * (k + 1), 0.95)) if b is not None])
+        for k in range(4)
+    ]
+    assert still_count(frames, 0.5) == 2 and still_count(frames, 0.25) == 3
+    near = [np.array([_box(2 * (k % 2), 0.9)]) for k in range(4)]
+    far = [np.array([_box(6 * (k % 2), 0.9)]) for k in range(4)]
+    assert still_count(near, 0.5) == 4 and still_count(far, 0.5) == 4
+    far3 = [np.array([_box(6 * k, 0.9)]) for k in range(4)]
+    assert still_count(far3, 0.5) == 0 and still_count(frames[:3], 0.25) == 0
 
 
 def test_negative_frames_read_images_and_every_nth_video_frame(tmp_path):
@@ -107,8 +137,9 @@ def test_negative_frames_read_images_and_every_nth_video_frame(tmp_path):
     assert expected_frames(media, 3) == 5
     warnings: list[str] = []
     frames = list(negative_frames(media, 3, warnings.append))
-    assert [f.shape for f in frames] == [(40, 60)] + [(24, 32)] * 3
-    assert [int(f.mean()) for f in frames[1:]] == pytest.approx([0, 90, 180], abs=6)
+    assert [f.shape for _, f in frames] == [(40, 60)] + [(24, 32)] * 3
+    assert [int(f.mean()) for _, f in frames[1:]] == pytest.approx([0, 90, 180], abs=6)
+    assert [s for s, _ in frames] == [str(tmp_path)] + [str(sub / "c.avi")] * 3
     assert len(warnings) == 1 and "b.png" in warnings[0]
 
 
@@ -171,6 +202,9 @@ def test_eval_recommends_the_checkpoints_threshold_and_counts_negatives(tmp_path
     assert rec["R"] >= m["R"] and m["deploy"]["confidence"] == 0.5
     assert lines[2].startswith("recommended confidence 0.60 (best F1")
     assert f"{rates['recommended']:.4f} false positives per frame" in lines[2]
+    # the val images are different scenes: nothing stays at one place in half of them
+    still = neg["false_positives_per_frame"]["recommended"]["still"]
+    assert rec["still_false_positives_per_frame"] == still and 0 <= still <= rates["recommended"]
 
 
 def test_eval_without_a_recorded_threshold_recommends_the_papers(tmp_path):

@@ -306,7 +306,7 @@ def summary_lines(r: dict) -> list[str]:
     """What ``run_eval`` logs, from its metrics.json: AP and P / R at the paper's confidence,
     the best F1, and the recommended confidence (with the false positives on negatives)."""
     best, rec = r["best_f1"], r["recommended"]
-    fp = rec.get("false_positives_per_frame")
+    fp, still = rec.get("false_positives_per_frame"), rec.get("still_false_positives_per_frame")
     return [
         f"{r['split']}: {r['images']} images, {r['boxes']} boxes: AP50 {r['AP50']:.4f}  AP50-95 "
         f"{r['AP50-95']:.4f}  P {r['P']:.3f}  R {r['R']:.3f}  F1 {r['F1']:.3f} (P/R at "
@@ -315,7 +315,12 @@ def summary_lines(r: dict) -> list[str]:
         f"R {best['R']:.3f}",
         f"recommended confidence {rec['confidence']:.2f} ({rec['source']}; vswarm export writes "
         f"it into object_detection_node.yaml): P {rec['P']:.3f}  R {rec['R']:.3f}"
-        + (f", {fp:.4f} false positives per frame with no drone" if fp is not None else ""),
+        + (
+            f", {fp:.4f} false positives per frame with no drone ({still:.4f} still: at one "
+            "place in half its video's frames)"
+            if fp is not None
+            else ""
+        ),
     ]
 
 
@@ -355,12 +360,15 @@ def score_negatives(predict, ecfg: EvalConfig, report: dict, on_batch=None):
         keep=SHEET_TILES,
     )
     report["recommended"]["false_positives_per_frame"] = found.rates[0]
-    rates = zip(at.items(), found.rates, strict=True)
+    report["recommended"]["still_false_positives_per_frame"] = found.still_rates[0]
+    rates = zip(at.items(), found.rates, found.still_rates, strict=True)
     return {
         "folder": str(ecfg.negatives),
         "frames": found.frames,
         "videos_every": every,
-        "false_positives_per_frame": {k: {"confidence": c, "rate": r} for (k, c), r in rates},
+        "false_positives_per_frame": {
+            k: {"confidence": c, "rate": r, "still": still} for (k, c), r, still in rates
+        },
         "warnings": warnings,
     }, found.worst
 

@@ -167,7 +167,8 @@ def thresholds_table(result: dict) -> Table:
     for key, conf, what, point in rows:
         cells = [f"{conf:.2f}", what, *(f"{point[k]:.3f}" for k in ("P", "R", "F1"))]
         if negatives:
-            cells.append(f"{negatives['false_positives_per_frame'][key]['rate']:.4f}")
+            fp = negatives["false_positives_per_frame"][key]
+            cells.append(f"{fp['rate']:.4f} ({fp['still']:.4f} still)")
         table.add_row(*cells)
     if negatives:
         table.caption = (
