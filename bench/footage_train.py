@@ -4,7 +4,7 @@ train --time T` from the COCO weights (`--recipe auto`), scored on the held-out 
 boxes, cross-validated by clip (the folds of train_quality.py).
 
     .venv/bin/python bench/footage_train.py [--per-clip 4 16 64] [--time 10] [--folds 3]
-        [--fold-seed 0] [--img 416] [--batch 16] [--jobs N] [--background]
+        [--fold-seed 0] [--fold K] [--img 416] [--batch 16] [--jobs N] [--background]
         [--background-every 10] [--runs DIR]
 
 Per fold, the training clips are labelled once, with ``--select`` the largest N and a size map
@@ -116,6 +116,7 @@ def main() -> None:
     parser.add_argument("--time", type=float, default=10.0, help="minutes of training per fold")
     parser.add_argument("--folds", type=int, default=3)
     parser.add_argument("--fold-seed", type=int, default=0)
+    parser.add_argument("--fold", type=int, default=None, help="only this fold (1 to --folds)")
     parser.add_argument("--img", type=int, default=416)
     parser.add_argument("--batch", type=int, default=16)
     parser.add_argument("--workers", type=int, default=2)
@@ -151,7 +152,7 @@ def main() -> None:
             )
             extra = [f"auto/images/{v.stem}" for v in background]
         results: dict[int, list[dict]] = {n: [] for n in args.per_clip}
-        for k in range(args.folds):
+        for k in range(args.folds) if args.fold is None else [args.fold - 1]:
             trained = [r for r in rows if folds[r["clip"]] != k]
             size_map = fold_size_map(args, root, trained, k)
             t0 = time.time()
@@ -211,12 +212,13 @@ def fold_size_map(args, root: Path, trained: list[dict], k: int) -> SizeMap | No
 
 def summarise(args, n: int, results: list[dict]) -> None:
     """Print and record the mean and spread (sd) over folds of each figure."""
-    background = f", every {args.background_every}th negative frame as background"
+    background = f", every {args.background_every}-th negative frame as background"
     setting = (
         f"real footage, vswarm label --select {n}, {args.folds} folds by clip (fold seed "
         f"{args.fold_seed}), --time {args.time:g} at {args.img} px, batch {args.batch}, from "
         f"COCO{background if args.background else ''}"
         f"{'' if args.size_map else ', no size map'}"
+        f"{'' if args.fold is None else f', fold {args.fold} only'}"
     )
     parts = []
     for key, what in (
