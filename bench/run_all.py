@@ -46,6 +46,7 @@ BENCHMARKS = [
     ("eval_speed", ["eval_speed.py", "--images", "400"], True),
     ("infer_speed", ["infer_speed.py", "--repeats", "10"], False),
     ("localize_accuracy", ["localize_accuracy.py", "--flights", "2", "--frames", "150"], False),
+    ("simulate_speed", ["simulate_speed.py"], False),
 ]
 
 
