@@ -123,11 +123,12 @@ def false_positives_per_frame(
         inputs = np.stack([flight_input(g, width, height) for _, g in chunk])
         rows = predict(to_input(torch.from_numpy(inputs)[:, None], "cpu")).float().cpu()
         for k, d in enumerate(postprocess(rows, min(confidences), DEPLOY_IOU, COCO_MAX_DETS)):
-            scores = d[:, 4].numpy()
+            boxes = d[:, :5].numpy()
+            scores = boxes[:, 4]
             counts[:] += [(scores > c).sum() for c in confidences]
-            by_source.setdefault(chunk[k][0], []).append(d[:, :5].numpy())
+            by_source.setdefault(chunk[k][0], []).append(boxes)
             if keep and len(scores):
-                entry = (float(scores.max()), n + k, inputs[k], d[:, :5].numpy())
+                entry = (float(scores.max()), n + k, inputs[k], boxes)
                 (heapq.heappush if len(worst) < keep else heapq.heappushpop)(worst, entry)
 
     chunk: list[tuple[str, np.ndarray]] = []

@@ -104,6 +104,13 @@ class GmPhdFilters:
         """One scan of every drone: ``scans[i]`` (M_i, 2) measurements [range m, bearing rad],
         ``own_velocity`` (n, 2) each drone's velocity, ``dt`` s; returns each drone's tracks'
         states, a list of (K_i, 4)."""
+        self.advance(scans, own_velocity, dt)
+        means, strong = self.tracks()
+        return [means[i, strong[i]] for i in range(len(scans))]
+
+    def advance(self, scans: list[np.ndarray], own_velocity: np.ndarray, dt: float) -> None:
+        """``step`` without forming each drone's list of tracks (``tracks`` gives them
+        padded, as the simulation reads them)."""
         n, most = len(scans), max((len(z) for z in scans), default=0)
         z = np.zeros((n, most, 2))
         valid = np.zeros((n, most), bool)
@@ -114,8 +121,6 @@ class GmPhdFilters:
         self.birth(z, valid)
         self.update(z, valid)
         self.prune()
-        means, strong = self.tracks()
-        return [means[i, strong[i]] for i in range(n)]
 
     def tracks(self) -> tuple[np.ndarray, np.ndarray]:
         """Every drone's components' states (n, J, 4) and which of them are tracks (n, J):

@@ -98,7 +98,7 @@ def fly(
     for t in range(steps):
         # what each drone's cameras see of where the others were ``latency`` ago
         scans = measure_flock(history[0], sensor, rng, flocking.perception_radius, still)
-        filters.step(scans, vel, dt)
+        filters.advance(scans, vel, dt)
         states, live = filters.tracks()
         tracks = states[..., :2]
         true_rel = (pos[None] - pos[:, None])[others].reshape(n, n - 1, 2)
