@@ -3,7 +3,7 @@
 train --time T` from the COCO weights (`--recipe auto`), scored on the held-out clips' hand
 boxes, cross-validated by clip (the folds of train_quality.py).
 
-    .venv/bin/python bench/footage_train.py [--per-clip 4 16 64] [--time 10] [--folds 3]
+    .venv/bin/python bench/footage_train.py [--per-clip 4 16 64 | 0] [--time 10] [--folds 3]
         [--fold-seed 0] [--fold K] [--img 416] [--batch 16] [--jobs N] [--background]
         [--background-every 10] [--runs DIR]
 
@@ -15,8 +15,10 @@ those frames. Each fold trains on the other folds' clips and
 validates (best.pt, its recommended confidence) on 4 hand-boxed frames of each held-out clip;
 ``vswarm eval`` then scores best.pt there (AP@0.5, P / R at 0.5 and at the recommended
 confidence) and counts its false positives per frame on half the negative clips (birds,
-airplanes, helicopters: every 10th frame). ``--background`` also trains on the other half's
-every ``--background-every``-th frame (default 10) as background images (empty label files).
+airplanes, helicopters: every 10th frame) there and at the least confidence that keeps them
+within 0.02 a frame, with the recall at that confidence. ``--background`` also trains on the
+other half's every ``--background-every``-th frame (default 10) as background images (empty
+label files).
 """
 
 from __future__ import annotations
@@ -45,17 +47,21 @@ from vswarm_train.train import TrainConfig, train
 COCO = REAL.parents[1] / "weights" / "yolov3-tiny.weights"
 NEGATIVES = MORE.parent / "halmstad-negatives" / "videos"
 HAND_PER_CLIP = 4  # validation frames of each held-out clip, as train_quality.py --folds
+ALL = 0  # --per-clip 0: every labelled frame, `vswarm label`'s default (no --select)
+MAX_FP = EvalConfig.max_false_positives  # issue 27's bar: false positives per negative frame
 
 
 def kept_frames(root: Path, clip: str, n: int) -> list[str]:
     """The images of ``clip`` in the autolabelled dataset at ``root`` that ``--select n``
-    keeps of those written (their boxes from the report), relative to ``root``."""
+    keeps of those written (their boxes from the report; n = ALL: all of them), relative to
+    ``root``."""
     with (root / "report" / f"{clip}.csv").open(newline="") as f:
         rows = [r for r in csv.DictReader(f) if r["status"] == "labelled"]
     boxes = [
         (int(r["index"]), BoxXYXY(*(float(r[k]) for k in ("x1", "y1", "x2", "y2")))) for r in rows
     ]
-    return [f"auto/images/{clip}/frame_{i:06d}.png" for i in select_spread(boxes, n, 0.25)]
+    kept = [i for i, _ in boxes] if n == ALL else select_spread(boxes, n, 0.25)
+    return [f"auto/images/{clip}/frame_{i:06d}.png" for i in kept]
 
 
 def split_negatives(tmp: Path) -> tuple[list[Path], Path]:
@@ -92,10 +98,16 @@ def run_fold(args, root: Path, data: Path, name: str, negatives: Path) -> dict:
     result = train(cfg, recipe, log=print)
     minutes = (time.time() - t0) / 60
     ecfg = EvalConfig(
-        long_side=args.img, negatives=negatives, project=root / "eval", name=name, previews=0
+        long_side=args.img,
+        negatives=negatives,
+        max_false_positives=MAX_FP,
+        project=root / "eval",
+        name=name,
+        previews=0,
     )
     report = run_eval(result.run_dir / "weights" / "best.pt", data, cfg.cfg, ecfg, log=print)
     m, rec = report.metrics, report.metrics["recommended"]
+    within = m["negatives"]["within"]  # the least confidence with <= 0.02 false positives a frame
     return {
         "AP50": m["AP50"],
         "P": m["P"],
@@ -105,6 +117,8 @@ def run_fold(args, root: Path, data: Path, name: str, negatives: Path) -> dict:
         "R_rec": rec["R"],
         "fp": rec["false_positives_per_frame"],
         "fp_still": rec["still_false_positives_per_frame"],
+        "conf_within": within["confidence"] or 1.0,  # none on the grid: as good as never flying
+        "R_within": within.get("R", 0.0),
         "epochs": float(result.last_epoch["epoch"]) + 1,  # the row counts from 0
         "minutes": minutes,
     }
@@ -112,7 +126,13 @@ def run_fold(args, root: Path, data: Path, name: str, negatives: Path) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--per-clip", type=int, nargs="+", default=[4, 16, 64])
+    parser.add_argument(
+        "--per-clip",
+        type=int,
+        nargs="+",
+        default=[4, 16, 64],
+        help=f"--select N of each clip; {ALL}: every labelled frame (vswarm label's default)",
+    )
     parser.add_argument("--time", type=float, default=10.0, help="minutes of training per fold")
     parser.add_argument("--folds", type=int, default=3)
     parser.add_argument("--fold-seed", type=int, default=0)
@@ -157,17 +177,18 @@ def main() -> None:
             size_map = fold_size_map(args, root, trained, k)
             t0 = time.time()
             videos = [r["root"] / "videos" / r["video"] for r in trained]
+            most = None if ALL in args.per_clip else max(args.per_clip)
             flights = label_dataset(
                 videos,
                 root / "auto",
-                LabelConfig(select=max(args.per_clip)),
+                LabelConfig(select=most),
                 size_map=size_map,
                 overwrite=True,
                 jobs=args.jobs,
             )
             print(
                 f"fold {k + 1}: labelled {len(videos)} clips with --select "
-                f"{max(args.per_clip)}: {sum(f.labelled for f in flights)} frames in "
+                f"{most or 'none'}: {sum(f.labelled for f in flights)} frames in "
                 f"{(time.time() - t0) / 60:.1f} min",
                 flush=True,
             )
@@ -181,12 +202,13 @@ def main() -> None:
                 r = run_fold(args, root, data, f"n{n}_fold{k}", scored)
                 results[n].append(r)
                 print(
-                    f"--select {n}, fold {k + 1}/{args.folds}: {len(images)} frames, "
+                    f"--select {n or 'none'}, fold {k + 1}/{args.folds}: {len(images)} frames, "
                     f"{r['epochs']:.0f} epochs in {r['minutes']:.1f} min: AP@0.5 {r['AP50']:.3f}, "
                     f"P / R at 0.5 {r['P']:.3f} / {r['R']:.3f}, at the recommended "
                     f"{r['conf']:.2f} {r['P_rec']:.3f} / {r['R_rec']:.3f}, "
                     f"{r['fp']:.4f} false positives per negative frame ({r['fp_still']:.4f} "
-                    "still)",
+                    f"still); at most {MAX_FP} of them from {r['conf_within']:.2f}, recall there "
+                    f"{r['R_within']:.3f}",
                     flush=True,
                 )
         for n in sorted(args.per_clip):
@@ -214,7 +236,8 @@ def summarise(args, n: int, results: list[dict]) -> None:
     """Print and record the mean and spread (sd) over folds of each figure."""
     background = f", every {args.background_every}-th negative frame as background"
     setting = (
-        f"real footage, vswarm label --select {n}, {args.folds} folds by clip (fold seed "
+        f"real footage, vswarm label {f'--select {n}' if n != ALL else '(every frame)'}, "
+        f"{args.folds} folds by clip (fold seed "
         f"{args.fold_seed}), --time {args.time:g} at {args.img} px, batch {args.batch}, from "
         f"COCO{background if args.background else ''}"
         f"{'' if args.size_map else ', no size map'}"
@@ -227,6 +250,8 @@ def summarise(args, n: int, results: list[dict]) -> None:
         ("R_rec", "recall at the recommended confidence"),
         ("fp", "false positives per negative frame at the recommended confidence"),
         ("fp_still", "of those, still (at one place in half a clip's frames)"),
+        ("conf_within", f"the least confidence with at most {MAX_FP} false positives per frame"),
+        ("R_within", "recall there"),
     ):
         values = np.array([r[key] for r in results])
         sd = values.std(ddof=1) if len(values) > 1 else 0.0

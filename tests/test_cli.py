@@ -519,7 +519,10 @@ def test_eval_passes_its_options(monkeypatch, tmp_path):
             k: {"confidence": at[k], "rate": rates[k], "still": rates[k] / 2} for k in at
         },
         "warnings": ["neg/b.png: cannot decode the image: skipped"],
+        "within": {"max_false_positives": 0.005, "confidence": 0.81, "rate": 0.0042},
+        "curve_plot": "negatives_curve.png",
     }
+    result_row["negatives"]["within"] |= {"P": 0.97, "R": 0.31, "F1": 0.47}
 
     def fake(weights, data, cfg, ecfg, *, on_batch):
         seen.update(weights=weights, data=data, ecfg=ecfg)
@@ -529,7 +532,7 @@ def test_eval_passes_its_options(monkeypatch, tmp_path):
     args = ["eval", "--weights", "w.onnx", "--data", "d.yaml", "--img", "416x320"]
     args += ["--sizes", "320x240,640x480", "--split", "test", "--conf", "0.01"]
     args += ["--device", "cuda:1", "--runtime", "onnxruntime"]
-    args += ["--negatives", "neg", "--negatives-every", "5"]
+    args += ["--negatives", "neg", "--negatives-every", "5", "--max-false-positives", "0.005"]
     result = runner.invoke(cli.app, args, env={"COLUMNS": "200"})
     assert result.exit_code == 0, result.output
     e = seen["ecfg"]
@@ -537,12 +540,15 @@ def test_eval_passes_its_options(monkeypatch, tmp_path):
     assert seen["weights"] == Path("w.onnx") and (e.width, e.height, e.split) == (416, 320, "test")
     assert e.sizes == ((320, 240), (640, 480)) and e.conf == 0.01
     assert (e.device, e.runtime) == ("cuda:1", "onnxruntime")
-    assert (e.negatives, e.negatives_every) == (Path("neg"), 5)
+    assert (e.negatives, e.negatives_every, e.max_false_positives) == (Path("neg"), 5, 0.005)
     # the terminal tables: the metrics row, the operating points, one row per swept size
     assert "0.5000" in result.output and "0.850" in result.output
     recommended = next(line for line in result.output.splitlines() if "recommended" in line)
     assert "0.42" in recommended and "0.770" in recommended and "0.0125" in recommended
     assert "still)" in recommended
+    within = next(line for line in result.output.splitlines() if "least within" in line)
+    assert "0.81" in within and "0.310" in within and "0.0042" in within
+    assert "negatives_curve.png" in result.output.splitlines()[-1]
     assert "warning: neg/b.png: cannot decode the image: skipped" in result.output
     assert "320x240" in result.output and "80.0" in result.output
 

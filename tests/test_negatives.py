@@ -49,7 +49,9 @@ def test_false_positives_per_frame_hand_worked():
     frame 2: 0.6 and 0.55 on the same place (IoU 1: the 0.55 is suppressed) and 0.2 apart
     -> above 0.5: 1, above 0.25: 1.
     Per frame: 0.5 -> (1 + 1) / 2 = 1.0; 0.25 -> (2 + 1) / 2 = 1.5. A batch of 1 feeds the
-    predictor twice; the predictor sees (N, 3, 64, 64) floats."""
+    predictor twice; the predictor sees (N, 3, 64, 64) floats. The curve's cuts count alone:
+    0.1 -> (2 + 2) / 2 = 2.0 (the 0.2 box passes), 0.8 -> (1 + 0) / 2 = 0.5, 0.95 -> 0; the
+    worst frame's boxes stay those above the lowest of ``confidences`` (0.25), not 0.1."""
     rows = {
         0: [_row(10, 10, 8, 8, 0.9), _row(50, 50, 8, 8, 0.3), _row(0, 0, 1, 1, 0.0)],
         1: [_row(20, 20, 8, 8, 0.6), _row(20, 20, 8, 8, 0.55), _row(50, 10, 8, 8, 0.2)],
@@ -61,8 +63,12 @@ def test_false_positives_per_frame_hand_worked():
         return torch.tensor([rows[len(calls) - 1]], dtype=torch.float32)
 
     frames = iter([("a", np.zeros((48, 64), np.uint8)), ("b", np.full((48, 64), 9, np.uint8))])
-    found = false_positives_per_frame(predict, frames, (64, 64), 1, [0.5, 0.25], keep=1)
+    curve = [0.1, 0.8, 0.95]
+    found = false_positives_per_frame(
+        predict, frames, (64, 64), 1, [0.5, 0.25], keep=1, curve=curve
+    )
     assert found.frames == 2 and found.rates == [1.0, 1.5]
+    assert found.curve_rates == [2.0, 0.5, 0.0]
     assert found.still_rates == [0.0, 0.0]  # a source of one frame shows nothing still
     assert calls == [(1, 3, 64, 64), (1, 3, 64, 64)]
     # keep=1: the frame of the most confident false positive (0.9, the first frame, the black one,
@@ -171,8 +177,23 @@ def test_eval_recommends_the_checkpoints_threshold_and_counts_negatives(tmp_path
     negatives.mkdir()
     for image in val.images:
         (negatives / image.name).write_bytes(image.read_bytes())
+    # the budget: as many false positives a frame as the val images hold above 0.6, so the
+    # lowest confidence within it is 0.6 or below
+    scored = run_eval(
+        weights,
+        data,
+        CFG,
+        EvalConfig(width=160, height=128, previews=0, project=tmp_path / "first"),
+    )
+    first = json.loads((scored.run_dir / "predictions.json").read_text())
+    budget = sum(p["score"] > 0.6 for p in first) / len(val.images)
     ecfg = EvalConfig(
-        width=160, height=128, project=tmp_path / "ev", previews=0, negatives=negatives
+        width=160,
+        height=128,
+        project=tmp_path / "ev",
+        previews=0,
+        negatives=negatives,
+        max_false_positives=budget,
     )
     lines: list[str] = []
     r = run_eval(weights, data, CFG, ecfg, log=lines.append)
@@ -202,6 +223,26 @@ def test_eval_recommends_the_checkpoints_threshold_and_counts_negatives(tmp_path
     assert rec["R"] >= m["R"] and m["deploy"]["confidence"] == 0.5
     assert lines[2].startswith("recommended confidence 0.60 (best F1")
     assert f"{rates['recommended']:.4f} false positives per frame" in lines[2]
+    # the trade-off: at each grid confidence the same count as predictions.json above it, P / R
+    # as the split's own operating point; the lowest confidence within the budget is the first
+    # whose rate is at most it (the one before it is over), at or below 0.6
+    curve = {round(p["confidence"], 2): p for p in neg["curve"]}
+    assert sorted(curve) == [round(0.01 * k, 2) for k in range(1, 100)]
+    for c in (0.3, 0.5, 0.6, 0.7):
+        above = sum(p["score"] > c for p in predictions)
+        assert curve[c]["rate"] == pytest.approx(above / len(val.images)), c
+    assert (curve[0.6]["P"], curve[0.6]["R"]) == pytest.approx((rec["P"], rec["R"]))
+    within = neg["within"]
+    assert within["max_false_positives"] == budget and within["rate"] <= budget
+    c = round(within["confidence"], 2)
+    assert c <= 0.6 and (c == 0.01 or curve[round(c - 0.01, 2)]["rate"] > budget)
+    assert (within["P"], within["R"]) == (curve[c]["P"], curve[c]["R"])
+    assert (
+        lines[3].startswith(f"at most {budget:g} false positives per frame")
+        and f"{c:.2f}" in lines[3]
+    )
+    plot = cv2.imread(str(r.run_dir / neg["curve_plot"]))
+    assert neg["curve_plot"] == "negatives_curve.png" and plot is not None
     # the val images are different scenes: nothing stays at one place in half of them
     still = neg["false_positives_per_frame"]["recommended"]["still"]
     assert rec["still_false_positives_per_frame"] == still and 0 <= still <= rates["recommended"]
@@ -217,8 +258,24 @@ def test_eval_without_a_recorded_threshold_recommends_the_papers(tmp_path):
     torch.manual_seed(0)
     torch.save({"model": build_model(CFG).state_dict()}, tmp_path / "w.pt")
     ecfg = EvalConfig(width=160, height=128, project=tmp_path / "ev", previews=0)
-    m = run_eval(tmp_path / "w.pt", data, CFG, ecfg).metrics
+    r = run_eval(tmp_path / "w.pt", data, CFG, ecfg)
+    m = r.metrics
     rec = m["recommended"]
     assert (rec["confidence"], rec["source"]) == (0.5, "paper")
     assert (rec["P"], rec["R"]) == (m["P"], m["R"])
     assert "negatives" not in m and "false_positives_per_frame" not in rec
+    assert list(r.run_dir.glob("negatives*")) == []  # no sheet, no curve
+
+
+def test_within_line_says_when_no_confidence_keeps_to_the_budget():
+    from vswarm_train.negatives import within_line
+
+    none = within_line({"max_false_positives": 0.02, "confidence": None})
+    assert (
+        none
+        == "no confidence up to 0.99 keeps to at most 0.02 false positives per frame with no drone"
+    )
+    point = {"max_false_positives": 0.02, "confidence": 0.9, "P": 1.0, "R": 0.25, "rate": 0.0125}
+    line = within_line(point)
+    assert "from confidence 0.90: P 1.000  R 0.250 (0.0125;" in line
+    assert "vswarm export --conf 0.90" in line

@@ -162,6 +162,9 @@ def eval_command(
     negatives_every: Annotated[
         int, o.opt(EvalConfig, "negatives_every")
     ] = EvalConfig.negatives_every,
+    max_false_positives: Annotated[
+        float, o.opt(EvalConfig, "max_false_positives")
+    ] = EvalConfig.max_false_positives,
     name: o.NameOpt = "exp",
     exist_ok: o.ExistOkOpt = False,
 ) -> None:
@@ -179,6 +182,7 @@ def eval_command(
         runtime=runtime,
         negatives=negatives,
         negatives_every=negatives_every,
+        max_false_positives=max_false_positives,
         name=name,
         exist_ok=exist_ok,
     )
@@ -190,10 +194,13 @@ def eval_command(
     show.console.print(show.thresholds_table(report.metrics))
     if report.metrics.get("sizes"):
         show.console.print(show.sizes_table(report.metrics))
-    show.console.print(
-        f"eval: {report.run_dir} (metrics.json, predictions.json, pr_curve.png, f1_curve.png, "
-        f"val_batch*_pred.jpg{', sizes.csv, sizes.png' if report.metrics.get('sizes') else ''})"
-    )
+    written = ["metrics.json", "predictions.json", "pr_curve.png", "f1_curve.png"]
+    written += ["val_batch*_pred.jpg"]
+    neg = report.metrics.get("negatives", {})
+    written += [neg[k] for k in ("sheet", "curve_plot") if k in neg]
+    if report.metrics.get("sizes"):
+        written += ["sizes.csv", "sizes.png"]
+    show.console.print(f"eval: {report.run_dir} ({', '.join(written)})")
 
 
 @app.command()

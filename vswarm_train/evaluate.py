@@ -29,9 +29,16 @@ from .metrics import (
     operating_point,
     pr_curve,
 )
-from .negatives import expected_frames, false_positives_per_frame, negative_frames, negative_media
+from .negatives import (
+    NEGATIVES_CURVE,
+    NEGATIVES_SHEET,
+    negatives_curve,
+    negatives_sheet,
+    score_negatives,
+    within_line,
+)
 from .nms import COCO_MAX_DETS, postprocess
-from .plots import SHEET_TILES, batch_sheet, xy_chart
+from .plots import batch_sheet, xy_chart
 from .runs import RunOutput, staged_folder
 from .runtime import EvalError, latency_ms, make_predictor
 from .settings import check_settings, setting
@@ -44,8 +51,6 @@ from .thresholds import (
     PREVIEW_CONF,
     recommended_thresholds,
 )
-
-NEGATIVES_SHEET = "negatives.jpg"  # --negatives: the frames of the most confident false positives
 
 
 @torch.no_grad()
@@ -166,6 +171,11 @@ class EvalConfig(RunOutput):
         "positives per frame at the recommended confidence, at the paper's and at the best F1",
     )
     negatives_every: int = setting(10, "of each video in `negatives`, score every n-th frame")
+    max_false_positives: float = setting(
+        0.02,
+        "with `negatives`: the false positives per frame to stay within; eval names the lowest "
+        "confidence that does and P / R there (`vswarm export --conf` flies with it)",
+    )
 
     def __post_init__(self) -> None:
         bad = any(w < 1 or h < 1 for w, h in self.sizes)
@@ -176,7 +186,7 @@ class EvalConfig(RunOutput):
             stride=("long_side",),
             probability=("conf",),
             unit=("iou",),
-            non_negative=("previews",),
+            non_negative=("previews", "max_false_positives"),
             problems=["sizes must be positive (width, height) pairs"] if bad else (),
         )
 
@@ -269,7 +279,9 @@ def run_eval(
         }
         worst = []  # the negatives' most confident false positives, for negatives.jpg
         if ecfg.negatives:
-            report["negatives"], worst = score_negatives(main_predict, ecfg, report, on_batch)
+            report["negatives"], worst = score_negatives(
+                main_predict, ecfg, report, scores.matched, on_batch
+            )
         rows = []
         for w, h in ecfg.sizes:  # the main size is scored once, not again in the sweep
             is_main = (w, h) == (ecfg.width, ecfg.height)
@@ -282,6 +294,9 @@ def run_eval(
             rec = report["recommended"]["confidence"]
             negatives_sheet(tmp / NEGATIVES_SHEET, worst, rec)
             report["negatives"]["sheet"] = NEGATIVES_SHEET
+        if ecfg.negatives:
+            negatives_curve(tmp / NEGATIVES_CURVE, report)
+            report["negatives"]["curve_plot"] = NEGATIVES_CURVE
         if rows:
             report["sizes"] = rows
             _write_sizes(tmp, rows, ecfg)
@@ -307,7 +322,7 @@ def summary_lines(r: dict) -> list[str]:
     the best F1, and the recommended confidence (with the false positives on negatives)."""
     best, rec = r["best_f1"], r["recommended"]
     fp, still = rec.get("false_positives_per_frame"), rec.get("still_false_positives_per_frame")
-    return [
+    lines = [
         f"{r['split']}: {r['images']} images, {r['boxes']} boxes: AP50 {r['AP50']:.4f}  AP50-95 "
         f"{r['AP50-95']:.4f}  P {r['P']:.3f}  R {r['R']:.3f}  F1 {r['F1']:.3f} (P/R at "
         f"confidence {DEPLOY_CONF}, NMS {DEPLOY_IOU}; {r['runtime']} on {r['device']})",
@@ -322,6 +337,9 @@ def summary_lines(r: dict) -> list[str]:
             else ""
         ),
     ]
+    if "negatives" in r:
+        lines.append(within_line(r["negatives"]["within"]))
+    return lines
 
 
 def recommended_point(weights: Path, scores: SplitScores) -> dict:
@@ -331,54 +349,6 @@ def recommended_point(weights: Path, scores: SplitScores) -> dict:
     thresholds = recommended_thresholds(weights, None)
     q = operating_point(*scores.matched, thresholds["confidence"])
     return {**thresholds, "P": q.precision, "R": q.recall, "F1": q.f1}
-
-
-def score_negatives(predict, ecfg: EvalConfig, report: dict, on_batch=None):
-    """False positives per frame on ``ecfg.negatives`` (frames with no drone) at the
-    recommended confidence, the paper's and this split's best F1; the recommended one also
-    goes into ``report["recommended"]``. Frames skipped as corrupt are named in "warnings".
-    Returns (metrics.json's "negatives", the frames of the most confident false positives)."""
-    media = negative_media(ecfg.negatives)
-    every = ecfg.negatives_every
-    batches = -(-expected_frames(media, every) // ecfg.batch)
-    progress = None
-    if on_batch:
-        progress = lambda n: on_batch("negatives", -(-n // ecfg.batch), batches)  # noqa: E731
-    at = {
-        "recommended": report["recommended"]["confidence"],
-        "deploy": DEPLOY_CONF,
-        "best_f1": report["best_f1"]["confidence"],
-    }
-    warnings: list[str] = []
-    found = false_positives_per_frame(
-        predict,
-        negative_frames(media, every, warnings.append),
-        (ecfg.width, ecfg.height),
-        ecfg.batch,
-        list(at.values()),
-        progress,
-        keep=SHEET_TILES,
-    )
-    report["recommended"]["false_positives_per_frame"] = found.rates[0]
-    report["recommended"]["still_false_positives_per_frame"] = found.still_rates[0]
-    rates = zip(at.items(), found.rates, found.still_rates, strict=True)
-    return {
-        "folder": str(ecfg.negatives),
-        "frames": found.frames,
-        "videos_every": every,
-        "false_positives_per_frame": {
-            k: {"confidence": c, "rate": r, "still": still} for (k, c), r, still in rates
-        },
-        "warnings": warnings,
-    }, found.worst
-
-
-def negatives_sheet(path: Path, worst, confidence: float) -> None:
-    """The frames with no drone that hold the most confident false positives, as the network
-    saw them, each box with its score: red at or above ``confidence`` (flown with: each one a
-    neighbour the tracker follows), orange below."""
-    images = np.stack([image for _, image, _ in worst])[:, None]  # one input size for all
-    batch_sheet(path, images, np.zeros((0, 6)), [d for _, _, d in worst], strong=confidence)
 
 
 def _sweep_row(width: int, height: int, predict, ap50: float, ecfg: EvalConfig) -> dict:

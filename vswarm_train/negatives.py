@@ -6,7 +6,10 @@ a neighbour to flock with: the rate that matters is the one at the confidence fl
 those, the still ones (a street lamp's head, a camera on a pole: at one place in at least
 ``STILL_SHARE`` of its video's frames) are what the tracker confirms, frame after frame, where
 one that comes and goes it mostly lets die: `vswarm simulate` takes both rates
-(``false_positives``, ``still_false_positives`` in sensor.yaml).
+(``false_positives``, ``still_false_positives`` in sensor.yaml). Since a higher confidence
+trades drones found for fewer false positives, eval also draws that trade-off (recall on its
+split against false positives per frame here, over the confidences) and names the lowest
+confidence that keeps them within ``max_false_positives`` a frame.
 """
 
 from __future__ import annotations
@@ -24,15 +27,19 @@ from .data import read_gray, to_input
 from .errors import VswarmError
 from .formats import IMAGE_SUFFIXES, FormatError
 from .label.sources import VideoSource, natural_key
+from .metrics import F1_GRID, operating_point
 from .nms import COCO_MAX_DETS, postprocess
+from .plots import SHEET_TILES, batch_sheet, xy_chart
 from .sizes import flight_input
-from .thresholds import DEPLOY_IOU
+from .thresholds import DEPLOY_CONF, DEPLOY_IOU
 
 # What a folder of negatives is read from; any other file in it (a README, a CSV) is skipped.
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov", ".webm", ".m4v")
 STILL_SHARE = 0.5  # a false positive at one place (IoU >= STILL_IOU) in this share of frames
 STILL_IOU = 0.5
 STILL_MIN_FRAMES = 4  # a source with fewer scored frames cannot show what stays
+NEGATIVES_SHEET = "negatives.jpg"  # --negatives: the frames of the most confident false positives
+NEGATIVES_CURVE = "negatives_curve.png"  # --negatives: recall against false positives per frame
 
 
 class NegativesError(VswarmError, ValueError):
@@ -93,6 +100,7 @@ class NegativeScores:
     # frame as the network saw it (H, W) uint8, its (k, 5) boxes [x1, y1, x2, y2 in input px,
     # score] above the lowest confidence asked)
     worst: list[tuple[float, np.ndarray, np.ndarray]] = field(default_factory=list)
+    curve_rates: list[float] = field(default_factory=list)  # per frame above each ``curve`` cut
 
 
 @torch.no_grad()
@@ -104,17 +112,21 @@ def false_positives_per_frame(
     confidences: Sequence[float],
     on_batch: Callable[[int], None] | None = None,
     keep: int = 0,
+    curve: Sequence[float] = (),
 ) -> NegativeScores:
     """Detections per frame above each of ``confidences`` of ``predict`` on ``frames``
     stretched to ``size`` (width, height) as the flight stack feeds them, after NMS at the
     deployment IoU, how many of them are still (``still_count`` over the frames of each
     source: ``frames`` yields (source, gray)), and the ``keep`` frames of the most confident
-    ones. Every detection on a frame with no drone is a false positive.
+    ones (their boxes above the lowest of ``confidences``). Every detection on a frame with
+    no drone is a false positive. ``curve``: more confidences to count at, without the still
+    count (its pairwise IoU at a low confidence would cost far more than the count).
 
     NMS before the confidence cut counts the same boxes as after it: a box is suppressed only
     by a higher-scoring one, which passes any cut the suppressed one passes."""
     width, height = size
-    counts = np.zeros(len(confidences))
+    cuts = np.array([*confidences, *curve])
+    counts = np.zeros(len(cuts))
     n = 0
     worst: list[tuple[float, int, np.ndarray, np.ndarray]] = []  # a heap, least confident on top
     by_source: dict[str, list[np.ndarray]] = {}  # each frame's (k, 5) detections, per source
@@ -122,10 +134,11 @@ def false_positives_per_frame(
     def run(chunk: list[tuple[str, np.ndarray]]) -> None:
         inputs = np.stack([flight_input(g, width, height) for _, g in chunk])
         rows = predict(to_input(torch.from_numpy(inputs)[:, None], "cpu")).float().cpu()
-        for k, d in enumerate(postprocess(rows, min(confidences), DEPLOY_IOU, COCO_MAX_DETS)):
-            boxes = d[:, :5].numpy()
+        for k, d in enumerate(postprocess(rows, cuts.min(), DEPLOY_IOU, COCO_MAX_DETS)):
+            all_boxes = d[:, :5].numpy()
+            counts[:] += (all_boxes[:, 4:5] > cuts).sum(0)
+            boxes = all_boxes[all_boxes[:, 4] > min(confidences)]
             scores = boxes[:, 4]
-            counts[:] += [(scores > c).sum() for c in confidences]
             by_source.setdefault(chunk[k][0], []).append(boxes)
             if keep and len(scores):
                 entry = (float(scores.max()), n + k, inputs[k], boxes)
@@ -147,7 +160,11 @@ def false_positives_per_frame(
         raise NegativesError("no frame of the negatives could be read")
     ranked = sorted(worst, key=lambda e: (-e[0], e[1]))
     still = [sum(still_count(f, c) for f in by_source.values()) / n for c in confidences]
-    return NegativeScores(n, (counts / n).tolist(), still, [(e[0], e[2], e[3]) for e in ranked])
+    rates = (counts / n).tolist()
+    worst_frames = [(e[0], e[2], e[3]) for e in ranked]
+    return NegativeScores(
+        n, rates[: len(confidences)], still, worst_frames, rates[len(confidences) :]
+    )
 
 
 def still_count(frames: Sequence[np.ndarray], confidence: float) -> int:
@@ -167,3 +184,108 @@ def still_count(frames: Sequence[np.ndarray], confidence: float) -> int:
     rows, cols = np.nonzero(overlaps)
     seen_in[rows, frame_of[cols]] = True
     return int((seen_in.mean(1) >= STILL_SHARE).sum())
+
+
+def score_negatives(predict, ecfg, report: dict, matched, on_batch=None):
+    """`vswarm eval`'s part (``ecfg`` its EvalConfig, ``report`` its metrics so far): false
+    positives per frame on ``ecfg.negatives`` (frames with no drone) at the recommended
+    confidence, the paper's and this split's best F1; the recommended one also goes into
+    ``report["recommended"]``. Frames skipped as corrupt are named in "warnings".
+    Also the trade-off over ``F1_GRID`` ("curve": P and R on the split from ``matched``, and
+    false positives per frame, at each confidence) and "within": the lowest confidence whose
+    rate is at most ``ecfg.max_false_positives``, the one of those with the most recall (both
+    fall as the confidence rises), or None where none on the grid is.
+    Returns (metrics.json's "negatives", the frames of the most confident false positives)."""
+    media = negative_media(ecfg.negatives)
+    every = ecfg.negatives_every
+    batches = -(-expected_frames(media, every) // ecfg.batch)
+    progress = None
+    if on_batch:
+        progress = lambda n: on_batch("negatives", -(-n // ecfg.batch), batches)  # noqa: E731
+    at = {
+        "recommended": report["recommended"]["confidence"],
+        "deploy": DEPLOY_CONF,
+        "best_f1": report["best_f1"]["confidence"],
+    }
+    warnings: list[str] = []
+    found = false_positives_per_frame(
+        predict,
+        negative_frames(media, every, warnings.append),
+        (ecfg.width, ecfg.height),
+        ecfg.batch,
+        list(at.values()),
+        progress,
+        keep=SHEET_TILES,
+        curve=F1_GRID,
+    )
+    report["recommended"]["false_positives_per_frame"] = found.rates[0]
+    report["recommended"]["still_false_positives_per_frame"] = found.still_rates[0]
+    rates = zip(at.items(), found.rates, found.still_rates, strict=True)
+    curve = []
+    for c, rate in zip(F1_GRID, found.curve_rates, strict=True):
+        q = operating_point(*matched, c)
+        curve.append({"confidence": c, "P": q.precision, "R": q.recall, "F1": q.f1, "rate": rate})
+    budget = {"max_false_positives": ecfg.max_false_positives}
+    lowest = next((p for p in curve if p["rate"] <= ecfg.max_false_positives), None)
+    within = budget | (lowest if lowest else {"confidence": None})
+    return {
+        "folder": str(ecfg.negatives),
+        "frames": found.frames,
+        "videos_every": every,
+        "false_positives_per_frame": {
+            k: {"confidence": c, "rate": r, "still": still} for (k, c), r, still in rates
+        },
+        "curve": curve,
+        "within": within,
+        "warnings": warnings,
+    }, found.worst
+
+
+def negatives_sheet(path: Path, worst, confidence: float) -> None:
+    """The frames with no drone that hold the most confident false positives, as the network
+    saw them, each box with its score: red at or above ``confidence`` (flown with: each one a
+    neighbour the tracker follows), orange below."""
+    images = np.stack([image for _, image, _ in worst])[:, None]  # one input size for all
+    batch_sheet(path, images, np.zeros((0, 6)), [d for _, _, d in worst], strong=confidence)
+
+
+def negatives_curve(path: Path, report: dict) -> None:
+    """Recall on the split against false positives per frame with no drone, a point every
+    0.05 of confidence, labelled at 0.1, 0.3 ... 0.9, the recommended confidence circled."""
+    neg, rec = report["negatives"], report["recommended"]
+    points = [p for p in neg["curve"] if round(100 * p["confidence"]) % 5 == 0]
+    labels = [
+        f"{p['confidence']:.1f}" if round(100 * p["confidence"]) % 20 == 10 else "" for p in points
+    ]
+    within = neg["within"]
+    if within["confidence"] is None:
+        what = (
+            f"none of {F1_GRID[0]}-{F1_GRID[-1]} keeps false positives <= "
+            f"{within['max_false_positives']:g}"
+        )
+    else:
+        what = (
+            f"<= {within['max_false_positives']:g} from {within['confidence']:.2f} (R "
+            f"{within['R']:.2f})"
+        )
+    xy_chart(
+        path,
+        f"recall against false positives per frame with no drone; {what}",
+        ("false positives per frame with no drone", "recall"),
+        [(p["rate"], p["R"]) for p in points],
+        labels=labels,
+        marker=(rec["false_positives_per_frame"], rec["R"]),
+        marker_label=f"recommended {rec['confidence']:.2f}",
+    )
+
+
+def within_line(within: dict) -> str:
+    """The lowest confidence whose false positives per frame stay within the budget."""
+    most = f"{within['max_false_positives']:g} false positives per frame with no drone"
+    if within["confidence"] is None:
+        return f"no confidence up to {F1_GRID[-1]} keeps to at most {most}"
+    return (
+        f"at most {most} from confidence {within['confidence']:.2f}: P {within['P']:.3f}  R "
+        f"{within['R']:.3f} ({within['rate']:.4f}; `vswarm export --conf "
+        f"{within['confidence']:.2f}` flies with it)"
+    )
