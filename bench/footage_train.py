@@ -5,7 +5,7 @@ boxes, cross-validated by clip (the folds of train_quality.py).
 
     .venv/bin/python bench/footage_train.py [--per-clip 4 16 64 | 0] [--time 10] [--folds 3]
         [--fold-seed 0] [--fold K] [--img 416] [--batch 16] [--jobs N] [--background]
-        [--background-every 10] [--runs DIR]
+        [--background-every 10] [--runs DIR] [--hyp-set KEY=VALUE ...]
 
 Per fold, the training clips are labelled once, with ``--select`` the largest N and a size map
 calibrated on their 4 hand-boxed frames each (the hand labelling of train_quality.py --folds;
@@ -90,7 +90,10 @@ def run_fold(args, root: Path, data: Path, name: str, negatives: Path) -> dict:
     )
 
     def recipe(epochs: float):
-        hyp, why = run_hyperparameters("auto", data=data, epochs=epochs, pretrained=True)
+        overrides = dict(item.split("=", 1) for item in args.hyp_set)
+        hyp, why = run_hyperparameters(
+            "auto", data=data, epochs=epochs, pretrained=True, overrides=overrides
+        )
         print(why, flush=True)
         return hyp
 
@@ -147,6 +150,9 @@ def main() -> None:
         "--background-every", type=int, default=10, help="every n-th negative frame as background"
     )
     parser.add_argument("--runs", type=Path, default=None, help="keep the runs in this folder")
+    parser.add_argument(
+        "--hyp-set", nargs="*", default=[], metavar="KEY=VALUE", help="e.g. close_mosaic=0"
+    )
     parser.add_argument(
         "--size-map",
         action=argparse.BooleanOptionalAction,
@@ -241,6 +247,7 @@ def summarise(args, n: int, results: list[dict]) -> None:
         f"{args.fold_seed}), --time {args.time:g} at {args.img} px, batch {args.batch}, from "
         f"COCO{background if args.background else ''}"
         f"{'' if args.size_map else ', no size map'}"
+        f"{''.join(f', {item}' for item in args.hyp_set)}"
         f"{'' if args.fold is None else f', fold {args.fold} only'}"
     )
     parts = []
