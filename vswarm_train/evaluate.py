@@ -22,6 +22,7 @@ from .formats import write_json
 from .metrics import (
     F1_GRID,
     Metrics,
+    OperatingPoint,
     ap_of,
     best_f1_point,
     coco_evaluation,
@@ -74,7 +75,7 @@ class SplitScores:
     metrics: Metrics
     results: list[dict]  # COCO results, "file_name" instead of an id, bbox pixel xywh original
     curve: np.ndarray  # (101, 2) [recall, precision] at IoU 0.5
-    f1_curve: np.ndarray  # (len(F1_GRID), 2) [confidence, F1]
+    points: list[OperatingPoint]  # P, R, F1 at each confidence of F1_GRID
     previews: list[tuple[np.ndarray, np.ndarray, list[np.ndarray]]]  # see evaluate_split
     matched: tuple[np.ndarray, np.ndarray, int]  # match_detections: scores, hits, true boxes
 
@@ -142,8 +143,7 @@ def evaluate_split(
         matched[2],
         best_f1_point(points, deploy),
     )
-    f1_curve = np.array([(q.confidence, q.f1) for q in points])
-    return SplitScores(metrics, results, pr_curve(ev), f1_curve, kept, matched)
+    return SplitScores(metrics, results, pr_curve(ev), points, kept, matched)
 
 
 @dataclass
@@ -280,7 +280,7 @@ def run_eval(
         worst = []  # the negatives' most confident false positives, for negatives.jpg
         if ecfg.negatives:
             report["negatives"], worst = score_negatives(
-                main_predict, ecfg, report, scores.matched, on_batch
+                main_predict, ecfg, report, scores.points, on_batch
             )
         rows = []
         for w, h in ecfg.sizes:  # the main size is scored once, not again in the sweep
@@ -382,7 +382,7 @@ def _write_figures(out: Path, scores: SplitScores, m: Metrics) -> None:
         out / "f1_curve.png",
         f"F1 at IoU 0.5 against confidence; o = best, {best.f1:.2f} at {best.confidence:.2f}",
         ("confidence", "F1"),
-        [tuple(p) for p in scores.f1_curve.tolist()],
+        [(q.confidence, q.f1) for q in scores.points],
         limits=(0, 1, 0, 1.02),
         marker=(best.confidence, best.f1),
         marker_label="best F1",

@@ -27,7 +27,7 @@ from .data import read_gray, to_input
 from .errors import VswarmError
 from .formats import IMAGE_SUFFIXES, FormatError
 from .label.sources import VideoSource, natural_key
-from .metrics import F1_GRID, operating_point
+from .metrics import F1_GRID
 from .nms import COCO_MAX_DETS, postprocess
 from .plots import SHEET_TILES, batch_sheet, xy_chart
 from .sizes import flight_input
@@ -126,6 +126,7 @@ def false_positives_per_frame(
     by a higher-scoring one, which passes any cut the suppressed one passes."""
     width, height = size
     cuts = np.array([*confidences, *curve])
+    floor = min(confidences)  # what the still count and the worst frames keep
     counts = np.zeros(len(cuts))
     n = 0
     worst: list[tuple[float, int, np.ndarray, np.ndarray]] = []  # a heap, least confident on top
@@ -137,7 +138,7 @@ def false_positives_per_frame(
         for k, d in enumerate(postprocess(rows, cuts.min(), DEPLOY_IOU, COCO_MAX_DETS)):
             all_boxes = d[:, :5].numpy()
             counts[:] += (all_boxes[:, 4:5] > cuts).sum(0)
-            boxes = all_boxes[all_boxes[:, 4] > min(confidences)]
+            boxes = all_boxes[all_boxes[:, 4] > floor]
             scores = boxes[:, 4]
             by_source.setdefault(chunk[k][0], []).append(boxes)
             if keep and len(scores):
@@ -186,15 +187,16 @@ def still_count(frames: Sequence[np.ndarray], confidence: float) -> int:
     return int((seen_in.mean(1) >= STILL_SHARE).sum())
 
 
-def score_negatives(predict, ecfg, report: dict, matched, on_batch=None):
+def score_negatives(predict, ecfg, report: dict, points, on_batch=None):
     """`vswarm eval`'s part (``ecfg`` its EvalConfig, ``report`` its metrics so far): false
     positives per frame on ``ecfg.negatives`` (frames with no drone) at the recommended
     confidence, the paper's and this split's best F1; the recommended one also goes into
     ``report["recommended"]``. Frames skipped as corrupt are named in "warnings".
-    Also the trade-off over ``F1_GRID`` ("curve": P and R on the split from ``matched``, and
-    false positives per frame, at each confidence) and "within": the lowest confidence whose
-    rate is at most ``ecfg.max_false_positives``, the one of those with the most recall (both
-    fall as the confidence rises), or None where none on the grid is.
+    Also the trade-off at the confidences of ``points``, the split's operating points over
+    ``F1_GRID`` ("curve": their P and R, and false positives per frame there) and "within":
+    the lowest confidence whose rate is at most ``ecfg.max_false_positives``, the one of those
+    with the most recall (both fall as the confidence rises), or None where none on the grid
+    is.
     Returns (metrics.json's "negatives", the frames of the most confident false positives)."""
     media = negative_media(ecfg.negatives)
     every = ecfg.negatives_every
@@ -216,15 +218,16 @@ def score_negatives(predict, ecfg, report: dict, matched, on_batch=None):
         list(at.values()),
         progress,
         keep=SHEET_TILES,
-        curve=F1_GRID,
+        curve=[q.confidence for q in points],
     )
     report["recommended"]["false_positives_per_frame"] = found.rates[0]
     report["recommended"]["still_false_positives_per_frame"] = found.still_rates[0]
     rates = zip(at.items(), found.rates, found.still_rates, strict=True)
     curve = []
-    for c, rate in zip(F1_GRID, found.curve_rates, strict=True):
-        q = operating_point(*matched, c)
-        curve.append({"confidence": c, "P": q.precision, "R": q.recall, "F1": q.f1, "rate": rate})
+    for q, rate in zip(points, found.curve_rates, strict=True):
+        curve.append(
+            {"confidence": q.confidence, "P": q.precision, "R": q.recall, "F1": q.f1, "rate": rate}
+        )
     budget = {"max_false_positives": ecfg.max_false_positives}
     lowest = next((p for p in curve if p["rate"] <= ecfg.max_false_positives), None)
     within = budget | (lowest if lowest else {"confidence": None})

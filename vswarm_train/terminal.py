@@ -170,8 +170,8 @@ def thresholds_table(result: dict) -> Table:
             fp = negatives["false_positives_per_frame"][key]
             cells.append(f"{fp['rate']:.4f} ({fp['still']:.4f} still)")
         table.add_row(*cells)
-    within = negatives["within"] if negatives else {"confidence": None}
-    if within["confidence"] is not None:
+    within = (negatives or {}).get("within")
+    if within and within["confidence"] is not None:
         what = f"least within {within['max_false_positives']:g} FP / frame"
         cells = [f"{within[k]:.3f}" for k in ("P", "R", "F1")]
         table.add_row(f"{within['confidence']:.2f}", what, *cells, f"{within['rate']:.4f}")
