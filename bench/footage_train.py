@@ -4,10 +4,11 @@ train --time T` from the COCO weights (`--recipe auto`), scored on the held-out 
 boxes, cross-validated by clip (the folds of train_quality.py).
 
     .venv/bin/python bench/footage_train.py [--per-clip 4 16 64 | 0] [--time 10] [--folds 3]
-        [--fold-seed 0] [--fold K] [--img 416] [--batch 16] [--jobs N] [--background]
-        [--background-every 10] [--runs DIR] [--hyp-set KEY=VALUE ...]
+        [--label-select M] [--fold-seed 0] [--fold K] [--img 416] [--batch 16] [--jobs N]
+        [--background] [--background-every 10] [--runs DIR] [--hyp-set KEY=VALUE ...]
 
-Per fold, the training clips are labelled once, with ``--select`` the largest N and a size map
+Per fold, the training clips are labelled once, with ``--select`` the largest N (or
+``--label-select M``, to train on the frames of an earlier run with more N) and a size map
 calibrated on their 4 hand-boxed frames each (the hand labelling of train_quality.py --folds;
 ``--no-size-map``: the labeller's own boxes, which on these clips are the warm parts of the
 drone, 5 px where a hand draws 30); a smaller N keeps the spread ``select_spread`` makes of
@@ -136,6 +137,13 @@ def main() -> None:
         default=[4, 16, 64],
         help=f"--select N of each clip; {ALL}: every labelled frame (vswarm label's default)",
     )
+    parser.add_argument(
+        "--label-select",
+        type=int,
+        default=None,
+        help="label with --select this (default: the largest --per-clip), so that a lever's run "
+        "trains on the frames of an earlier run with more --per-clip values",
+    )
     parser.add_argument("--time", type=float, default=10.0, help="minutes of training per fold")
     parser.add_argument("--folds", type=int, default=3)
     parser.add_argument("--fold-seed", type=int, default=0)
@@ -183,7 +191,7 @@ def main() -> None:
             size_map = fold_size_map(args, root, trained, k)
             t0 = time.time()
             videos = [r["root"] / "videos" / r["video"] for r in trained]
-            most = None if ALL in args.per_clip else max(args.per_clip)
+            most = None if ALL in args.per_clip else max(args.per_clip, args.label_select or 0)
             flights = label_dataset(
                 videos,
                 root / "auto",
