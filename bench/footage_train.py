@@ -191,7 +191,7 @@ def main() -> None:
             size_map = fold_size_map(args, root, trained, k)
             t0 = time.time()
             videos = [r["root"] / "videos" / r["video"] for r in trained]
-            most = None if ALL in args.per_clip else max(args.per_clip, args.label_select or 0)
+            most = None if ALL in args.per_clip else max(*args.per_clip, args.label_select or 0)
             flights = label_dataset(
                 videos,
                 root / "auto",
