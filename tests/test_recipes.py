@@ -53,3 +53,17 @@ def test_the_scratch_recipe_is_the_short_one_with_more_drones_pasted():
     short, scratch = (Hyp.load(recipe_file(name)) for name in ("short", "scratch"))
     assert (short.copy_paste, scratch.copy_paste) == (2, 6)
     assert replace(scratch, copy_paste=2) == short
+
+
+def test_the_default_batch_makes_the_updates_each_recipe_asks_for():
+    """A recipe's ``nominal_batch`` is the images per update; a batch can be accumulated up to
+    it but not split below it. So the default batch must divide every recipe's: 16 gives the
+    short and scratch recipes an update every batch (16 images) and the paper's one every 4
+    batches (64). A default of 64 made the short recipe's updates of 16 images updates of 64:
+    a quarter of the updates it was tuned with."""
+    from vswarm_train.recipes import RECIPES
+    from vswarm_train.train_config import Hyp, TrainConfig
+
+    for name in RECIPES[1:]:
+        nominal = Hyp.load(recipe_file(name)).nominal_batch
+        assert nominal % TrainConfig.batch == 0, (name, nominal, TrainConfig.batch)

@@ -59,7 +59,11 @@ class TrainConfig(RunOutput):
         "minutes: train for this long instead of `epochs` (the schedule fits the time, "
         "from the first batches' speed, corrected each epoch; stops on time)",
     )
-    batch: int = setting(64, "images per iteration, accumulated to the recipe's nominal batch")
+    batch: int = setting(
+        16,
+        "images per iteration, accumulated to the recipe's nominal batch (the short recipes' "
+        "16: an update a batch; the paper's 64: every 4, or --batch 64 where memory allows)",
+    )
     img: int = setting(
         512,
         "px, the long side: base training size (square mosaics) and validation long side "
