@@ -244,13 +244,19 @@ def frame_signals(
     return out
 
 
-def detector_signal(label: BoxXYXY, detections: np.ndarray) -> float:
-    """``0.5 - IoU`` of ``label`` with the most confident of ``detections`` ((k, 5) [x1, y1,
-    x2, y2, score]; the first of equals), 0 at IoU >= 0.5, 0.5 with no detection."""
+def top_detection(detections: np.ndarray) -> tuple[float, ...]:
+    """The most confident of ``detections`` ((k, 5) [x1, y1, x2, y2, score]; the first of
+    equals), () with none."""
     if not len(detections):
-        return 0.5
-    top = detections[int(np.argmax(detections[:, 4]))]
-    return max(0.0, 0.5 - label.iou(BoxXYXY(*top[:4])))
+        return ()
+    return tuple(float(v) for v in detections[int(np.argmax(detections[:, 4]))])
+
+
+def detector_signal(label: BoxXYXY, detections: np.ndarray) -> float:
+    """``0.5 - IoU`` of ``label`` with ``top_detection(detections)``, 0 at IoU >= 0.5, 0.5
+    with no detection."""
+    top = top_detection(detections)
+    return max(0.0, 0.5 - label.iou(BoxXYXY(*top[:4]))) if top else 0.5
 
 
 def suspect_score(signals: dict[str, float], without: tuple[str, ...] = ()) -> float:
@@ -369,7 +375,7 @@ def build_queue(
             boxes = {r.index: r.box for r in rows}
             for i, dets in zip(stems, detections(images), strict=True):
                 signals[i]["detector"] = detector_signal(boxes[i], dets)
-                best[i] = tuple(float(v) for v in dets[np.argmax(dets[:, 4])]) if len(dets) else ()
+                best[i] = top_detection(dets)
         queued = flight_queue(flight, rows, signals, cfg)
         for item in queued:
             item.detection = best.get(int(item.frame.split("_")[1]), ())

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..settings import check_settings, setting
+from .sensor import wrap
 
 
 @dataclass(frozen=True)
@@ -168,7 +169,7 @@ class GmPhdFilters:
         P_upd = self.P - K @ (H @ self.P[..., :2, :])  # (I - K H) P
         eta = to_polar(self.m[..., :2])  # (n, J, 2)
         nu = z[:, None, :, :] - eta[:, :, None, :]  # (n, J, M, 2)
-        nu[..., 1] = (nu[..., 1] + np.pi) % (2 * np.pi) - np.pi  # bearing residual wrapped
+        nu[..., 1] = wrap(nu[..., 1])  # the bearing residual, in [-pi, pi)
         maha = np.einsum("njmi,njik,njmk->njm", nu, S_inv, nu)
         q = np.exp(-0.5 * maha) / (2 * np.pi * np.sqrt(det))[..., None]
         wz = c.detection_prob * self.w[..., None] * q * valid[:, None, :]  # (n, J, M)
