@@ -4,7 +4,7 @@ train --time T` from the COCO weights (`--recipe auto`), scored on the held-out 
 boxes, cross-validated by clip (the folds of train_quality.py).
 
     .venv/bin/python bench/footage_train.py [--per-clip 4 16 64 | 0] [--time 10] [--folds 3]
-        [--label-select M] [--fold-seed 0] [--fold K] [--img 416] [--batch 16] [--jobs N]
+        [--label-select M] [--fold-seed 0] [--fold K] [--img 512] [--batch 16] [--jobs N]
         [--background] [--background-every 10] [--runs DIR] [--hyp-set KEY=VALUE ...]
 
 Per fold, the training clips are labelled once, with ``--select`` the largest N (or
@@ -148,8 +148,9 @@ def main() -> None:
     parser.add_argument("--folds", type=int, default=3)
     parser.add_argument("--fold-seed", type=int, default=0)
     parser.add_argument("--fold", type=int, default=None, help="only this fold (1 to --folds)")
-    parser.add_argument("--img", type=int, default=416)
-    parser.add_argument("--batch", type=int, default=16)
+    # vswarm train's own defaults, so that a run without them is the user's path
+    parser.add_argument("--img", type=int, default=TrainConfig.img)
+    parser.add_argument("--batch", type=int, default=TrainConfig.batch)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--jobs", type=int, default=default_jobs())
     parser.add_argument("--seed", type=int, default=0)
