@@ -42,6 +42,7 @@ from vswarm_train.label.config import LabelConfig
 from vswarm_train.label.parallel import default_jobs
 from vswarm_train.label.select import select_spread
 from vswarm_train.label.size_map import SizeMap
+from vswarm_train.options import key_values
 from vswarm_train.recipes import run_hyperparameters
 from vswarm_train.train import TrainConfig, train
 
@@ -90,8 +91,9 @@ def run_fold(args, root: Path, data: Path, name: str, negatives: Path) -> dict:
         seed=args.seed,
     )
 
+    overrides = key_values(args.hyp_set, "--hyp-set")
+
     def recipe(epochs: float):
-        overrides = dict(item.split("=", 1) for item in args.hyp_set)
         hyp, why = run_hyperparameters(
             "auto", data=data, epochs=epochs, pretrained=True, overrides=overrides
         )

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-from vswarm_train.recipes import AUTO_PAPER_UPDATES, choose_recipe, recipe_file
+from vswarm_train.recipes import AUTO_PAPER_UPDATES, RECIPES, choose_recipe, recipe_file
+from vswarm_train.train_config import Hyp, TrainConfig
 
 
 def test_the_papers_run_gets_the_papers_recipe():
@@ -48,8 +49,6 @@ def test_the_scratch_recipe_is_the_short_one_with_more_drones_pasted():
     """scratch.yaml names short.yaml as its base and changes copy_paste only (6 against 2)."""
     from dataclasses import replace
 
-    from vswarm_train.train_config import Hyp
-
     short, scratch = (Hyp.load(recipe_file(name)) for name in ("short", "scratch"))
     assert (short.copy_paste, scratch.copy_paste) == (2, 6)
     assert replace(scratch, copy_paste=2) == short
@@ -61,9 +60,6 @@ def test_the_default_batch_makes_the_updates_each_recipe_asks_for():
     short and scratch recipes an update every batch (16 images) and the paper's one every 4
     batches (64). A default of 64 made the short recipe's updates of 16 images updates of 64:
     a quarter of the updates it was tuned with."""
-    from vswarm_train.recipes import RECIPES
-    from vswarm_train.train_config import Hyp, TrainConfig
-
     for name in RECIPES[1:]:
         nominal = Hyp.load(recipe_file(name)).nominal_batch
         assert nominal % TrainConfig.batch == 0, (name, nominal, TrainConfig.batch)
