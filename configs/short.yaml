@@ -16,9 +16,11 @@
 # Cross-validated by clip (2026-12-21; `bench/train_quality.py --data real --folds 3 --per-clip 4
 # --epochs 10 --img 416 --weights ../shared/weights/yolov3-tiny.weights`: all 81 Halmstad clips,
 # 4 hand-boxed frames each, 3 folds balanced over distance bin and drone type): AP@0.5 0.765 +-
-# 0.046 (folds 0.794, 0.789, 0.713), precision / recall at 0.5 0.889 +- 0.025 / 0.432 +- 0.081.
-# The single split above holds out 4 clips and reads 0.14 higher: the figures below, each from
-# that split, are not yet re-measured across folds, and a gain under 0.05 is within the spread.
+# 0.046 (folds 0.794, 0.789, 0.713), precision / recall at 0.5 0.889 +- 0.025 / 0.432 +- 0.081;
+# dealt anew (2026-12-22, the same with --fold-seed 1): 0.774 +- 0.081 (0.868, 0.739, 0.717),
+# 0.882 +- 0.067 / 0.602 +- 0.049. Which clips are held out moves AP by 0.15 between folds.
+# The single split above holds out 4 clips and reads 0.14 higher: the figures below are from
+# that split where they do not say cross-validated, and a gain under 0.08 is within the spread.
 # Each "measured" below is this file with that one value changed, as the file stood then.
 lr0: 0.002               # AdamW's step is about lr0 per weight, whatever the gradient's scale
 lrf: 0.05                # as the paper: cosine to 5 % of lr0
@@ -39,6 +41,10 @@ ema_ramp: 2000
 ema_ramp_max_fraction: 0.17
 ema_window_max_fraction: 0.05
 mosaic: true             # as the paper: four frames per sample, more drones and backgrounds
+                         # (cross-validated, the setting above, false: fold seed 0 AP@0.5 0.778
+                         # +- 0.056, recall 0.611 +- 0.097; fold seed 1 0.783 +- 0.129, recall
+                         # 0.614 +- 0.093; paired by fold on seed 1 +0.023, +0.080, -0.077: no
+                         # gain beyond the spread, so the paper's value stays)
 close_mosaic: 3          # the last 3 epochs see whole frames, as validation and the drone do
 brightness: 0.36         # as the paper
 flip_lr: 0.5             # as the paper
@@ -55,6 +61,9 @@ obj_ignore: 0.7          # Darknet's ignore_thresh: a cell whose box already cov
                          # taught "background", so scores at the drone rise (measured on real
                          # clips, 1 as the paper: AP@0.5 0.910, recall 0.652)
 near_cells: 0.0          # as the paper: each drone positive in the cell of its centre only
+                         # (cross-validated, fold 1 of fold seed 0 only, 0.5 as YOLOv5: AP@0.5
+                         # 0.683 against 0.794, precision / recall at 0.5 0.503 / 0.833: scores
+                         # rise at drones and elsewhere alike)
 copy_paste: 2            # two drones pasted into each sample, cut out of other training frames
                          # and blended in by their own pixels: each drone against other clips'
                          # backgrounds (measured on real clips, 0: AP@0.5 0.920, recall 0.741;
