@@ -13,16 +13,19 @@
 # without --weights). With this file as it is: real clips AP@0.5 0.908, precision / recall
 # 0.887 / 0.899 at confidence 0.5 (from scratch 0.301, 0.444 / 0.101); demo AP@0.5 0.953,
 # 0.929 / 0.967.
-# Cross-validated by clip (2026-12-21; `bench/train_quality.py --data real --folds 3 --per-clip 4
+# Cross-validated by clip (2026-12-22; `bench/train_quality.py --data real --folds 3 --per-clip 4
 # --epochs 10 --img 416 --weights ../shared/weights/yolov3-tiny.weights`: all 81 Halmstad clips,
-# 4 hand-boxed frames each, 3 folds balanced over distance bin and drone type): AP@0.5 0.765 +-
-# 0.046 (folds 0.794, 0.789, 0.713), precision / recall at 0.5 0.889 +- 0.025 / 0.432 +- 0.081;
-# dealt anew (2026-12-22, the same with --fold-seed 1): 0.774 +- 0.081 (0.868, 0.739, 0.717),
-# 0.882 +- 0.067 / 0.602 +- 0.049. Which clips are held out moves AP by 0.15 between folds.
+# 4 hand-boxed frames each, 3 folds balanced over distance bin and drone type): AP@0.5 0.789 +-
+# 0.036 (folds 0.777, 0.829, 0.761), precision / recall at 0.5 0.906 +- 0.034 / 0.599 +- 0.079;
+# dealt anew (the same with --fold-seed 1): 0.774 +- 0.081 (0.868, 0.739, 0.717), 0.882 +-
+# 0.067 / 0.602 +- 0.049. Which clips are held out moves AP by 0.15 between folds. (The code
+# of 2026-12-21 scored fold seed 0 at 0.765 +- 0.046, recall 0.432 +- 0.081.)
 # The single split above holds out 4 clips and reads 0.14 higher: the figures below are from
 # that split where they do not say cross-validated, and a gain under 0.08 is within the spread.
 # Each "measured" below is this file with that one value changed, as the file stood then.
 lr0: 0.002               # AdamW's step is about lr0 per weight, whatever the gradient's scale
+                         # (cross-validated, fold seed 0 only, 0.004: AP@0.5 0.771 +- 0.035,
+                         # folds 0.775, 0.803, 0.733; recall at 0.5 0.599 +- 0.071: no gain)
 lrf: 0.05                # as the paper: cosine to 5 % of lr0
 momentum: 0.9            # AdamW beta1 (Ultralytics' AdamW choice)
 weight_decay: 0.0005     # as the paper (AdamW: decoupled, on convolution weights only)
@@ -42,9 +45,9 @@ ema_ramp_max_fraction: 0.17
 ema_window_max_fraction: 0.05
 mosaic: true             # as the paper: four frames per sample, more drones and backgrounds
                          # (cross-validated, the setting above, false: fold seed 0 AP@0.5 0.778
-                         # +- 0.056, recall 0.611 +- 0.097; fold seed 1 0.783 +- 0.129, recall
-                         # 0.614 +- 0.093; paired by fold on seed 1 +0.023, +0.080, -0.077: no
-                         # gain beyond the spread, so the paper's value stays)
+                         # +- 0.056, recall 0.611 +- 0.097, paired by fold +0.032, -0.017,
+                         # -0.048; fold seed 1 0.783 +- 0.129, recall 0.614 +- 0.093, paired
+                         # +0.023, +0.080, -0.077: no gain beyond the spread, so it stays on)
 close_mosaic: 3          # the last 3 epochs see whole frames, as validation and the drone do
 brightness: 0.36         # as the paper
 flip_lr: 0.5             # as the paper
