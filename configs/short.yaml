@@ -65,7 +65,7 @@ obj_ignore: 0.7          # Darknet's ignore_thresh: a cell whose box already cov
                          # clips, 1 as the paper: AP@0.5 0.910, recall 0.652)
 near_cells: 0.0          # as the paper: each drone positive in the cell of its centre only
                          # (cross-validated, fold 1 of fold seed 0 only, 0.5 as YOLOv5: AP@0.5
-                         # 0.683 against 0.794, precision / recall at 0.5 0.503 / 0.833: scores
+                         # 0.683 against 0.777, precision / recall at 0.5 0.503 / 0.833: scores
                          # rise at drones and elsewhere alike)
 copy_paste: 2            # two drones pasted into each sample, cut out of other training frames
                          # and blended in by their own pixels: each drone against other clips'
