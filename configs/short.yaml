@@ -20,7 +20,7 @@
 # dealt anew (the same with --fold-seed 1): 0.774 +- 0.081 (0.868, 0.739, 0.717), 0.882 +-
 # 0.067 / 0.602 +- 0.049. Which clips are held out moves AP by 0.15 between folds. (The code
 # of 2026-12-21 scored fold seed 0 at 0.765 +- 0.046, recall 0.432 +- 0.081.)
-# The single split above holds out 4 clips and reads 0.14 higher: the figures below are from
+# The single split above holds out 4 clips and reads 0.12 higher: the figures below are from
 # that split where they do not say cross-validated, and a gain under 0.08 is within the spread.
 # Each "measured" below is this file with that one value changed, as the file stood then.
 lr0: 0.002               # AdamW's step is about lr0 per weight, whatever the gradient's scale
