@@ -3,6 +3,8 @@ weights and scratch from none."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 
 from vswarm_train.recipes import AUTO_PAPER_UPDATES, RECIPES, choose_recipe, recipe_file
@@ -47,8 +49,6 @@ def test_named_recipes_are_taken_as_given():
 
 def test_the_scratch_recipe_is_the_short_one_with_more_drones_pasted():
     """scratch.yaml names short.yaml as its base and changes copy_paste only (6 against 2)."""
-    from dataclasses import replace
-
     short, scratch = (Hyp.load(recipe_file(name)) for name in ("short", "scratch"))
     assert (short.copy_paste, scratch.copy_paste) == (2, 6)
     assert replace(scratch, copy_paste=2) == short
