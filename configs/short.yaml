@@ -32,7 +32,11 @@ weight_decay: 0.0005     # as the paper (AdamW: decoupled, on convolution weight
 warmup_epochs: 1.0       # a short run cannot spend 3 epochs warming up ...
 warmup_iterations: 100   # ... nor 500 batches
 warmup_max_fraction: 0.1 # and at most a tenth of the run, as the paper's setting
-warmup_bias_lr: 0.1      # as the paper
+warmup_bias_lr: 0.1      # as the paper (under AdamW every bias, BatchNorm's too, steps about
+                         # this far an update at the warm-up's start)
+                         # (cross-validated, fold seed 0 only, 0.0 as Ultralytics' AdamW:
+                         # AP@0.5 0.767 +- 0.025, folds 0.777, 0.786, 0.738; recall at 0.5
+                         # 0.512 +- 0.123; paired by fold 0.000, -0.043, -0.023: it stays)
 warmup_momentum: 0.9     # as the paper (AdamW keeps its betas; SGD only)
 box: 3.54                # as the paper: 64.3 * k_bal, k_bal = 0.055
 obj: 64.3                # as the paper
