@@ -294,7 +294,7 @@ def main() -> None:
     parser.add_argument("--images", type=int, default=600, help="synthetic images")
     parser.add_argument("--every", type=int, default=5, help="real: every n-th frame")
     parser.add_argument("--epochs", type=int, default=10)
-    parser.add_argument("--batch", type=int, default=16)
+    parser.add_argument("--batch", type=int, default=TrainConfig.batch)
     parser.add_argument("--img", type=int, default=320)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--weights", type=Path, default=None, help="e.g. the COCO .weights")

@@ -10,12 +10,15 @@
 # clips": the 12 Halmstad clips' hand boxes, every 8th frame (313 train / 158 val frames, split by
 # clip), COCO weights, 10 epochs at 416, batch 16 (`bench/train_quality.py --data real --every 8
 # --epochs 10 --img 416 --weights ../shared/weights/yolov3-tiny.weights`; "from scratch": the same
-# without --weights). With this file as it is: real clips AP@0.5 0.908, precision / recall
+# without --weights). With nominal_batch 16: real clips AP@0.5 0.908, precision / recall
 # 0.887 / 0.899 at confidence 0.5 (from scratch 0.301, 0.444 / 0.101); demo AP@0.5 0.953,
 # 0.929 / 0.967.
 # Cross-validated by clip (2026-12-22; `bench/train_quality.py --data real --folds 3 --per-clip 4
-# --epochs 10 --img 416 --weights ../shared/weights/yolov3-tiny.weights`: all 81 Halmstad clips,
-# 4 hand-boxed frames each, 3 folds balanced over distance bin and drone type): AP@0.5 0.789 +-
+# --epochs 10 --img 416 --batch 8 --weights ../shared/weights/yolov3-tiny.weights`: all 81
+# Halmstad clips, 4 hand-boxed frames each, 3 folds balanced over distance bin and drone type),
+# this file as it is: AP@0.5 0.809 +- 0.028 (folds 0.826, 0.825, 0.777), precision / recall at
+# 0.5 0.870 +- 0.041 / 0.759 +- 0.019; with --fold-seed 1 0.812 +- 0.091 (0.907, 0.804,
+# 0.725), 0.879 +- 0.073 / 0.790 +- 0.084. With nominal_batch 16 and --batch 16: AP@0.5 0.789 +-
 # 0.036 (folds 0.777, 0.829, 0.761), precision / recall at 0.5 0.906 +- 0.034 / 0.599 +- 0.079;
 # dealt anew (the same with --fold-seed 1): 0.774 +- 0.081 (0.868, 0.739, 0.717), 0.882 +-
 # 0.067 / 0.602 +- 0.049. Which clips are held out moves AP by 0.15 between folds. (The code
@@ -41,8 +44,14 @@ warmup_momentum: 0.9     # as the paper (AdamW keeps its betas; SGD only)
 box: 3.54                # as the paper: 64.3 * k_bal, k_bal = 0.055
 obj: 64.3                # as the paper
 anchor_iou: 0.2          # as the paper (measured on real clips, 0.1: AP@0.5 0.795, recall 0.658)
-nominal_batch: 16        # an update every 16 images, not 64: four times the updates per epoch
-                         # (measured, 64: AP@0.5 0.856, recall 0.421)
+nominal_batch: 8         # an update every 8 images, not 64: eight times the updates per epoch
+                         # (cross-validated, against 16: fold seed 0 AP@0.5 0.809 +- 0.028,
+                         # folds 0.826, 0.825, 0.777, paired +0.049, -0.004, +0.016; recall
+                         # at 0.5 0.759 +- 0.019 against 0.599 +- 0.079; fold seed 1 0.812 +-
+                         # 0.091, folds 0.907, 0.804, 0.725, paired +0.039, +0.065, +0.008,
+                         # recall 0.790 +- 0.084 against 0.602 +- 0.049; measured, 64: AP@0.5
+                         # 0.856, recall 0.421). Every other figure in this file and in
+                         # scratch.yaml was measured with 16, and batch 16.
 ema_decay: 0.9999        # as the paper, with its short-run bounds:
 ema_ramp: 2000
 ema_ramp_max_fraction: 0.17

@@ -406,7 +406,7 @@ def test_train_recipe_auto_counts_the_run(monkeypatch, tmp_path):
     weights.write_bytes(b"")  # train_run is replaced: only --weights' presence counts here
     result = runner.invoke(cli.app, [*args, "--weights", str(weights)])
     assert "recipe auto -> short: 8 images x 5 epochs = 1 updates" in result.output, result.output
-    assert seen["h"].nominal_batch == 16 and seen["h"].copy_paste == 2
+    assert seen["h"].nominal_batch == 8 and seen["h"].copy_paste == 2
     runner.invoke(cli.app, [*args, "--recipe", "paper"])
     assert seen["h"] == cli.Hyp()
     own = tmp_path / "own.yaml"

@@ -56,8 +56,8 @@ def test_the_scratch_recipe_is_the_short_one_with_more_drones_pasted():
 
 def test_the_default_batch_makes_the_updates_each_recipe_asks_for():
     """A recipe's ``nominal_batch`` is the images per update; a batch can be accumulated up to
-    it but not split below it. So the default batch must divide every recipe's: 16 gives the
-    short and scratch recipes an update every batch (16 images) and the paper's one every 4
+    it but not split below it. So the default batch must divide every recipe's: 8 gives the
+    short and scratch recipes an update every batch (8 images) and the paper's one every 8
     batches (64). A default of 64 made the short recipe's updates of 16 images updates of 64:
     a quarter of the updates it was tuned with."""
     for name in RECIPES[1:]:

@@ -60,9 +60,9 @@ class TrainConfig(RunOutput):
         "from the first batches' speed, corrected each epoch; stops on time)",
     )
     batch: int = setting(
-        16,
+        8,
         "images per iteration, accumulated to the recipe's nominal batch (the short recipes' "
-        "16: an update a batch; the paper's 64: every 4, or --batch 64 where memory allows)",
+        "8: an update a batch; the paper's 64: every 8, or --batch 64 where memory allows)",
     )
     img: int = setting(
         512,
