@@ -4,7 +4,7 @@ train --time T` from the COCO weights (`--recipe auto`), scored on the held-out 
 boxes, cross-validated by clip (the folds of train_quality.py).
 
     .venv/bin/python bench/footage_train.py [--per-clip 4 16 64 | 0] [--time 10] [--folds 3]
-        [--label-select M] [--fold-seed 0] [--fold K] [--img 512] [--batch 16] [--jobs N]
+        [--label-select M] [--fold-seed 0] [--fold K] [--img 512] [--batch 8] [--jobs N]
         [--background] [--background-every 10] [--runs DIR] [--hyp-set KEY=VALUE ...]
 
 Per fold, the training clips are labelled once, with ``--select`` the largest N (or

@@ -2,7 +2,7 @@
 for our trainer and, beside it on the same images, Ultralytics' yolov3-tiny.yaml; wall-clock
 time of each.
 
-    .venv/bin/python bench/train_quality.py [--data synthetic|real] [--epochs 10] [--batch 16]
+    .venv/bin/python bench/train_quality.py [--data synthetic|real] [--epochs 10] [--batch 8]
         [--img 320] [--images 600] [--every 5] [--weights COCO.weights]
         [--ultralytics /path/to/throwaway-venv/bin/python] [--yolov5 PYTHON] [--no-ours]
         [--recipe auto] [--seed 0]
