@@ -45,13 +45,11 @@ box: 3.54                # as the paper: 64.3 * k_bal, k_bal = 0.055
 obj: 64.3                # as the paper
 anchor_iou: 0.2          # as the paper (measured on real clips, 0.1: AP@0.5 0.795, recall 0.658)
 nominal_batch: 8         # an update every 8 images, not 64: eight times the updates per epoch
-                         # (cross-validated, against 16: fold seed 0 AP@0.5 0.809 +- 0.028,
-                         # folds 0.826, 0.825, 0.777, paired +0.049, -0.004, +0.016; recall
-                         # at 0.5 0.759 +- 0.019 against 0.599 +- 0.079; fold seed 1 0.812 +-
-                         # 0.091, folds 0.907, 0.804, 0.725, paired +0.039, +0.065, +0.008,
-                         # recall 0.790 +- 0.084 against 0.602 +- 0.049; measured, 64: AP@0.5
-                         # 0.856, recall 0.421). Every other figure in this file and in
-                         # scratch.yaml was measured with 16, and batch 16.
+                         # (cross-validated against 16, the two splits at the top: AP@0.5
+                         # paired by fold +0.049, -0.004, +0.016 and +0.039, +0.065, +0.008,
+                         # recall at 0.5 up 0.16 and 0.19; measured, 64: AP@0.5 0.856, recall
+                         # 0.421). Every other figure in this file and in scratch.yaml was
+                         # measured with 16, and batch 16.
 ema_decay: 0.9999        # as the paper, with its short-run bounds:
 ema_ramp: 2000
 ema_ramp_max_fraction: 0.17
