@@ -18,7 +18,9 @@
 # Halmstad clips, 4 hand-boxed frames each, 3 folds balanced over distance bin and drone type),
 # this file as it is: AP@0.5 0.809 +- 0.028 (folds 0.826, 0.825, 0.777), precision / recall at
 # 0.5 0.870 +- 0.041 / 0.759 +- 0.019; with --fold-seed 1 0.812 +- 0.091 (0.907, 0.804,
-# 0.725), 0.879 +- 0.073 / 0.790 +- 0.084. With nominal_batch 16 and --batch 16: AP@0.5 0.789 +-
+# 0.725), 0.879 +- 0.073 / 0.790 +- 0.084; the first split trained anew (--seed 1) 0.820 +- 0.046
+# (0.815, 0.868, 0.776), recall 0.784 +- 0.048: the training seed alone moves a fold by up to
+# 0.043 AP and the mean of three by 0.011. With nominal_batch 16 and --batch 16: AP@0.5 0.789 +-
 # 0.036 (folds 0.777, 0.829, 0.761), precision / recall at 0.5 0.906 +- 0.034 / 0.599 +- 0.079;
 # dealt anew (the same with --fold-seed 1): 0.774 +- 0.081 (0.868, 0.739, 0.717), 0.882 +-
 # 0.067 / 0.602 +- 0.049. Which clips are held out moves AP by 0.15 between folds. (The code
@@ -49,7 +51,11 @@ nominal_batch: 8         # an update every 8 images, not 64: eight times the upd
                          # paired by fold +0.049, -0.004, +0.016 and +0.039, +0.065, +0.008,
                          # recall at 0.5 up 0.16 and 0.19; measured, 64: AP@0.5 0.856, recall
                          # 0.421). Every other figure in this file and in scratch.yaml was
-                         # measured with 16, and batch 16.
+                         # measured with 16, and batch 16. (Cross-validated, 4 with --batch 4:
+                         # AP@0.5 0.821 +- 0.007 and 0.829 +- 0.100, paired by fold -0.011,
+                         # +0.004, +0.043 and +0.027, +0.015, +0.010, recall at 0.5 0.812 and
+                         # 0.840: within what the training seed moves, so 8 stays, and with
+                         # it vswarm train's --batch 8.)
 ema_decay: 0.9999        # as the paper, with its short-run bounds:
 ema_ramp: 2000
 ema_ramp_max_fraction: 0.17
