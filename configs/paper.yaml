@@ -22,6 +22,7 @@ mosaic: true             # every training sample is a mosaic of four
 close_mosaic: 0          # epochs at the end trained on whole frames (Ultralytics' close_mosaic; paper: 0)
 brightness: 0.36         # gain 1 + U(-0.36, 0.36)
 flip_lr: 0.5             # horizontal flip probability
+blur: 0.0                # Gaussian blur probability (the paper has none)
 scale: 0.0               # mosaic tiles at the training size (the paper has no scale jitter)
 multiscale: true         # each optimiser step draws a size: multiples of 32 in [S / 1.5, 1.5 S]
 optimizer: sgd           # sgd (paper: Nesterov) or adamw (beta1 = momentum; try lr0 0.002, momentum 0.9)

@@ -153,19 +153,25 @@ def test_background_and_validation_letterbox(tmp_path):
     assert label_path(split.images[0]).name == "a.txt"
 
 
+def _drone_frames(root, names):
+    """The train split of 64 x 48 frames ``names``, each a 10 x 6 px drone of 250 on black
+    (rows 21-26, columns 27-36) in a 14 x 10 px box."""
+    for name in names:
+        (root / "images" / "f").mkdir(parents=True, exist_ok=True)
+        (root / "labels" / "f").mkdir(parents=True, exist_ok=True)
+        frame = np.zeros((48, 64), np.uint8)
+        frame[21:27, 27:37] = 250
+        cv2.imwrite(str(root / "images" / "f" / f"{name}.png"), frame)
+        (root / "labels" / "f" / f"{name}.txt").write_text("0 0.5 0.5 0.21875 0.208333\n")
+    write_data_yaml(root / "data.yaml", root, ["images/f"], ["images/f"])
+    return load_split(root / "data.yaml", "train")
+
+
 def test_training_samples_get_pasted_drones_the_same_each_time(tmp_path):
     """Three 64 x 48 frames, each a 10 x 6 px bright drone on black in a 14 x 10 px box; whole
     frames (no mosaic) at 64 px with copy_paste 2: a sample holds its own drone and up to two
     pasted ones, and the same (epoch, index) draws the same sample again."""
-    for name in "abc":
-        (tmp_path / "images" / "f").mkdir(parents=True, exist_ok=True)
-        (tmp_path / "labels" / "f").mkdir(parents=True, exist_ok=True)
-        frame = np.zeros((48, 64), np.uint8)
-        frame[21:27, 27:37] = 250
-        cv2.imwrite(str(tmp_path / "images" / "f" / f"{name}.png"), frame)
-        (tmp_path / "labels" / "f" / f"{name}.txt").write_text("0 0.5 0.5 0.21875 0.208333\n")
-    write_data_yaml(tmp_path / "data.yaml", tmp_path, ["images/f"], ["images/f"])
-    split = load_split(tmp_path / "data.yaml", "train")
+    split = _drone_frames(tmp_path, "abc")
     plain = YoloDataset(split, 64, AugmentConfig(mosaic=False, flip_lr=0, brightness=0))
     pasted = YoloDataset(
         split, 64, AugmentConfig(mosaic=False, flip_lr=0, brightness=0, copy_paste=2)
@@ -177,3 +183,20 @@ def test_training_samples_get_pasted_drones_the_same_each_time(tmp_path):
         first, again = pasted[i], pasted[i]
         assert np.array_equal(first[0], again[0]) and np.array_equal(first[1], again[1])
         assert (first[0] > 200).sum() > (plain[i][0] > 200).sum()
+
+
+def test_blur_softens_the_drone_and_keeps_its_light_and_box(tmp_path):
+    """The drone of ``_drone_frames`` as a whole frame at 64 px (a training sample pads 16 rows
+    below: the drone stays at rows 21-26, columns 27-36). Unblurred its pixels are 0 or 250; with
+    blur 1 every sample is blurred, sigma >= 0.5 px, so its edges take values in between. A
+    Gaussian kernel sums to 1: the drone's light, 60 px x 250 = 15,000, stays within the 4 px
+    around it (the kernel's tail past 4 px at sigma 1.5, 2.7 sigma, is under 1 %; rounding
+    moves each of the 18 x 14 pixels by at most 0.5). The box is the same."""
+    split = _drone_frames(tmp_path, "a")
+    plain = YoloDataset(split, 64, AugmentConfig(mosaic=False, flip_lr=0, brightness=0))
+    blurred = YoloDataset(split, 64, AugmentConfig(mosaic=False, flip_lr=0, brightness=0, blur=1.0))
+    sharp, soft = plain[0][0][17:31, 23:41], blurred[0][0][17:31, 23:41]
+    assert sharp.sum() == 15_000 and set(np.unique(sharp).tolist()) == {0, 250}
+    assert ((soft > 0) & (soft < 250)).sum() >= 20
+    assert int(soft.sum(dtype=np.int64)) == pytest.approx(15_000, rel=0.02)
+    assert np.array_equal(plain[0][1], blurred[0][1])

@@ -1,5 +1,5 @@
 """Training augmentation (reference §4): mosaic with scale jitter, drones pasted in from other
-frames, brightness and flip. Images are uint8 gray, labels rows [class, cx, cy, w, h]
+frames, brightness, flip and blur. Images are uint8 gray, labels rows [class, cx, cy, w, h]
 normalised; every draw comes from the ``random.Random`` the dataset seeds per (epoch, index)."""
 
 from __future__ import annotations
@@ -24,6 +24,10 @@ MIN_BOX_PX = 4.0
 MIN_BOX_AREA_KEPT = 0.2
 MAX_BOX_ASPECT = 10.0
 
+# A blurred sample's Gaussian sigma, px at the training size, is drawn from BLUR_SIGMA: from a
+# soft focus to the smudge a far drone is in the footage (at 416 px these drones are 9-49 px).
+BLUR_SIGMA = (0.5, 1.5)
+
 
 @dataclass
 class AugmentConfig:
@@ -36,6 +40,11 @@ class AugmentConfig:
     )
     brightness: float = setting(0.36, "gain 1 + U(-b, b): the original HSV jitter on gray")
     flip_lr: float = setting(0.5, "probability of a horizontal flip (paper: 0.5)")
+    blur: float = setting(
+        0.0,
+        f"probability of a Gaussian blur, sigma U{BLUR_SIGMA} px: drones out of focus or far "
+        "(paper: 0, none)",
+    )
     scale: float = setting(
         0.0,
         "each mosaic tile's long side is the size x U(1 - scale, 1 + scale): drones at other "
@@ -54,7 +63,7 @@ class AugmentConfig:
         """This concern's range checks, as ``check_settings`` takes them."""
         return {
             "non_negative": ("brightness", "close_mosaic", "copy_paste"),
-            "probability": ("flip_lr", "scale"),
+            "probability": ("flip_lr", "scale", "blur"),
         }
 
     def __post_init__(self) -> None:
@@ -201,7 +210,8 @@ def paste_drones(
 
 
 def photometric(cfg: AugmentConfig) -> A.Compose:
-    """Brightness gain 1 + U(-b, b) and a horizontal flip (boxes follow), via albumentations."""
+    """Brightness gain 1 + U(-b, b), a horizontal flip (boxes follow) and a Gaussian blur, via
+    albumentations. The blur comes last, so a recipe without it draws the others as before."""
     return A.Compose(
         [
             A.HorizontalFlip(p=cfg.flip_lr),
@@ -212,6 +222,7 @@ def photometric(cfg: AugmentConfig) -> A.Compose:
                 hue=(0, 0),
                 p=1.0,
             ),
+            A.GaussianBlur(blur_limit=0, sigma_limit=BLUR_SIGMA, p=cfg.blur),
         ],
         bbox_params=A.BboxParams(format="yolo", label_fields=["classes"], clip=True),
     )
