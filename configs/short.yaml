@@ -68,7 +68,10 @@ mosaic: true             # as the paper: four frames per sample, more drones and
 close_mosaic: 3          # the last 3 epochs see whole frames, as validation and the drone do
 brightness: 0.36         # as the paper
 flip_lr: 0.5             # as the paper
-blur: 0.0                # as the paper: none
+blur: 0.0                # as the paper: none (cross-validated, 0.5: AP@0.5 0.826 +- 0.061
+                         # and 0.821 +- 0.120, folds 0.805, 0.894, 0.778 and 0.941, 0.820,
+                         # 0.701, paired -0.021, +0.069, +0.001 and +0.034, +0.016, -0.024;
+                         # recall at 0.5 0.799 and 0.793: within what the training seed moves)
 scale: 0.5               # each mosaic tile's long side x U(0.5, 1.5): drones at more sizes than
                          # the footage has (measured on real clips, 0: AP@0.5 0.786, recall 0.576)
 multiscale: false        # one size: a short run has no updates to spare on sizes it never flies at
