@@ -523,6 +523,8 @@ def test_eval_passes_its_options(monkeypatch, tmp_path):
         "curve_plot": "negatives_curve.png",
     }
     result_row["negatives"]["within"] |= {"P": 0.97, "R": 0.31, "F1": 0.47}
+    result_row["misses"] = {"confidence": 0.42, "boxes": 4, "found": 1, "off": 1, "below": 1}
+    result_row["misses"] |= {"missed": 1, "side_ratio": 1.25}
 
     def fake(weights, data, cfg, ecfg, *, on_batch):
         seen.update(weights=weights, data=data, ecfg=ecfg)
@@ -548,6 +550,8 @@ def test_eval_passes_its_options(monkeypatch, tmp_path):
     assert "still)" in recommended
     within = next(line for line in result.output.splitlines() if "least within" in line)
     assert "0.81" in within and "0.310" in within and "0.0042" in within
+    misses = "of 4 drones at confidence 0.42: 1 found, 1 seen with a box drawn otherwise (IoU"
+    assert misses in result.output and "median 1.25), 1 found only below it, 1 not" in result.output
     assert "negatives_curve.png" in result.output.splitlines()[-1]
     assert "warning: neg/b.png: cannot decode the image: skipped" in result.output
     assert "320x240" in result.output and "80.0" in result.output

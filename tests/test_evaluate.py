@@ -175,22 +175,30 @@ def test_eval_on_missing_cuda_says_so(tmp_path):
 
 def test_eval_without_predictions_scores_zero(tmp_path):
     """A threshold no untrained detection reaches: AP 0, no crash, an empty predictions file;
-    the synthetic val split holds background images without boxes."""
+    the synthetic val split holds background images without boxes. Every drone is counted
+    as not found, in metrics.json and in the summary."""
     import json
 
     from vswarm_train.evaluate import EvalConfig, run_eval
     from vswarm_train.synth import FlightConfig, write_dataset
 
     data = write_dataset(tmp_path / "ds", 6, 1, FlightConfig(width=160, height=120))
+    lines = []
     r = run_eval(
         _random_checkpoint(tmp_path / "w.pt"),
         data,
         CFG,
         EvalConfig(conf=0.999, width=160, height=128, project=tmp_path / "ev"),
-        **QUIET,
+        log=lines.append,
     )
     assert r.metrics["AP50"] == 0.0 and r.metrics["P"] == 0.0
     assert json.loads((r.run_dir / "predictions.json").read_text()) == []
+    misses = json.loads((r.run_dir / "metrics.json").read_text())["misses"]
+    n = r.metrics["boxes"]
+    assert n > 0 and misses["confidence"] == r.metrics["recommended"]["confidence"]
+    assert [misses[k] for k in ("boxes", "found", "off", "below", "missed")] == [n, 0, 0, 0, n]
+    assert misses["side_ratio"] is None
+    assert f"of {n} drones at confidence 0.50: 0 found," in lines[-1]
 
 
 def test_eval_at_a_long_side_takes_the_data_aspect(tmp_path):

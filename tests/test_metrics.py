@@ -12,6 +12,7 @@ from vswarm_train.metrics import (
     coco_ap,
     coco_evaluation,
     match_detections,
+    miss_kinds,
     operating_point,
     pr_curve,
     precision_recall,
@@ -128,3 +129,37 @@ def test_coco_ap_equals_pycocotools_run_on_files(tmp_path):
     ap50, ap = coco_ap(TRUTH, dets, SIZES)
     assert 0 < ap50 < 1
     assert (ap50, ap) == (pytest.approx(ev.stats[1]), pytest.approx(ev.stats[0]))
+
+
+def test_miss_kinds_hand_worked():
+    """Four 10 px drones in one image, confidence 0.5.
+
+    A [0, 0, 10, 10]: a detection on it at 0.9, IoU 1: found (side ratio 1).
+    B [100, 100, 110, 110]: one at 0.8 drawn [100, 100, 120, 120], IoU 100 / 400 = 0.25, in
+    [0.1, 0.5): off, side ratio sqrt(100 / 400) = 0.5.
+    C [200, 200, 210, 210]: one on it exactly, but at 0.3: found only below the confidence.
+    D [300, 300, 310, 310]: one at 0.9 at [308, 308, 318, 318], IoU 4 / 196 = 0.02 < 0.1, and
+    one at 0.2 at [300, 300, 325, 310], IoU 100 / 250 = 0.4 < 0.5: missed.
+    A second image has no drone and a false alarm, which no kind counts. Found / boxes is the
+    recall at 0.5 (1 / 4), and the median side ratio over A and B is 0.75.
+    """
+    truth = [[BoxXYXY(x, x, x + 10, x + 10) for x in (0, 100, 200, 300)], []]
+    dets = _dets(
+        [
+            [0, 0, 10, 10, 0.9],
+            [100, 100, 120, 120, 0.8],
+            [200, 200, 210, 210, 0.3],
+            [308, 308, 318, 318, 0.9],
+            [300, 300, 325, 310, 0.2],
+        ],
+        [50, 50, 60, 60, 0.95],
+    )
+    kinds = miss_kinds(truth, dets, 0.5)
+    assert (kinds.boxes, kinds.found, kinds.off, kinds.below, kinds.missed) == (4, 1, 1, 1, 1)
+    assert kinds.side_ratio == pytest.approx(0.75)
+    assert kinds.found / kinds.boxes == operating_point(*match_detections(truth, dets), 0.5).recall
+    # at 0.25 the detection on C counts: found; at 0.95 only the false alarm is above, so A and
+    # C are found below it, and B (its one box off by IoU 0.25) and D are missed
+    assert miss_kinds(truth, dets, 0.25).found == 2
+    none = miss_kinds(truth, dets, 0.95)
+    assert (none.found, none.off, none.below, none.missed, none.side_ratio) == (0, 0, 2, 2, None)

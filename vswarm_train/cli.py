@@ -20,7 +20,7 @@ from .cli_review import review_app
 from .cli_swarm import simulate
 from .detect import DetectConfig, detect_source_boxes, run_detect
 from .errors import SettingsError
-from .evaluate import EvalConfig, run_eval
+from .evaluate import EvalConfig, misses_line, run_eval
 from .export import FORMATS, ExportConfig, check_formats
 from .export import export as run_export
 from .localize import LocalizeConfig, read_detections, run_localize
@@ -192,6 +192,8 @@ def eval_command(
         show.warn(warning)
     show.console.print(show.eval_table(report.metrics))
     show.console.print(show.thresholds_table(report.metrics))
+    if "misses" in report.metrics:
+        show.console.print(misses_line(report.metrics["misses"]))
     if report.metrics.get("sizes"):
         show.console.print(show.sizes_table(report.metrics))
     written = ["metrics.json", "predictions.json", "pr_curve.png", "f1_curve.png"]

@@ -21,12 +21,14 @@ from .files import atomic_write_text
 from .formats import write_json
 from .metrics import (
     F1_GRID,
+    OFF_IOU,
     Metrics,
     OperatingPoint,
     ap_of,
     best_f1_point,
     coco_evaluation,
     match_detections,
+    miss_kinds,
     operating_point,
     pr_curve,
 )
@@ -78,6 +80,7 @@ class SplitScores:
     points: list[OperatingPoint]  # P, R, F1 at each confidence of F1_GRID
     previews: list[tuple[np.ndarray, np.ndarray, list[np.ndarray]]]  # see evaluate_split
     matched: tuple[np.ndarray, np.ndarray, int]  # match_detections: scores, hits, true boxes
+    boxes: tuple[list, list]  # per image: true boxes and detections, original px (miss_kinds)
 
 
 @torch.no_grad()
@@ -143,7 +146,7 @@ def evaluate_split(
         matched[2],
         best_f1_point(points, deploy),
     )
-    return SplitScores(metrics, results, pr_curve(ev), points, kept, matched)
+    return SplitScores(metrics, results, pr_curve(ev), points, kept, matched, (truth, dets))
 
 
 @dataclass
@@ -277,6 +280,7 @@ def run_eval(
             "deploy": {"confidence": DEPLOY_CONF, "nms_iou": DEPLOY_IOU},
             "recommended": recommended_point(weights, scores),
         }
+        report["misses"] = miss_kinds(*scores.boxes, report["recommended"]["confidence"]).as_dict()
         worst = []  # the negatives' most confident false positives, for negatives.jpg
         if ecfg.negatives:
             report["negatives"], worst = score_negatives(
@@ -337,9 +341,22 @@ def summary_lines(r: dict) -> list[str]:
             else ""
         ),
     ]
+    if "misses" in r:
+        lines.append(misses_line(r["misses"]))
     if "negatives" in r:
         lines.append(within_line(r["negatives"]["within"]))
     return lines
+
+
+def misses_line(m: dict) -> str:
+    """Where the drones went at the recommended confidence (``metrics.miss_kinds``)."""
+    ratio = m["side_ratio"]
+    margin = f"; label side / detected side, median {ratio:.2f}" if ratio is not None else ""
+    return (
+        f"of {m['boxes']} drones at confidence {m['confidence']:.2f}: {m['found']} found, "
+        f"{m['off']} seen with a box drawn otherwise (IoU {OFF_IOU}-0.5{margin}), "
+        f"{m['below']} found only below it, {m['missed']} not found"
+    )
 
 
 def recommended_point(weights: Path, scores: SplitScores) -> dict:

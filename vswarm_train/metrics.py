@@ -139,6 +139,78 @@ def match_detections(
     return np.array(scores, np.float64), np.array(hits, bool), n_true
 
 
+OFF_IOU = 0.1  # a detection overlapping a true box by at least this, yet under 0.5, is on it
+
+
+@dataclass(frozen=True)
+class MissKinds:
+    """What became of each true box at one confidence (``miss_kinds``): AP@0.5 and recall count
+    only ``found``, yet the other kinds call for different remedies."""
+
+    confidence: float
+    boxes: int
+    found: int  # a detection above the confidence matches it (IoU >= 0.5, one to one)
+    off: (
+        int  # none matches, one above overlaps it by IoU in [OFF_IOU, 0.5): its box drawn otherwise
+    )
+    below: int  # none above overlaps it; one at or below the confidence matches it
+    missed: int  # no detection at any confidence matches it or overlaps it from above
+    side_ratio: float | None  # median over found and off: true side / detected side (sqrt of areas)
+
+    def as_dict(self) -> dict:
+        return {
+            "confidence": self.confidence,
+            "boxes": self.boxes,
+            "found": self.found,
+            "off": self.off,
+            "below": self.below,
+            "missed": self.missed,
+            "side_ratio": self.side_ratio,
+        }
+
+
+def miss_kinds(
+    truth: Sequence[Sequence[BoxXYXY]], detections: Sequence[np.ndarray], confidence: float
+) -> MissKinds:
+    """Sort every true box into ``MissKinds``' kinds at ``confidence``.
+
+    ``found`` is the one-to-one matching of ``match_detections`` (so found / boxes is the recall
+    there); a box left over is ``off`` where a detection above the confidence overlaps it by at
+    least ``OFF_IOU`` (the detector saw the drone; its box and the label's disagree, e.g. in
+    margin), else ``below`` where any detection matches it by IoU 0.5, else ``missed``.
+    ``side_ratio`` > 1: the labels are drawn looser than the detector's boxes.
+    """
+    counts = {"found": 0, "off": 0, "below": 0, "missed": 0}
+    ratios: list[float] = []
+    for boxes, dets in zip(truth, detections, strict=True):
+        t = as_array(boxes)
+        dets = np.asarray(dets, np.float64).reshape(-1, 5)
+        dets = dets[np.argsort(-dets[:, 4], kind="stable")]
+        above = dets[dets[:, 4] > confidence]
+        iou_above = pairwise_iou(above[:, :4], t)  # (k, m)
+        iou_all = pairwise_iou(dets[:, :4], t)
+        taken = greedy_match(iou_above, 0.5)
+        for j in range(len(t)):
+            if (taken == j).any():
+                kind, k = "found", int(np.flatnonzero(taken == j)[0])
+            elif len(above) and iou_above[:, j].max() >= OFF_IOU:
+                kind, k = "off", int(iou_above[:, j].argmax())
+            else:
+                below = len(dets) and iou_all[:, j].max() >= 0.5
+                kind, k = ("below" if below else "missed"), -1
+            counts[kind] += 1
+            if k >= 0:
+                true_area = (t[j, 2] - t[j, 0]) * (t[j, 3] - t[j, 1])
+                b = above[k]
+                ratios.append(float(np.sqrt(true_area / max((b[2] - b[0]) * (b[3] - b[1]), 1e-9))))
+    return MissKinds(
+        confidence,
+        sum(counts.values()),
+        **counts,
+        side_ratio=float(np.median(ratios)) if ratios else None,
+    )
+
+
 def operating_point(
     scores: np.ndarray, hits: np.ndarray, n_true: int, confidence: float
 ) -> OperatingPoint:
