@@ -18,9 +18,10 @@
 # Halmstad clips, 4 hand-boxed frames each, 3 folds balanced over distance bin and drone type),
 # this file as it is: AP@0.5 0.809 +- 0.028 (folds 0.826, 0.825, 0.777), precision / recall at
 # 0.5 0.870 +- 0.041 / 0.759 +- 0.019; with --fold-seed 1 0.812 +- 0.091 (0.907, 0.804,
-# 0.725), 0.879 +- 0.073 / 0.790 +- 0.084; the first split trained anew (--seed 1) 0.820 +- 0.046
-# (0.815, 0.868, 0.776), recall 0.784 +- 0.048: the training seed alone moves a fold by up to
-# 0.043 AP and the mean of three by 0.011. With nominal_batch 16 and --batch 16: AP@0.5 0.789 +-
+# 0.725), 0.879 +- 0.073 / 0.790 +- 0.084; trained anew (--seed 1) the first split 0.820 +- 0.046
+# (0.815, 0.868, 0.776), recall 0.784 +- 0.048, the second 0.821 +- 0.073 (0.902, 0.801, 0.760),
+# recall 0.778 +- 0.070: the training seed alone moves a fold by up to 0.043 AP and the mean of
+# three by 0.011 and 0.009. With nominal_batch 16 and --batch 16: AP@0.5 0.789 +-
 # 0.036 (folds 0.777, 0.829, 0.761), precision / recall at 0.5 0.906 +- 0.034 / 0.599 +- 0.079;
 # dealt anew (the same with --fold-seed 1): 0.774 +- 0.081 (0.868, 0.739, 0.717), 0.882 +-
 # 0.067 / 0.602 +- 0.049. Which clips are held out moves AP by 0.15 between folds. (The code
