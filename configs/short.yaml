@@ -91,7 +91,11 @@ near_cells: 0.0          # as the paper: each drone positive in the cell of its 
                          # rise at drones and elsewhere alike)
 copy_paste: 2            # two drones pasted into each sample, cut out of other training frames
                          # and blended in by their own pixels: each drone against other clips'
-                         # backgrounds (measured on real clips, 0: AP@0.5 0.920, recall 0.741;
-                         # from scratch, 0: AP@0.5 0.195, recall 0.032; measured, 0: AP@0.5
-                         # 0.934, recall 0.901)
+                         # backgrounds (cross-validated, the setting above, 0: AP@0.5 0.797 +-
+                         # 0.021 and 0.788 +- 0.110, folds 0.809, 0.809, 0.773 and 0.905, 0.772,
+                         # 0.686, paired -0.017, -0.016, -0.004 and -0.002, -0.032, -0.039;
+                         # recall at 0.5 0.639 +- 0.061 and 0.636 +- 0.037 against 0.759 and
+                         # 0.790: it stays; measured on real clips, 0: AP@0.5 0.920, recall
+                         # 0.741; from scratch, 0: AP@0.5 0.195, recall 0.032; measured, 0:
+                         # AP@0.5 0.934, recall 0.901)
 box_loss: giou           # as the paper
