@@ -341,10 +341,10 @@ def summary_lines(r: dict) -> list[str]:
             else ""
         ),
     ]
-    if "misses" in r:
-        lines.append(misses_line(r["misses"]))
     if "negatives" in r:
         lines.append(within_line(r["negatives"]["within"]))
+    if "misses" in r:
+        lines.append(misses_line(r["misses"]))
     return lines
 
 
