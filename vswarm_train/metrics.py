@@ -1,6 +1,7 @@
 """Detection metrics: AP@0.5 and AP@.5:.95 by pycocotools, P/R/F1 at a confidence, the F1-best
-operating point. Detections are (k, 5) arrays [x1, y1, x2, y2 in image px, score]; true boxes
-(m, 4) pixel xyxy."""
+operating point, and what became of the drones a confidence misses (``miss_kinds``).
+Detections are (k, 5) arrays [x1, y1, x2, y2 in image px, score]; true boxes (m, 4) pixel
+xyxy."""
 
 from __future__ import annotations
 
@@ -150,12 +151,10 @@ class MissKinds:
     confidence: float
     boxes: int
     found: int  # a detection above the confidence matches it (IoU >= 0.5, one to one)
-    off: (
-        int  # none matches, one above overlaps it by IoU in [OFF_IOU, 0.5): its box drawn otherwise
-    )
-    below: int  # none above overlaps it; one at or below the confidence matches it
-    missed: int  # no detection at any confidence matches it or overlaps it from above
-    side_ratio: float | None  # median over found and off: true side / detected side (sqrt of areas)
+    off: int  # none matches; one above overlaps it by IoU in [OFF_IOU, 0.5)
+    below: int  # none above overlaps it so; one at or below the confidence matches it
+    missed: int  # neither
+    side_ratio: float | None  # median over found and off: true side / detected side
 
     def as_dict(self) -> dict:
         return {
@@ -167,6 +166,11 @@ class MissKinds:
             "missed": self.missed,
             "side_ratio": self.side_ratio,
         }
+
+
+def _area(box: np.ndarray) -> float:
+    """Area of one [x1, y1, x2, y2, ...] row."""
+    return float((box[2] - box[0]) * (box[3] - box[1]))
 
 
 def miss_kinds(
@@ -196,13 +200,11 @@ def miss_kinds(
             elif len(above) and iou_above[:, j].max() >= OFF_IOU:
                 kind, k = "off", int(iou_above[:, j].argmax())
             else:
-                below = len(dets) and iou_all[:, j].max() >= 0.5
+                below = len(dets) > 0 and iou_all[:, j].max() >= 0.5
                 kind, k = ("below" if below else "missed"), -1
             counts[kind] += 1
-            if k >= 0:
-                true_area = (t[j, 2] - t[j, 0]) * (t[j, 3] - t[j, 1])
-                b = above[k]
-                ratios.append(float(np.sqrt(true_area / max((b[2] - b[0]) * (b[3] - b[1]), 1e-9))))
+            if k >= 0:  # sides as sqrt of areas: one figure for width and height alike
+                ratios.append(float(np.sqrt(_area(t[j]) / max(_area(above[k]), 1e-9))))
     return MissKinds(
         confidence,
         sum(counts.values()),
