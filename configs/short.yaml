@@ -84,7 +84,11 @@ obj_fine: 1.0            # as the paper (measured, 4 as Ultralytics: AP@0.5 0.93
                          # on real clips: 0.609, 0.557)
 obj_ignore: 0.7          # Darknet's ignore_thresh: a cell whose box already covers a drone is not
                          # taught "background", so scores at the drone rise (measured on real
-                         # clips, 1 as the paper: AP@0.5 0.910, recall 0.652)
+                         # clips, 1 as the paper: AP@0.5 0.910, recall 0.652; cross-validated,
+                         # the setting above, fold seed 0 only, 1: AP@0.5 0.805 +- 0.046, folds
+                         # 0.787, 0.857, 0.770, paired -0.039, +0.032, -0.007, recall at 0.5
+                         # 0.747 +- 0.030 against 0.759: no difference beyond what the training
+                         # seed moves; the second split is yet to be measured)
 near_cells: 0.0          # as the paper: each drone positive in the cell of its centre only
                          # (cross-validated, fold 1 of fold seed 0 only, 0.5 as YOLOv5: AP@0.5
                          # 0.683 against 0.777, precision / recall at 0.5 0.503 / 0.833: scores
