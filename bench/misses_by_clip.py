@@ -69,7 +69,7 @@ def main() -> None:
     print("clip         bin     drone type      boxes found  off below missed  side ratio")
     for k in range(args.folds):
         weights = args.runs / f"fold{k}" / "weights" / "last.pt"
-        conf = args.conf or recommended_thresholds(weights, None)["confidence"]
+        conf = recommended_thresholds(weights, args.conf)["confidence"]
         print(f"fold {k + 1}/{args.folds}: {weights}, kinds at confidence {conf:.2f}")
         with tempfile.TemporaryDirectory() as tmp:
             predict = make_predictor(weights, MODEL_CFG, width=width, height=height, tmp=Path(tmp))
