@@ -88,8 +88,8 @@ obj_ignore: 0.7          # Darknet's ignore_thresh: a cell whose box already cov
                          # the setting above, fold seed 0 only, 1: AP@0.5 0.805 +- 0.046, folds
                          # 0.787, 0.857, 0.770, paired -0.039, +0.032, -0.007, recall at 0.5
                          # 0.747 +- 0.030 against 0.759: no difference beyond what the training
-                         # seed moves; fold seed 1, folds 1 and 2 of 3: 0.907 and 0.809,
-                         # paired +0.000 and +0.005)
+                         # seed moves; fold seed 1: 0.812 +- 0.094, folds 0.907, 0.809, 0.720,
+                         # paired +0.000, +0.005, -0.005, recall 0.753 +- 0.062 against 0.790)
 near_cells: 0.0          # as the paper: each drone positive in the cell of its centre only
                          # (cross-validated, fold 1 of fold seed 0 only, 0.5 as YOLOv5: AP@0.5
                          # 0.683 against 0.777, precision / recall at 0.5 0.503 / 0.833: scores
