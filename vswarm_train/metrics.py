@@ -8,7 +8,7 @@ from __future__ import annotations
 import contextlib
 import io
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 from pycocotools.coco import COCO
@@ -157,15 +157,7 @@ class MissKinds:
     side_ratio: float | None  # median over found and off: true side / detected side
 
     def as_dict(self) -> dict:
-        return {
-            "confidence": self.confidence,
-            "boxes": self.boxes,
-            "found": self.found,
-            "off": self.off,
-            "below": self.below,
-            "missed": self.missed,
-            "side_ratio": self.side_ratio,
-        }
+        return asdict(self)  # metrics.json's keys are the field names
 
 
 def _area(box: np.ndarray) -> float:
