@@ -16,13 +16,17 @@
 # Cross-validated by clip (2026-12-22; `bench/train_quality.py --data real --folds 3 --per-clip 4
 # --epochs 10 --img 416 --batch 8 --weights ../shared/weights/yolov3-tiny.weights`: all 81
 # Halmstad clips, 4 hand-boxed frames each, 3 folds balanced over distance bin and drone type),
-# this file as it is: AP@0.5 0.809 +- 0.028 (folds 0.826, 0.825, 0.777), precision / recall at
-# 0.5 0.870 +- 0.041 / 0.759 +- 0.019; with --fold-seed 1 0.812 +- 0.091 (0.907, 0.804,
-# 0.725), 0.879 +- 0.073 / 0.790 +- 0.084; trained anew (--seed 1) the first split 0.820 +- 0.046
-# (0.815, 0.868, 0.776), recall 0.784 +- 0.048, the second 0.821 +- 0.073 (0.902, 0.801, 0.760),
-# recall 0.778 +- 0.070: the training seed alone moves a fold by up to 0.043 AP and the mean of
-# three by 0.011 and 0.009. With nominal_batch 16 and --batch 16: AP@0.5 0.789 +-
-# 0.036 (folds 0.777, 0.829, 0.761), precision / recall at 0.5 0.906 +- 0.034 / 0.599 +- 0.079;
+# this file as it is: AP@0.5 0.805 +- 0.046 (folds 0.787, 0.857, 0.770), precision / recall at
+# 0.5 0.881 +- 0.046 / 0.747 +- 0.030; with --fold-seed 1 0.812 +- 0.094 (0.907, 0.809,
+# 0.720), 0.872 +- 0.068 / 0.753 +- 0.062. With obj_ignore 0.7, as the file stood when
+# nominal_batch, blur, copy_paste and obj_ignore below were cross-validated against it: 0.809
+# +- 0.028 (folds 0.826, 0.825, 0.777), precision / recall at 0.5 0.870 +- 0.041 / 0.759 +-
+# 0.019; with --fold-seed 1 0.812 +- 0.091 (0.907, 0.804, 0.725), 0.879 +- 0.073 / 0.790 +-
+# 0.084; trained anew (--seed 1) the first split 0.820 +- 0.046 (0.815, 0.868, 0.776), recall
+# 0.784 +- 0.048, the second 0.821 +- 0.073 (0.902, 0.801, 0.760), recall 0.778 +- 0.070: the
+# training seed alone moves a fold by up to 0.043 AP and the mean of three by 0.011 and 0.009.
+# With nominal_batch 16 and --batch 16: AP@0.5 0.789 +- 0.036 (folds 0.777, 0.829, 0.761),
+# precision / recall at 0.5 0.906 +- 0.034 / 0.599 +- 0.079;
 # dealt anew (the same with --fold-seed 1): 0.774 +- 0.081 (0.868, 0.739, 0.717), 0.882 +-
 # 0.067 / 0.602 +- 0.049. Which clips are held out moves AP by 0.15 between folds. (The code
 # of 2026-12-21 scored fold seed 0 at 0.765 +- 0.046, recall 0.432 +- 0.081.)
@@ -82,14 +86,15 @@ obj_target: one          # objectness learns 1 at every positive, not its box's 
                          # (measured, giou: AP@0.5 0.921, recall 0.463)
 obj_fine: 1.0            # as the paper (measured, 4 as Ultralytics: AP@0.5 0.939, recall 0.901;
                          # on real clips: 0.609, 0.557)
-obj_ignore: 0.7          # Darknet's ignore_thresh: a cell whose box already covers a drone is not
-                         # taught "background", so scores at the drone rise (measured on real
-                         # clips, 1 as the paper: AP@0.5 0.910, recall 0.652; cross-validated,
-                         # the setting above, fold seed 0 only, 1: AP@0.5 0.805 +- 0.046, folds
-                         # 0.787, 0.857, 0.770, paired -0.039, +0.032, -0.007, recall at 0.5
-                         # 0.747 +- 0.030 against 0.759: no difference beyond what the training
-                         # seed moves; fold seed 1: 0.812 +- 0.094, folds 0.907, 0.809, 0.720,
-                         # paired +0.000, +0.005, -0.005, recall 0.753 +- 0.062 against 0.790)
+obj_ignore: 1.0          # as the paper: every cell without a drone is taught "background"
+                         # (cross-validated, the setting above, 0.7 as Darknet's ignore_thresh,
+                         # cells whose box already covers a drone left out: fold seed 0 AP@0.5
+                         # 0.809 +- 0.028, folds 0.826, 0.825, 0.777, recall at 0.5 0.759; fold
+                         # seed 1 0.812 +- 0.091, folds 0.907, 0.804, 0.725, recall 0.790;
+                         # paired against 1 by fold +0.039, -0.032, +0.007 and +0.000, -0.005,
+                         # +0.005: no difference beyond what the training seed moves, so the
+                         # paper's stays; measured on real clips, 0.7: AP@0.5 0.908, recall
+                         # 0.899, against 1: 0.910, 0.652)
 near_cells: 0.0          # as the paper: each drone positive in the cell of its centre only
                          # (cross-validated, fold 1 of fold seed 0 only, 0.5 as YOLOv5: AP@0.5
                          # 0.683 against 0.777, precision / recall at 0.5 0.503 / 0.833: scores
