@@ -34,8 +34,12 @@
 # that split where they do not say cross-validated, and a gain under 0.08 is within the spread.
 # Each "measured" below is this file with that one value changed, as the file stood then.
 lr0: 0.002               # AdamW's step is about lr0 per weight, whatever the gradient's scale
-                         # (cross-validated, fold seed 0 only, 0.004: AP@0.5 0.771 +- 0.035,
-                         # folds 0.775, 0.803, 0.733; recall at 0.5 0.599 +- 0.071: no gain)
+                         # (cross-validated, fold seed 0 only, 0.004 with nominal_batch 16:
+                         # AP@0.5 0.771 +- 0.035, folds 0.775, 0.803, 0.733; recall at 0.5
+                         # 0.599 +- 0.071: no gain; 0.001, this file: AP@0.5 0.783 +- 0.044,
+                         # folds 0.766, 0.833, 0.750, paired -0.021, -0.024, -0.020, recall at
+                         # 0.5 0.694 +- 0.037 against 0.747: a loss on every fold, twice what
+                         # the training seed moves the mean, so the second split was not run)
 lrf: 0.05                # as the paper: cosine to 5 % of lr0
 momentum: 0.9            # AdamW beta1 (Ultralytics' AdamW choice)
 weight_decay: 0.0005     # as the paper (AdamW: decoupled, on convolution weights only)
