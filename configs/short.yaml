@@ -82,7 +82,13 @@ blur: 0.0                # as the paper: none (cross-validated, 0.5: AP@0.5 0.82
                          # 0.701, paired -0.021, +0.069, +0.001 and +0.034, +0.016, -0.024;
                          # recall at 0.5 0.799 and 0.793: within what the training seed moves)
 scale: 0.5               # each mosaic tile's long side x U(0.5, 1.5): drones at more sizes than
-                         # the footage has (measured on real clips, 0: AP@0.5 0.786, recall 0.576)
+                         # the footage has (measured on real clips, 0: AP@0.5 0.786, recall 0.576;
+                         # cross-validated, this file, 0.75: fold seed 0 AP@0.5 0.836 +- 0.062,
+                         # folds 0.806, 0.907, 0.794, paired +0.019, +0.050, +0.024, recall at
+                         # 0.5 0.793 against 0.747; fold seed 1 0.790 +- 0.066, folds 0.864,
+                         # 0.765, 0.740, paired -0.043, -0.044, +0.020, recall 0.725 against
+                         # 0.753: a gain on one split, a loss on the other, +0.004 over the six
+                         # folds, so 0.5 stays)
 multiscale: false        # one size: a short run has no updates to spare on sizes it never flies at
 optimizer: adamw         # Ultralytics' optimizer=auto also takes AdamW below 10,000 updates
 obj_target: one          # objectness learns 1 at every positive, not its box's GIoU: scores clear
