@@ -96,15 +96,16 @@ obj_target: one          # objectness learns 1 at every positive, not its box's 
                          # (measured, giou: AP@0.5 0.921, recall 0.463)
 obj_fine: 1.0            # as the paper (measured, 4 as Ultralytics: AP@0.5 0.939, recall 0.901;
                          # on real clips: 0.609, 0.557)
-obj_ignore: 1.0          # as the paper: every cell without a drone is taught "background"
+obj_ignore: 1.0          # as the paper: every prediction not assigned a drone learns "background"
                          # (cross-validated, the setting above, 0.7 as Darknet's ignore_thresh,
                          # cells whose box already covers a drone left out: fold seed 0 AP@0.5
-                         # 0.809 +- 0.028, folds 0.826, 0.825, 0.777, recall at 0.5 0.759; fold
-                         # seed 1 0.812 +- 0.091, folds 0.907, 0.804, 0.725, recall 0.790;
-                         # paired against 1 by fold +0.039, -0.032, +0.007 and +0.000, -0.005,
-                         # +0.005: no difference beyond what the training seed moves, so the
-                         # paper's stays; measured on real clips, 0.7: AP@0.5 0.908, recall
-                         # 0.899, against 1: 0.910, 0.652)
+                         # 0.809 +- 0.028, folds 0.826, 0.825, 0.777, recall at 0.5 0.759
+                         # against 0.747; fold seed 1 0.812 +- 0.091, folds 0.907, 0.804, 0.725,
+                         # recall 0.790 against 0.753; paired against 1 by fold +0.039, -0.032,
+                         # +0.007 and +0.000, -0.005, +0.005: no difference beyond what the
+                         # training seed moves, so the paper's stays; measured on real clips, as
+                         # the file stood 2026-12-17, 0.7: AP@0.5 0.920, recall 0.741, against
+                         # 1: 0.910, 0.652; scratch.yaml keeps 0.7)
 near_cells: 0.0          # as the paper: each drone positive in the cell of its centre only
                          # (cross-validated, fold 1 of fold seed 0 only, 0.5 as YOLOv5: AP@0.5
                          # 0.683 against 0.777, precision / recall at 0.5 0.503 / 0.833: scores
