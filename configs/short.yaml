@@ -90,8 +90,9 @@ scale: 0.5               # each mosaic tile's long side x U(0.5, 1.5): drones at
                          # 0.753: a gain on one split, a loss on the other, +0.004 over the six
                          # folds; 0, the paper's: fold seed 0 0.824 +- 0.035, folds 0.790,
                          # 0.860, 0.824, paired +0.003, +0.003, +0.054, recall 0.796; fold seed
-                         # 1, its first two folds, 0.842 and 0.781, paired -0.065, -0.028: each
-                         # way a gain on the first split and a loss on the second, so 0.5 stays)
+                         # 1 0.762 +- 0.090, folds 0.842, 0.781, 0.664, paired -0.065, -0.028,
+                         # -0.056, recall 0.722: each way a gain on the first split and a loss
+                         # on the second, so 0.5 stays)
 multiscale: false        # one size: a short run has no updates to spare on sizes it never flies at
 optimizer: adamw         # Ultralytics' optimizer=auto also takes AdamW below 10,000 updates
 obj_target: one          # objectness learns 1 at every positive, not its box's GIoU: scores clear
