@@ -160,11 +160,6 @@ class MissKinds:
         return asdict(self)  # metrics.json's keys are the field names
 
 
-def _area(box: np.ndarray) -> float:
-    """Area of one [x1, y1, x2, y2, ...] row."""
-    return float((box[2] - box[0]) * (box[3] - box[1]))
-
-
 def miss_kinds(
     truth: Sequence[Sequence[BoxXYXY]], detections: Sequence[np.ndarray], confidence: float
 ) -> MissKinds:
@@ -196,7 +191,8 @@ def miss_kinds(
                 kind, k = ("below" if below else "missed"), -1
             counts[kind] += 1
             if k >= 0:  # sides as sqrt of areas: one figure for width and height alike
-                ratios.append(float(np.sqrt(_area(t[j]) / max(_area(above[k]), 1e-9))))
+                detected = BoxXYXY(*above[k, :4].tolist()).area
+                ratios.append(float(np.sqrt(boxes[j].area / max(detected, 1e-9))))
     return MissKinds(
         confidence,
         sum(counts.values()),
