@@ -6,7 +6,8 @@ time of each.
         [--img 320] [--images 600] [--every 5] [--weights COCO.weights]
         [--ultralytics /path/to/throwaway-venv/bin/python] [--yolov5 PYTHON] [--no-ours]
         [--recipe auto] [--seed 0]
-        [--hyp-set KEY=VALUE ...] [--runs DIR] [--folds K [--per-clip N] [--fold-seed S]]
+        [--hyp-set KEY=VALUE ...] [--runs DIR]
+        [--folds K [--per-clip N] [--fold-seed S] [--json OUT.json] [--against BASE.json]]
 
 - ``synthetic``: ``--images`` images from ``write_dataset`` (80 % train, 20 % val).
 - ``real``: every ``--every``-th frame of the Halmstad clips with their hand-drawn boxes,
@@ -16,7 +17,11 @@ time of each.
   balanced over distance bin and drone type (``assign_folds``), each trained on the other K-1
   and scored on its own clips; each fold's figures and their mean and spread (sample standard
   deviation) are printed and recorded. ``--fold-seed`` deals the clips anew: another split.
-  A lever holds only where its gain exceeds that spread.
+  A lever holds only where its gain exceeds that spread. ``--json`` writes each fold (its
+  held-out clips and figures) to a file; ``--against`` names such a file from a run of the
+  same split (the same clips, fold seed, epochs, size, batch and weights; only the recipe,
+  ``--hyp-set`` and ``--seed`` may differ) and prints each fold's difference from it, the
+  paired comparison a lever is judged by.
 - a dataset YAML: its train and val splits as they are (e.g. ``data/demo/dataset/data.yaml``).
 - ``--weights``: our run starts from that file (e.g. ../shared/weights/yolov3-tiny.weights,
   the paper's way) instead of from scratch; Ultralytics always runs from scratch.
@@ -56,6 +61,7 @@ from results import record
 
 from vswarm_train.boxes import BoxXYXY
 from vswarm_train.data import load_split, read_gray
+from vswarm_train.files import atomic_write_text
 from vswarm_train.formats import write_data_yaml
 from vswarm_train.label.sources import VideoSource
 from vswarm_train.media import encode_image
@@ -159,11 +165,57 @@ def clip_frames(root: Path, rows: list[dict], per_clip: int) -> None:
                 )
 
 
+def split_key(args, n_clips: int) -> dict:
+    """What two cross-validations must share for their folds to be paired: the same clips
+    dealt the same way, trained as long at the same size. The lever (recipe, --hyp-set, the
+    training seed) is what may differ."""
+    return {
+        "clips": n_clips,
+        "per_clip": args.per_clip,
+        "folds": args.folds,
+        "fold_seed": args.fold_seed,
+        "epochs": args.epochs,
+        "img": args.img,
+        "batch": args.batch,
+        "weights": args.weights.name if args.weights else None,
+    }
+
+
+def read_baseline(path: Path, split: dict, held_out: list[list[str]]) -> list[dict]:
+    """The folds of an earlier ``--json`` run to pair against; a one-line error where that run
+    cross-validated another split (its folds are then other clips, and a paired difference
+    would mean nothing)."""
+    try:
+        base = json.loads(path.read_text())
+        theirs, folds = base["split"], base["folds"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise SystemExit(f"{path}: not a train_quality.py --json file ({e})") from None
+    if theirs != split:
+        diff = ", ".join(
+            f"{k} {theirs.get(k)} there, {v} here" for k, v in split.items() if theirs.get(k) != v
+        )
+        raise SystemExit(f"{path}: another split, its folds cannot be paired ({diff})")
+    for k, fold in enumerate(folds):
+        if fold["clips"] != held_out[k]:
+            raise SystemExit(f"{path}: fold {k + 1} held out other clips than this run's")
+    return folds
+
+
+def paired(base: list[dict], ours: list[dict], key: str) -> list[float]:
+    """Each fold's ``key`` minus the baseline's on the same fold, for the folds both ran."""
+    return [b[key] - a[key] for a, b in zip(base, ours, strict=False)]  # a run cut short
+
+
 def cross_validate(args, tmp: Path) -> None:
     """Train and score each of ``args.folds`` folds by clip; print and record each fold and
-    the mean and spread."""
+    the mean and spread; with ``--json`` write the folds (after each one, so that a run cut
+    short keeps what it measured), with ``--against`` print each fold's difference from that
+    earlier run's on the same clips."""
     rows = clip_rows()
     folds = assign_folds(rows, args.folds, args.fold_seed)
+    held_out = [[c for c in sorted(folds) if folds[c] == k] for k in range(args.folds)]
+    split = split_key(args, len(rows))
+    base = read_baseline(args.against, split, held_out) if args.against else None
     root = tmp / "ds"
     clip_frames(root, rows, args.per_clip)
     setting = (
@@ -172,22 +224,34 @@ def cross_validate(args, tmp: Path) -> None:
         f"recipe {args.recipe}{' ' + ' '.join(args.hyp_set) if args.hyp_set else ''}, seed "
         f"{args.seed}, from {args.weights.name if args.weights else 'scratch'}"
     )
-    scores = []
-    for k in range(args.folds):
-        val = [f"images/{c}" for c in sorted(folds) if folds[c] == k]
+    done: list[dict] = []
+    for k, clips in enumerate(held_out):
+        val = [f"images/{c}" for c in clips]
         train_ = [f"images/{c}" for c in sorted(folds) if folds[c] != k]
         data = root / f"fold{k}.yaml"
         write_data_yaml(data, root.resolve(), train_, val)
         t0 = time.time()
         result, _ = train_run(args, data, f"fold{k}", tmp)
-        scores.append((result["val/AP50"], result["val/P"], result["val/R"]))
+        ap, p, r = (float(result[key]) for key in ("val/AP50", "val/P", "val/R"))
+        minutes = (time.time() - t0) / 60
+        done.append({"clips": clips, "ap50": ap, "precision": p, "recall": r, "minutes": minutes})
         print(
-            f"fold {k + 1}/{args.folds} ({len(val)} clips held out): AP@0.5 {scores[-1][0]:.3f}, "
-            f"P / R at confidence 0.5 {scores[-1][1]:.3f} / {scores[-1][2]:.3f}, "
-            f"{(time.time() - t0) / 60:.1f} min",
+            f"fold {k + 1}/{args.folds} ({len(val)} clips held out): AP@0.5 {ap:.3f}, "
+            f"P / R at confidence 0.5 {p:.3f} / {r:.3f}, {minutes:.1f} min",
             flush=True,
         )
-    table = np.array(scores)
+        if base and k < len(base):
+            print(
+                f"  paired against {args.against.name}: AP@0.5 "
+                f"{paired(base, done, 'ap50')[k]:+.3f}, recall at 0.5 "
+                f"{paired(base, done, 'recall')[k]:+.3f}",
+                flush=True,
+            )
+        if args.json:
+            run = {"recipe": args.recipe, "hyp_set": args.hyp_set, "seed": args.seed}
+            text = json.dumps({"setting": setting, "split": split, "run": run, "folds": done})
+            atomic_write_text(args.json, text + "\n")
+    table = np.array([(f["ap50"], f["precision"], f["recall"]) for f in done])
     mean, spread = table.mean(0), table.std(0, ddof=1) if len(table) > 1 else np.zeros(3)
     for j, what in enumerate(("AP@0.5", "precision at confidence 0.5", "recall at 0.5")):
         record("train_quality", f"{setting}: {what}, mean of folds", mean[j], "share")
@@ -198,6 +262,14 @@ def cross_validate(args, tmp: Path) -> None:
         + ", ".join(f"{a:.3f}" for a in table[:, 0])
         + ")"
     )
+    if base:
+        for key, what in (("ap50", "AP@0.5"), ("recall", "recall at 0.5")):
+            d = paired(base, done, key)
+            print(
+                f"paired against {args.against.name} by fold, {what}: "
+                + ", ".join(f"{x:+.3f}" for x in d)
+                + f" (mean {np.mean(d):+.3f})"
+            )
 
 
 def train_run(args, data: Path, name: str, tmp: Path, recipe: str | None = None):
@@ -321,6 +393,15 @@ def main() -> None:
     parser.add_argument("--folds", type=int, default=None, help="real: cross-validate by clip")
     parser.add_argument("--per-clip", type=int, default=4, help="--folds: frames per clip")
     parser.add_argument("--fold-seed", type=int, default=0, help="--folds: deal the clips anew")
+    parser.add_argument(
+        "--json", type=Path, default=None, help="--folds: write each fold's figures to this file"
+    )
+    parser.add_argument(
+        "--against",
+        type=Path,
+        default=None,
+        help="--folds: an earlier run's --json file of the same split: print paired differences",
+    )
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)

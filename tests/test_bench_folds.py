@@ -1,0 +1,90 @@
+"""bench/train_quality.py's cross-validation by clip: how the clips are dealt into folds, and
+when two runs' folds may be paired. Every lever the recipes keep is judged by these two rules,
+so they are tested like library code."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import Counter
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "bench"
+
+
+@pytest.fixture(scope="module")
+def tq():
+    sys.path.insert(0, str(BENCH))  # the benchmarks import their neighbours by bare name
+    try:
+        import train_quality
+
+        yield train_quality
+    finally:
+        sys.path.remove(str(BENCH))
+
+
+def rows(groups: dict[tuple[str, str], int]) -> list[dict]:
+    """Manifest-like rows: ``n`` clips of each (distance bin, drone type)."""
+    out = []
+    for (bin_, kind), n in groups.items():
+        out += [
+            {"clip": f"{bin_}_{kind}_{i}", "distance_bin": bin_, "drone_type": kind}
+            for i in range(n)
+        ]
+    return out
+
+
+def test_folds_share_every_group_and_differ_by_at_most_one_clip(tq):
+    """Groups of 7, 5 and 2 clips dealt round 3 folds by one counter that runs on from group
+    to group, in the groups' sorted order: far_b's 5 take counter 0..4 (folds 0, 1, 2, 0, 1),
+    mid_c's 2 take 5, 6 (2, 0), near_a's 7 take 7..13 (1, 2, 0, 1, 2, 0, 1). Fold sizes 5, 5,
+    4; a group of n clips puts ceil or floor of n / 3 in each fold."""
+    clips = rows({("near", "a"): 7, ("far", "b"): 5, ("mid", "c"): 2})
+    folds = tq.assign_folds(clips, 3, seed=0)
+    assert sorted(Counter(folds.values()).values()) == [4, 5, 5]
+    for group, n in (("near_a", 7), ("far_b", 5)):
+        per_fold = Counter(f for c, f in folds.items() if c.startswith(group))
+        assert sorted(per_fold.values()) == sorted([n // 3 + (i < n % 3) for i in range(3)])
+    assert folds == tq.assign_folds(clips, 3, seed=0)  # the seed alone decides the deal
+    assert folds != tq.assign_folds(clips, 3, seed=1)
+
+
+def args_for(**kw) -> argparse.Namespace:
+    base = dict(per_clip=4, folds=2, fold_seed=0, epochs=10, img=416, batch=8, weights=None)
+    return argparse.Namespace(**{**base, **kw})
+
+
+def write_run(path: Path, split: dict, held_out: list[list[str]], aps: list[float]) -> Path:
+    folds = [
+        {"clips": c, "ap50": a, "precision": 0.9, "recall": a - 0.1, "minutes": 1.0}
+        for c, a in zip(held_out, aps, strict=True)
+    ]
+    path.write_text(json.dumps({"setting": "", "split": split, "run": {}, "folds": folds}))
+    return path
+
+
+def test_a_baseline_pairs_only_with_a_run_of_its_own_split(tq, tmp_path):
+    held_out = [["c0", "c2"], ["c1", "c3"]]
+    split = tq.split_key(args_for(), 4)
+    base = write_run(tmp_path / "base.json", split, held_out, [0.80, 0.70])
+    assert [f["ap50"] for f in tq.read_baseline(base, split, held_out)] == [0.80, 0.70]
+
+    other_seed = tq.split_key(args_for(fold_seed=1), 4)
+    with pytest.raises(SystemExit, match=r"base\.json: another split.*fold_seed 0 there, 1 here"):
+        tq.read_baseline(base, other_seed, held_out)
+    with pytest.raises(SystemExit, match=r"base\.json: fold 2 held out other clips"):
+        tq.read_baseline(base, split, [["c0", "c2"], ["c1", "c4"]])
+    (tmp_path / "log.txt").write_text("fold 1/3: AP@0.5 0.8")
+    with pytest.raises(SystemExit, match=r"log\.txt: not a train_quality\.py --json file"):
+        tq.read_baseline(tmp_path / "log.txt", split, held_out)
+
+
+def test_paired_differences_are_by_fold_and_stop_at_the_shorter_run(tq):
+    """Baseline 0.80, 0.70, 0.75; a lever 0.85, 0.65 (cut short after two folds): +0.05 and
+    -0.05, nothing for the third fold."""
+    base = [{"ap50": 0.80}, {"ap50": 0.70}, {"ap50": 0.75}]
+    ours = [{"ap50": 0.85}, {"ap50": 0.65}]
+    assert tq.paired(base, ours, "ap50") == pytest.approx([0.05, -0.05])
