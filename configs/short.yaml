@@ -75,6 +75,10 @@ mosaic: true             # as the paper: four frames per sample, more drones and
                          # -0.048; fold seed 1 0.783 +- 0.129, recall 0.614 +- 0.093, paired
                          # +0.023, +0.080, -0.077: no gain beyond the spread, so it stays on)
 close_mosaic: 3          # the last 3 epochs see whole frames, as validation and the drone do
+                         # (cross-validated, fold seed 0 only, 0, mosaic to the end: AP@0.5
+                         # 0.762 +- 0.029, folds 0.749, 0.796, 0.741, paired -0.038, -0.061,
+                         # -0.029, recall at 0.5 0.716 +- 0.037 against 0.747: a loss on every
+                         # fold, four times what the training seed moves the mean)
 brightness: 0.36         # as the paper
 flip_lr: 0.5             # as the paper
 blur: 0.0                # as the paper: none (cross-validated, 0.5: AP@0.5 0.826 +- 0.061
