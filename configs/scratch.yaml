@@ -1,7 +1,7 @@
 # The from-scratch recipe: `vswarm train --recipe scratch`, and what `--recipe auto` picks for a
 # short run (fewer than 10,000 updates of 64 images) that starts from no weights. It is the
-# short-run recipe (short.yaml, with its reasons) but for obj_ignore (below) and the drones
-# pasted into each sample:
+# short-run recipe (short.yaml, with its reasons) but for obj_ignore and close_mosaic (below)
+# and the drones pasted into each sample:
 # a network that starts from nothing must learn what a drone looks like from the drones it is
 # shown, and pasting more puts more of them, against more backgrounds, into every update. A
 # network that starts from the COCO weights already has its features, and there the pasted
@@ -23,3 +23,6 @@ obj_ignore: 0.7          # Darknet's ignore_thresh, which short.yaml had until 2
                          # cross-validation there (no difference from 1, the paper's) started
                          # from the COCO weights; every figure in this file and `make demo`'s
                          # printed in README.md were measured from scratch with 0.7
+close_mosaic: 3          # the last 3 epochs on whole frames, as short.yaml had until
+                         # 2026-12-24 (its 5 was cross-validated from the COCO weights, and
+                         # this file's figures and the demo's were measured with 3)

@@ -16,9 +16,13 @@
 # Cross-validated by clip (2026-12-22; `bench/train_quality.py --data real --folds 3 --per-clip 4
 # --epochs 10 --img 416 --batch 8 --weights ../shared/weights/yolov3-tiny.weights`: all 81
 # Halmstad clips, 4 hand-boxed frames each, 3 folds balanced over distance bin and drone type),
-# this file as it is: AP@0.5 0.805 +- 0.046 (folds 0.787, 0.857, 0.770), precision / recall at
-# 0.5 0.881 +- 0.046 / 0.747 +- 0.030; with --fold-seed 1 0.812 +- 0.094 (0.907, 0.809,
-# 0.720), 0.872 +- 0.068 / 0.753 +- 0.062. With obj_ignore 0.7, as the file stood when
+# this file as it is: AP@0.5 0.822 +- 0.041 (folds 0.834, 0.855, 0.776), precision / recall at
+# 0.5 0.880 +- 0.039 / 0.765 +- 0.037; with --fold-seed 1 0.825 +- 0.091 (0.920, 0.816,
+# 0.738), 0.868 +- 0.060 / 0.775 +- 0.066. With close_mosaic 3, as the file stood when lr0,
+# box, scale and close_mosaic below were cross-validated against it: 0.805 +- 0.046 (folds
+# 0.787, 0.857, 0.770), precision / recall at 0.5 0.881 +- 0.046 / 0.747 +- 0.030; with
+# --fold-seed 1 0.812 +- 0.094 (0.907, 0.809, 0.720), 0.872 +- 0.068 / 0.753 +- 0.062. With
+# that and obj_ignore 0.7, as the file stood when
 # nominal_batch, blur, copy_paste and obj_ignore below were cross-validated against it: 0.809
 # +- 0.028 (folds 0.826, 0.825, 0.777), precision / recall at 0.5 0.870 +- 0.041 / 0.759 +-
 # 0.019; with --fold-seed 1 0.812 +- 0.091 (0.907, 0.804, 0.725), 0.879 +- 0.073 / 0.790 +-
@@ -55,7 +59,10 @@ warmup_momentum: 0.9     # as the paper (AdamW keeps its betas; SGD only)
 box: 3.54                # as the paper: 64.3 * k_bal, k_bal = 0.055 (cross-validated, fold
                          # seed 0 only, twice, 7.08: AP@0.5 0.790 +- 0.029, folds 0.799, 0.814,
                          # 0.758, paired +0.012, -0.043, -0.012, recall at 0.5 0.707 +- 0.037
-                         # against 0.747: no gain)
+                         # against 0.747: no gain; half, 1.77: 0.812 +- 0.060, folds 0.768,
+                         # 0.880, 0.788, paired -0.019, +0.023, +0.018, recall 0.778 +- 0.049:
+                         # +0.007 in the mean, within what the training seed moves; both
+                         # against close_mosaic 3)
 obj: 64.3                # as the paper
 anchor_iou: 0.2          # as the paper (measured on real clips, 0.1: AP@0.5 0.795, recall 0.658)
 nominal_batch: 8         # an update every 8 images, not 64: eight times the updates per epoch
@@ -77,11 +84,16 @@ mosaic: true             # as the paper: four frames per sample, more drones and
                          # +- 0.056, recall 0.611 +- 0.097, paired by fold +0.032, -0.017,
                          # -0.048; fold seed 1 0.783 +- 0.129, recall 0.614 +- 0.093, paired
                          # +0.023, +0.080, -0.077: no gain beyond the spread, so it stays on)
-close_mosaic: 3          # the last 3 epochs see whole frames, as validation and the drone do
-                         # (cross-validated, fold seed 0 only, 0, mosaic to the end: AP@0.5
-                         # 0.762 +- 0.029, folds 0.749, 0.796, 0.741, paired -0.038, -0.061,
-                         # -0.029, recall at 0.5 0.716 +- 0.037 against 0.747: a loss on every
-                         # fold, four times what the training seed moves the mean)
+close_mosaic: 5          # the last 5 epochs see whole frames, as validation and the drone do
+                         # (cross-validated against 3, the second setting at the top: fold seed
+                         # 0 AP@0.5 0.822 +- 0.041, paired by fold +0.047, -0.002, +0.006; fold
+                         # seed 1 0.825 +- 0.091, paired +0.013, +0.007, +0.018; recall at 0.5
+                         # up on all six folds, by 0.009-0.028, to 0.765 and 0.775: a gain on
+                         # both splits beyond what the training seed moves the mean, 0.011 and
+                         # 0.009; 0, mosaic to the end, fold seed 0 only: 0.762 +- 0.029, folds
+                         # 0.749, 0.796, 0.741, paired against 3 -0.038, -0.061, -0.029, recall
+                         # 0.716: a loss on every fold). A run of at most 5 epochs (a --time
+                         # run on many frames) never sees a mosaic.
 brightness: 0.36         # as the paper
 flip_lr: 0.5             # as the paper
 blur: 0.0                # as the paper: none (cross-validated, 0.5: AP@0.5 0.826 +- 0.061

@@ -48,12 +48,14 @@ def test_named_recipes_are_taken_as_given():
 
 
 def test_the_scratch_recipe_is_the_short_one_with_more_drones_pasted():
-    """scratch.yaml names short.yaml as its base and changes copy_paste (6 against 2) and
-    obj_ignore only (0.7, what it and the demo were measured with, against the paper's 1)."""
+    """scratch.yaml names short.yaml as its base and changes copy_paste (6 against 2),
+    obj_ignore (0.7 against the paper's 1) and close_mosaic (3 against 5) only: the last two
+    are what it and the demo were measured with."""
     short, scratch = (Hyp.load(recipe_file(name)) for name in ("short", "scratch"))
     assert (short.copy_paste, scratch.copy_paste) == (2, 6)
     assert (short.obj_ignore, scratch.obj_ignore) == (1.0, 0.7)
-    assert replace(scratch, copy_paste=2, obj_ignore=1.0) == short
+    assert (short.close_mosaic, scratch.close_mosaic) == (5, 3)
+    assert replace(scratch, copy_paste=2, obj_ignore=1.0, close_mosaic=5) == short
 
 
 def test_the_default_batch_makes_the_updates_each_recipe_asks_for():
