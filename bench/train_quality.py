@@ -188,15 +188,18 @@ def read_baseline(path: Path, split: dict, held_out: list[list[str]]) -> list[di
     try:
         base = json.loads(path.read_text())
         theirs, folds = base["split"], base["folds"]
+        theirs_held = [f["clips"] for f in folds]
+        if not all(isinstance(f[key], float) for f in folds for key in ("ap50", "recall")):
+            raise ValueError("a fold's ap50 or recall is not a number")
     except (OSError, ValueError, KeyError, TypeError) as e:
-        raise SystemExit(f"{path}: not a train_quality.py --json file ({e})") from None
+        raise SystemExit(f"{path}: not a train_quality.py --json file ({e!r})") from None
     if theirs != split:
         diff = ", ".join(
             f"{k} {theirs.get(k)} there, {v} here" for k, v in split.items() if theirs.get(k) != v
         )
         raise SystemExit(f"{path}: another split, its folds cannot be paired ({diff})")
-    for k, fold in enumerate(folds):
-        if fold["clips"] != held_out[k]:
+    for k, clips in enumerate(theirs_held):
+        if clips != held_out[k]:
             raise SystemExit(f"{path}: fold {k + 1} held out other clips than this run's")
     return folds
 
@@ -403,11 +406,15 @@ def main() -> None:
         help="--folds: an earlier run's --json file of the same split: print paired differences",
     )
     args = parser.parse_args()
+    if (args.json or args.against) and not args.folds:
+        parser.error("--json and --against record and pair the folds of --folds K")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         if args.folds:
             if args.data != "real":
                 parser.error("--folds cross-validates the real clips: give --data real")
+            if args.json and args.json.exists():  # a finished run's folds are never overwritten
+                parser.error(f"{args.json}: exists; name another --json file or remove it")
             cross_validate(args, tmp)
             return
         if args.data not in ("synthetic", "real"):

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
+import subprocess
 import sys
 from collections import Counter
 from pathlib import Path
@@ -88,3 +90,34 @@ def test_paired_differences_are_by_fold_and_stop_at_the_shorter_run(tq):
     base = [{"ap50": 0.80}, {"ap50": 0.70}, {"ap50": 0.75}]
     ours = [{"ap50": 0.85}, {"ap50": 0.65}]
     assert tq.paired(base, ours, "ap50") == pytest.approx([0.05, -0.05])
+
+
+def test_a_fold_without_figures_is_refused(tq, tmp_path):
+    held_out = [["c0"], ["c1"]]
+    split = tq.split_key(args_for(), 2)
+    path = write_run(tmp_path / "cut.json", split, held_out, [0.8, 0.7])
+    run = json.loads(path.read_text())
+    del run["folds"][1]["recall"]
+    path.write_text(json.dumps(run))
+    with pytest.raises(SystemExit, match=r"cut\.json: not a train_quality\.py --json file"):
+        tq.read_baseline(path, split, held_out)
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--folds", "3", "--json", "{done}"], r"done\.json: exists; name another --json file"),
+        (["--json", "{new}"], r"--json and --against record and pair the folds of --folds K"),
+    ],
+)
+def test_the_command_refuses_before_it_trains(tmp_path, extra, message):
+    """An existing --json file is a finished run's folds: never overwritten; --json or
+    --against without --folds would be silently ignored: refused."""
+    (tmp_path / "done.json").write_text("{}")
+    paths = {"done": tmp_path / "done.json", "new": tmp_path / "new.json"}
+    argv = [a.format(**paths) for a in extra]
+    cmd = [sys.executable, str(BENCH / "train_quality.py"), "--data", "real", *argv]
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2 and re.search(message, result.stderr), result.stderr
+    assert (tmp_path / "done.json").read_text() == "{}"
+    assert not (tmp_path / "new.json").exists()
