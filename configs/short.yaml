@@ -92,7 +92,9 @@ close_mosaic: 5          # the last 5 epochs see whole frames, as validation and
                          # both splits beyond what the training seed moves the mean, 0.011 and
                          # 0.009; 0, mosaic to the end, fold seed 0 only: 0.762 +- 0.029, folds
                          # 0.749, 0.796, 0.741, paired against 3 -0.038, -0.061, -0.029, recall
-                         # 0.716: a loss on every fold). A run of at most 5 epochs (a --time
+                         # 0.716: a loss on every fold; 7, fold seed 0 only, against 5: 0.793
+                         # +- 0.052, folds 0.795, 0.845, 0.740, paired -0.039, -0.011, -0.036,
+                         # recall 0.759: a loss on every fold). A run of at most 5 epochs (a --time
                          # run on many frames) never sees a mosaic.
 brightness: 0.36         # as the paper
 flip_lr: 0.5             # as the paper
