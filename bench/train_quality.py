@@ -165,6 +165,9 @@ def clip_frames(root: Path, rows: list[dict], per_clip: int) -> None:
                 )
 
 
+PAIRED = (("ap50", "AP@0.5"), ("recall", "recall at 0.5"))  # the figures a lever is paired on
+
+
 def split_key(args, n_clips: int) -> dict:
     """What two cross-validations must share for their folds to be paired: the same clips
     dealt the same way, trained as long at the same size. The lever (recipe, --hyp-set, the
@@ -189,8 +192,8 @@ def read_baseline(path: Path, split: dict, held_out: list[list[str]]) -> list[di
         base = json.loads(path.read_text())
         theirs, folds = base["split"], base["folds"]
         theirs_held = [f["clips"] for f in folds]
-        if not all(isinstance(f[key], float) for f in folds for key in ("ap50", "recall")):
-            raise ValueError("a fold's ap50 or recall is not a number")
+        if not all(isinstance(f[key], float) for f in folds for key, _ in PAIRED):
+            raise ValueError(f"a fold's {' or '.join(k for k, _ in PAIRED)} is not a number")
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise SystemExit(f"{path}: not a train_quality.py --json file ({e!r})") from None
     if theirs != split:
@@ -244,12 +247,8 @@ def cross_validate(args, tmp: Path) -> None:
             flush=True,
         )
         if base and k < len(base):
-            print(
-                f"  paired against {args.against.name}: AP@0.5 "
-                f"{paired(base, done, 'ap50')[k]:+.3f}, recall at 0.5 "
-                f"{paired(base, done, 'recall')[k]:+.3f}",
-                flush=True,
-            )
+            diffs = (f"{what} {paired(base, done, key)[k]:+.3f}" for key, what in PAIRED)
+            print(f"  paired against {args.against.name}: " + ", ".join(diffs), flush=True)
         if args.json:
             run = {"recipe": args.recipe, "hyp_set": args.hyp_set, "seed": args.seed}
             text = json.dumps({"setting": setting, "split": split, "run": run, "folds": done})
@@ -266,7 +265,7 @@ def cross_validate(args, tmp: Path) -> None:
         + ")"
     )
     if base:
-        for key, what in (("ap50", "AP@0.5"), ("recall", "recall at 0.5")):
+        for key, what in PAIRED:
             d = paired(base, done, key)
             print(
                 f"paired against {args.against.name} by fold, {what}: "
