@@ -141,7 +141,11 @@ copy_paste: 2            # two drones pasted into each sample, cut out of other 
                          # 0.021 and 0.788 +- 0.110, folds 0.809, 0.809, 0.773 and 0.905, 0.772,
                          # 0.686, paired -0.017, -0.016, -0.004 and -0.002, -0.032, -0.039;
                          # recall at 0.5 0.639 +- 0.061 and 0.636 +- 0.037 against 0.759 and
-                         # 0.790: it stays; measured on real clips, 0: AP@0.5 0.920, recall
+                         # 0.790: it stays; 4, fold seed 0 only, against close_mosaic 5's
+                         # file: 0.817 +- 0.020, folds 0.795, 0.826, 0.832, paired -0.039,
+                         # -0.030, +0.056, recall at 0.5 0.799 +- 0.037 against 0.765, by fold
+                         # +0.019, -0.028, +0.111: -0.004 in the mean, no gain, so 2 stays;
+                         # measured on real clips, 0: AP@0.5 0.920, recall
                          # 0.741; from scratch, 0: AP@0.5 0.195, recall 0.032; measured, 0:
                          # AP@0.5 0.934, recall 0.901)
 box_loss: giou           # as the paper
