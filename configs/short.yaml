@@ -50,6 +50,9 @@ weight_decay: 0.0005     # as the paper (AdamW: decoupled, on convolution weight
 warmup_epochs: 1.0       # a short run cannot spend 3 epochs warming up ...
 warmup_iterations: 100   # ... nor 500 batches
 warmup_max_fraction: 0.1 # and at most a tenth of the run, as the paper's setting
+                         # (cross-validated, fold seed 0 only, 0.3, a warm-up of 3 epochs of 10:
+                         # AP@0.5 0.826 +- 0.056, folds 0.827, 0.882, 0.769, paired -0.007,
+                         # +0.027, -0.006, recall at 0.5 0.769: +0.004 in the mean, no gain)
 warmup_bias_lr: 0.1      # as the paper (under AdamW every bias, BatchNorm's too, steps about
                          # this far an update at the warm-up's start)
                          # (cross-validated, fold seed 0 only, 0.0 as Ultralytics' AdamW:
