@@ -272,9 +272,10 @@ def summarise(args, n: int, results: list[dict]) -> None:
         ("R_within", "recall there"),
     ):
         values = np.array([r[key] for r in results])
-        sd = values.std(ddof=1) if len(values) > 1 else 0.0
         record("footage_train", f"{setting}: {what}, mean of folds", float(values.mean()), "share")
-        parts.append(f"{what} {values.mean():.3f} +- {sd:.3f}")
+        # one fold (--fold K) has no spread to show: a "+- 0.000" would claim one
+        spread = f" +- {values.std(ddof=1):.3f}" if len(values) > 1 else ""
+        parts.append(f"{what} {values.mean():.3f}{spread}")
     print(f"{setting}: " + ", ".join(parts), flush=True)
 
 

@@ -121,3 +121,33 @@ def test_the_command_refuses_before_it_trains(tmp_path, extra, message):
     assert result.returncode == 2 and re.search(message, result.stderr), result.stderr
     assert (tmp_path / "done.json").read_text() == "{}"
     assert not (tmp_path / "new.json").exists()
+
+
+@pytest.fixture(scope="module")
+def ft(tq):
+    import footage_train  # imports train_quality, which the tq fixture put on the path
+
+    return footage_train
+
+
+def footage_args(fold: int | None) -> argparse.Namespace:
+    return argparse.Namespace(
+        background=False, background_every=10, folds=3, fold_seed=0, time=20.0, img=512,
+        batch=8, size_map=True, hyp_set=[], fold=fold,
+    )  # fmt: skip
+
+
+def footage_fold(ap50: float) -> dict:
+    keys = ("R", "R_rec", "fp", "fp_still", "conf_within", "R_within")
+    return {"AP50": ap50} | dict.fromkeys(keys, 0.5)
+
+
+def test_footage_summary_shows_a_spread_only_over_folds(ft, capsys):
+    """Two folds of AP@0.5 0.8 and 0.9: mean 0.85, sd (ddof 1) sqrt(2 x 0.05^2 / 1) = 0.071.
+    One fold (--fold 1) has no spread: its line gives the value alone, not "+- 0.000"."""
+    ft.summarise(footage_args(None), 0, [footage_fold(0.8), footage_fold(0.9)])
+    assert "AP@0.5 0.850 +- 0.071," in capsys.readouterr().out
+    ft.summarise(footage_args(1), 0, [footage_fold(0.8)])
+    line = capsys.readouterr().out
+    assert "fold 1 only: AP@0.5 0.800, recall at 0.5 0.500," in line
+    assert "+-" not in line
