@@ -81,7 +81,10 @@ nominal_batch: 8         # an update every 8 images, not 64: eight times the upd
 ema_decay: 0.9999        # as the paper, with its short-run bounds:
 ema_ramp: 2000
 ema_ramp_max_fraction: 0.17
-ema_window_max_fraction: 0.05
+ema_window_max_fraction: 0.05 # (cross-validated, fold seed 0 only, 0.15, an average over
+                         # three times as many updates: AP@0.5 0.810 +- 0.045, folds 0.833,
+                         # 0.839, 0.758, paired -0.001, -0.016, -0.018, recall at 0.5 0.738,
+                         # paired -0.009, -0.028, -0.046: a loss on every fold)
 mosaic: true             # as the paper: four frames per sample, more drones and backgrounds
                          # (cross-validated, the setting above, false: fold seed 0 AP@0.5 0.778
                          # +- 0.056, recall 0.611 +- 0.097, paired by fold +0.032, -0.017,
