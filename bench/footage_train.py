@@ -251,7 +251,7 @@ def fold_size_map(args, root: Path, trained: list[dict], k: int) -> SizeMap | No
 
 def summarise(args, n: int, results: list[dict]) -> None:
     """Print and record the mean and spread (sd) over folds of each figure."""
-    background = f", every {args.background_every}-th negative frame as background"
+    background = f", one negative frame in {args.background_every} as background"
     setting = (
         f"real footage, vswarm label {f'--select {n}' if n != ALL else '(every frame)'}, "
         f"{args.folds} folds by clip (fold seed "

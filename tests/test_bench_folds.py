@@ -1,6 +1,6 @@
 """bench/train_quality.py's cross-validation by clip: how the clips are dealt into folds, and
 when two runs' folds may be paired. Every lever the recipes keep is judged by these two rules,
-so they are tested like library code."""
+so they are tested like library code; and how bench/footage_train.py states a spread."""
 
 from __future__ import annotations
 
@@ -142,9 +142,10 @@ def footage_fold(ap50: float) -> dict:
     return {"AP50": ap50} | dict.fromkeys(keys, 0.5)
 
 
-def test_footage_summary_shows_a_spread_only_over_folds(ft, capsys):
+def test_footage_summary_shows_a_spread_only_over_folds(ft, capsys, monkeypatch):
     """Two folds of AP@0.5 0.8 and 0.9: mean 0.85, sd (ddof 1) sqrt(2 x 0.05^2 / 1) = 0.071.
     One fold (--fold 1) has no spread: its line gives the value alone, not "+- 0.000"."""
+    monkeypatch.delenv("VSWARM_BENCH_RESULTS", raising=False)  # print only, record nothing
     ft.summarise(footage_args(None), 0, [footage_fold(0.8), footage_fold(0.9)])
     assert "AP@0.5 0.850 +- 0.071," in capsys.readouterr().out
     ft.summarise(footage_args(1), 0, [footage_fold(0.8)])
