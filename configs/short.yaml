@@ -102,7 +102,10 @@ close_mosaic: 5          # the last 5 epochs see whole frames, as validation and
                          # +- 0.052, folds 0.795, 0.845, 0.740, paired -0.039, -0.011, -0.036,
                          # recall 0.759: a loss on every fold). A run of at most 5 epochs (a --time
                          # run on many frames) never sees a mosaic.
-brightness: 0.36         # as the paper
+brightness: 0.36         # as the paper (cross-validated, fold seed 0 only, 0.6: AP@0.5
+                         # 0.827 +- 0.038, folds 0.807, 0.871, 0.804, paired -0.027, +0.016,
+                         # +0.028, recall at 0.5 0.778, paired +0.012: +0.005 in the mean,
+                         # within what the training seed moves)
 flip_lr: 0.5             # as the paper
 blur: 0.0                # as the paper: none (cross-validated, 0.5: AP@0.5 0.826 +- 0.061
                          # and 0.821 +- 0.120, folds 0.805, 0.894, 0.778 and 0.941, 0.820,
