@@ -5,7 +5,8 @@ boxes, cross-validated by clip (the folds of train_quality.py).
 
     .venv/bin/python bench/footage_train.py [--per-clip 4 16 64 | 0] [--time 10] [--folds 3]
         [--label-select M] [--fold-seed 0] [--fold K] [--img 512] [--batch 8] [--jobs N]
-        [--background] [--background-every 10] [--runs DIR] [--hyp-set KEY=VALUE ...]
+        [--background] [--background-every 10] [--background-repeat 1] [--runs DIR]
+        [--hyp-set KEY=VALUE ...]
 
 Per fold, the training clips are labelled once, with ``--select`` the largest N (or
 ``--label-select M``, to train on the frames of an earlier run with more N) and a size map
@@ -19,7 +20,9 @@ confidence) and counts its false positives per frame on half the negative clips 
 airplanes, helicopters: every 10th frame) there and at the least confidence that keeps them
 within 0.02 a frame, with the recall at that confidence. ``--background`` also trains on the
 other half's every ``--background-every``-th frame (default 10) as background images (empty
-label files).
+label files); ``--background-repeat R`` lists their folders R times in the dataset YAML, so an
+epoch (or the part of one a short run gets to) shows each of them R times: their share of the
+samples rises without more negative footage.
 """
 
 from __future__ import annotations
@@ -160,6 +163,12 @@ def main() -> None:
     parser.add_argument(
         "--background-every", type=int, default=10, help="every n-th negative frame as background"
     )
+    parser.add_argument(
+        "--background-repeat",
+        type=int,
+        default=1,
+        help="each background image this many times an epoch (its folder listed so often)",
+    )
     parser.add_argument("--runs", type=Path, default=None, help="keep the runs in this folder")
     parser.add_argument(
         "--hyp-set", nargs="*", default=[], metavar="KEY=VALUE", help="e.g. close_mosaic=0"
@@ -172,6 +181,8 @@ def main() -> None:
     )
     parser.add_argument("--clips", type=int, default=None, help="only the first N (a quick check)")
     args = parser.parse_args()
+    if args.background_repeat < 1:
+        parser.error(f"--background-repeat must be at least 1, got {args.background_repeat}")
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         rows = clip_rows()[: args.clips]
@@ -187,7 +198,7 @@ def main() -> None:
                 background=True,
                 jobs=args.jobs,
             )
-            extra = [f"auto/images/{v.stem}" for v in background]
+            extra = [f"auto/images/{v.stem}" for v in background] * args.background_repeat
         results: dict[int, list[dict]] = {n: [] for n in args.per_clip}
         for k in range(args.folds) if args.fold is None else [args.fold - 1]:
             trained = [r for r in rows if folds[r["clip"]] != k]
@@ -251,7 +262,9 @@ def fold_size_map(args, root: Path, trained: list[dict], k: int) -> SizeMap | No
 
 def summarise(args, n: int, results: list[dict]) -> None:
     """Print and record the mean and spread (sd) over folds of each figure."""
-    background = f", one negative frame in {args.background_every} as background"
+    background = f", one negative frame in {args.background_every} as background" + (
+        f" (each {args.background_repeat} times an epoch)" if args.background_repeat > 1 else ""
+    )
     setting = (
         f"real footage, vswarm label {f'--select {n}' if n != ALL else '(every frame)'}, "
         f"{args.folds} folds by clip (fold seed "

@@ -132,8 +132,8 @@ def ft(tq):
 
 def footage_args(fold: int | None) -> argparse.Namespace:
     return argparse.Namespace(
-        background=False, background_every=10, folds=3, fold_seed=0, time=20.0, img=512,
-        batch=8, size_map=True, hyp_set=[], fold=fold,
+        background=False, background_every=10, background_repeat=1, folds=3, fold_seed=0,
+        time=20.0, img=512, batch=8, size_map=True, hyp_set=[], fold=fold,
     )  # fmt: skip
 
 
@@ -152,3 +152,23 @@ def test_footage_summary_shows_a_spread_only_over_folds(ft, capsys, monkeypatch)
     line = capsys.readouterr().out
     assert "fold 1 only: AP@0.5 0.800, recall at 0.5 0.500," in line
     assert "+-" not in line
+
+
+def test_footage_summary_names_how_often_an_epoch_shows_each_background(ft, capsys, monkeypatch):
+    """--background-repeat 7 lists the background folders 7 times: the summary says so, and
+    says nothing of it at the default 1, where a run trains on each background image once."""
+    monkeypatch.delenv("VSWARM_BENCH_RESULTS", raising=False)
+    args = footage_args(1)
+    args.background, args.background_every = True, 3
+    ft.summarise(args, 0, [footage_fold(0.8)])
+    assert "one negative frame in 3 as background, fold 1" in capsys.readouterr().out
+    args.background_repeat = 7
+    ft.summarise(args, 0, [footage_fold(0.8)])
+    assert "in 3 as background (each 7 times an epoch), fold 1" in capsys.readouterr().out
+
+
+def test_footage_refuses_a_background_repeat_below_one():
+    cmd = [sys.executable, str(BENCH / "footage_train.py"), "--background-repeat", "0"]
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2, result.stderr
+    assert "--background-repeat must be at least 1, got 0" in result.stderr
