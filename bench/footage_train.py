@@ -5,7 +5,7 @@ boxes, cross-validated by clip (the folds of train_quality.py).
 
     .venv/bin/python bench/footage_train.py [--per-clip 4 16 64 | 0] [--time 10] [--folds 3]
         [--label-select M] [--fold-seed 0] [--fold K] [--img 512] [--batch 8] [--jobs N]
-        [--background] [--background-every 10] [--background-repeat 1] [--runs DIR]
+        [--background] [--background-every 10] [--background-share 0] [--runs DIR]
         [--hyp-set KEY=VALUE ...]
 
 Per fold, the training clips are labelled once, with ``--select`` the largest N (or
@@ -20,9 +20,8 @@ confidence) and counts its false positives per frame on half the negative clips 
 airplanes, helicopters: every 10th frame) there and at the least confidence that keeps them
 within 0.02 a frame, with the recall at that confidence. ``--background`` also trains on the
 other half's every ``--background-every``-th frame (default 10) as background images (empty
-label files); ``--background-repeat R`` lists their folders R times in the dataset YAML, so an
-epoch (or the part of one a short run gets to) shows each of them R times: their share of the
-samples rises without more negative footage.
+label files); ``--background-share S``: `vswarm train --background-share`, each of them
+shown as often an epoch as makes them S of its images (``data.with_background_share``).
 """
 
 from __future__ import annotations
@@ -91,6 +90,7 @@ def run_fold(args, root: Path, data: Path, name: str, negatives: Path) -> dict:
         workers=args.workers,
         project=args.runs or root / "runs",
         name=name,
+        background_share=args.background_share,
         seed=args.seed,
     )
 
@@ -98,7 +98,12 @@ def run_fold(args, root: Path, data: Path, name: str, negatives: Path) -> dict:
 
     def recipe(epochs: float):
         hyp, why = run_hyperparameters(
-            "auto", data=data, epochs=epochs, pretrained=True, overrides=overrides
+            "auto",
+            data=data,
+            epochs=epochs,
+            pretrained=True,
+            overrides=overrides,
+            background_share=args.background_share,
         )
         print(why, flush=True)
         return hyp
@@ -164,10 +169,10 @@ def main() -> None:
         "--background-every", type=int, default=10, help="every n-th negative frame as background"
     )
     parser.add_argument(
-        "--background-repeat",
-        type=int,
-        default=1,
-        help="each background image this many times an epoch (its folder listed so often)",
+        "--background-share",
+        type=float,
+        default=TrainConfig.background_share,
+        help="vswarm train --background-share",
     )
     parser.add_argument("--runs", type=Path, default=None, help="keep the runs in this folder")
     parser.add_argument(
@@ -181,8 +186,8 @@ def main() -> None:
     )
     parser.add_argument("--clips", type=int, default=None, help="only the first N (a quick check)")
     args = parser.parse_args()
-    if args.background_repeat < 1:
-        parser.error(f"--background-repeat must be at least 1, got {args.background_repeat}")
+    if not 0 <= args.background_share < 1:
+        parser.error(f"--background-share must lie in [0, 1), got {args.background_share}")
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         rows = clip_rows()[: args.clips]
@@ -198,7 +203,7 @@ def main() -> None:
                 background=True,
                 jobs=args.jobs,
             )
-            extra = [f"auto/images/{v.stem}" for v in background] * args.background_repeat
+            extra = [f"auto/images/{v.stem}" for v in background]
         results: dict[int, list[dict]] = {n: [] for n in args.per_clip}
         for k in range(args.folds) if args.fold is None else [args.fold - 1]:
             trained = [r for r in rows if folds[r["clip"]] != k]
@@ -263,7 +268,7 @@ def fold_size_map(args, root: Path, trained: list[dict], k: int) -> SizeMap | No
 def summarise(args, n: int, results: list[dict]) -> None:
     """Print and record the mean and spread (sd) over folds of each figure."""
     background = f", one negative frame in {args.background_every} as background" + (
-        f" (each {args.background_repeat} times an epoch)" if args.background_repeat > 1 else ""
+        f" (share {args.background_share:g})" if args.background_share else ""
     )
     setting = (
         f"real footage, vswarm label {f'--select {n}' if n != ALL else '(every frame)'}, "

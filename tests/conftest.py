@@ -5,8 +5,11 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 
+from vswarm_train.formats import write_data_yaml
 from vswarm_train.synth import FlightConfig, write_flight
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
@@ -39,3 +42,16 @@ def require_shared(path: Path) -> Path:
     if os.environ.get(REQUIRE_SHARED):
         pytest.fail(message)
     pytest.skip(f"{message} (set {REQUIRE_SHARED}=1 to make this a failure)")
+
+
+@pytest.fixture
+def three_drones_and_a_background(tmp_path) -> Path:
+    """data.yaml of four black 64 x 48 frames in ``images/f`` (train and val alike): 0-2 with a
+    box each, 3 a background image (an empty label file)."""
+    for sub in ("images", "labels"):
+        (tmp_path / sub / "f").mkdir(parents=True)
+    for k, text in enumerate(["0 0.5 0.5 0.2 0.2\n"] * 3 + [""]):
+        cv2.imwrite(str(tmp_path / "images" / "f" / f"{k}.png"), np.zeros((48, 64), np.uint8))
+        (tmp_path / "labels" / "f" / f"{k}.txt").write_text(text)
+    write_data_yaml(tmp_path / "data.yaml", tmp_path, ["images/f"], ["images/f"])
+    return tmp_path / "data.yaml"

@@ -132,7 +132,7 @@ def ft(tq):
 
 def footage_args(fold: int | None) -> argparse.Namespace:
     return argparse.Namespace(
-        background=False, background_every=10, background_repeat=1, folds=3, fold_seed=0,
+        background=False, background_every=10, background_share=0.0, folds=3, fold_seed=0,
         time=20.0, img=512, batch=8, size_map=True, hyp_set=[], fold=fold,
     )  # fmt: skip
 
@@ -154,21 +154,21 @@ def test_footage_summary_shows_a_spread_only_over_folds(ft, capsys, monkeypatch)
     assert "+-" not in line
 
 
-def test_footage_summary_names_how_often_an_epoch_shows_each_background(ft, capsys, monkeypatch):
-    """--background-repeat 7 lists the background folders 7 times: the summary says so, and
-    says nothing of it at the default 1, where a run trains on each background image once."""
+def test_footage_summary_names_the_background_share(ft, capsys, monkeypatch):
+    """--background-share 0.2 shows each background image as often as makes them a fifth of
+    an epoch: the summary says so, and says nothing of it at the default 0 (each once)."""
     monkeypatch.delenv("VSWARM_BENCH_RESULTS", raising=False)
     args = footage_args(1)
     args.background, args.background_every = True, 3
     ft.summarise(args, 0, [footage_fold(0.8)])
     assert "one negative frame in 3 as background, fold 1" in capsys.readouterr().out
-    args.background_repeat = 7
+    args.background_share = 0.2
     ft.summarise(args, 0, [footage_fold(0.8)])
-    assert "in 3 as background (each 7 times an epoch), fold 1" in capsys.readouterr().out
+    assert "in 3 as background (share 0.2), fold 1" in capsys.readouterr().out
 
 
-def test_footage_refuses_a_background_repeat_below_one():
-    cmd = [sys.executable, str(BENCH / "footage_train.py"), "--background-repeat", "0"]
+def test_footage_refuses_a_background_share_of_one():
+    cmd = [sys.executable, str(BENCH / "footage_train.py"), "--background-share", "1"]
     result = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert result.returncode == 2, result.stderr
-    assert "--background-repeat must be at least 1, got 0" in result.stderr
+    assert "--background-share must lie in [0, 1), got 1.0" in result.stderr

@@ -661,3 +661,22 @@ def test_an_undecodable_video_is_one_line_on_stderr(tmp_path):
     assert done.stderr.strip().splitlines() == [
         f"error: {video}: cannot open as a video (unknown format or corrupt)"
     ]
+
+
+def test_train_background_share_reaches_the_run_and_the_recipe_count(
+    monkeypatch, three_drones_and_a_background
+):
+    """`--background-share 0.5` on 3 drone frames and 1 background: the library receives
+    0.5, and --recipe auto counts the 6 images an epoch then shows (the background 3 times)."""
+    seen = {}
+    monkeypatch.setattr(
+        cli, "train_run", lambda c, h, **k: seen.update(c=c) or TrainResult(None, {})
+    )
+    args = ["train", "--data", str(three_drones_and_a_background), "--epochs", "5"]
+    result = runner.invoke(cli.app, [*args, "--background-share", "0.5"])
+    assert result.exit_code == 0, result.output
+    assert seen["c"].background_share == 0.5
+    assert "recipe auto -> scratch: 6 images x 5 epochs" in result.output
+    result = runner.invoke(cli.app, args)
+    assert seen["c"].background_share == 0.0
+    assert "recipe auto -> scratch: 4 images x 5 epochs" in result.output

@@ -3,13 +3,23 @@
 from __future__ import annotations
 
 import random
+from collections import Counter
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
 from vswarm_train.augment import AugmentConfig, mosaic, paste_drones
-from vswarm_train.data import YoloDataset, collate, label_path, load_split, to_input
+from vswarm_train.data import (
+    Split,
+    YoloDataset,
+    collate,
+    label_path,
+    load_split,
+    to_input,
+    with_background_share,
+)
 from vswarm_train.formats import FormatError, write_data_yaml
 from vswarm_train.sizes import multiscale_sizes
 
@@ -200,3 +210,61 @@ def test_blur_softens_the_drone_and_keeps_its_light_and_box(tmp_path):
     assert ((soft > 0) & (soft < 250)).sum() >= 20
     assert int(soft.sum(dtype=np.int64)) == pytest.approx(15_000, rel=0.02)
     assert np.array_equal(plain[0][1], blurred[0][1])
+
+
+def _split(drones: int, backgrounds: int) -> Split:
+    """``drones`` images with a box each, then ``backgrounds`` with none (paths only)."""
+    box = np.array([[0, 0.5, 0.5, 0.1, 0.1]], np.float32)
+    images = [Path(f"d{k}.png") for k in range(drones)] + [
+        Path(f"b{k}.png") for k in range(backgrounds)
+    ]
+    labels = [box] * drones + [np.zeros((0, 5), np.float32)] * backgrounds
+    return Split(images, labels, [])
+
+
+@pytest.mark.parametrize(
+    ("drones", "backgrounds", "share", "repeats"),
+    [
+        # fold 1 of the footage path: ceil(0.2 x 13,700 / (0.8 x 515)) = ceil(6.65) = 7
+        (13_700, 515, 0.2, 7),
+        # 0.2 x 12 / 0.8 = 3 exactly (3 of 15 images), though the float reads 3.0000000000000004
+        (12, 1, 0.2, 3),
+        # ceil(0.5 x 10 / (0.5 x 3)) = ceil(3.33) = 4: 12 of 22 images
+        (10, 3, 0.5, 4),
+    ],
+)
+def test_background_share_lists_each_background_the_least_times_that_reach_it(
+    drones, backgrounds, share, repeats
+):
+    split = with_background_share(_split(drones, backgrounds), share)
+    assert len(split.images) == drones + repeats * backgrounds
+    pairs = zip(split.images, split.labels, strict=True)
+    shown = Counter(str(p) for p, labels in pairs if len(labels) == 0)
+    assert shown == dict.fromkeys((f"b{k}.png" for k in range(backgrounds)), repeats)
+    assert shown.total() / len(split.images) >= share
+    # one repeat fewer falls short of the share: the least that reaches it
+    assert (repeats - 1) * backgrounds / (drones + (repeats - 1) * backgrounds) < share
+
+
+@pytest.mark.parametrize(
+    ("drones", "backgrounds", "share"),
+    [(4, 1, 0.2), (4, 2, 0.2), (5, 0, 0.2), (5, 2, 0.0)],  # at the share, above, none, off
+)
+def test_background_share_leaves_a_split_that_needs_no_repeat(drones, backgrounds, share):
+    split = _split(drones, backgrounds)
+    assert with_background_share(split, share) is split
+
+
+def test_a_repeated_background_is_read_and_cached_once(tmp_path, monkeypatch):
+    """A background image listed twice (``with_background_share``) is read once with
+    ``cache``: the cache is by path, not by index."""
+    data = _dataset(tmp_path, {"a": "", "b": "0 0.5 0.5 0.25 0.5\n"})
+    listed = load_split(data, "val")  # a background image, then a drone's
+    split = Split(listed.images + listed.images[:1], listed.labels + listed.labels[:1], [])
+    ds = YoloDataset(split, 32, None, cache=True)
+    reads = []
+    monkeypatch.setattr(
+        "vswarm_train.data.read_gray", lambda p: reads.append(p) or np.zeros((48, 64), np.uint8)
+    )
+    ds.image(0), ds.image(2), ds.image(1)
+    assert reads == [split.images[0], split.images[1]]

@@ -281,3 +281,28 @@ def test_ddp_two_cpu_processes(tiny_data, tmp_path):
         ddp_box = float(next(csv.DictReader(f))["train/box_loss"])
     single = train(_cfg(tiny_data, tmp_path, "single", epochs=1), Hyp())
     assert ddp_box == pytest.approx(single.last_epoch["train/box_loss"], rel=0.15)
+
+
+def test_a_background_share_repeats_the_training_split_only(three_drones_and_a_background):
+    """3 drone frames and 1 background, share 0.5: ceil(0.5 x 3 / (0.5 x 1)) = 3 showings of
+    the background, 3 of 6 images; validation keeps its 4. The run says so."""
+    from vswarm_train.train import load_splits
+
+    data = three_drones_and_a_background
+    lines = []
+    train_split, val_split = load_splits(
+        TrainConfig(data=data, background_share=0.5), 1, lines.append
+    )
+    assert len(train_split.images) == 6 and len(val_split.images) == 4
+    assert train_split.images.count(data.parent / "images" / "f" / "3.png") == 3
+    assert lines == [
+        "background share 0.5: 1 background images of 4, each 3 times an epoch: 3 of 6 (0.500)"
+    ]
+    train_split, _ = load_splits(TrainConfig(data=data), 1, lines.append)
+    assert len(train_split.images) == 4 and len(lines) == 1  # the default 0: each once, silent
+
+
+@pytest.mark.parametrize("share", [1.0, -0.1])
+def test_a_background_share_outside_zero_to_one_is_refused(share):
+    with pytest.raises(ValueError, match=rf"background_share must lie in \[0, 1\), got {share}"):
+        TrainConfig(data=Path("d.yaml"), background_share=share)

@@ -74,6 +74,9 @@ def train(
     exist_ok: Annotated[bool, o.opt(TrainConfig, "exist_ok")] = False,
     resume: Annotated[Path | None, o.opt(TrainConfig, "resume")] = None,
     val_every: Annotated[int, o.opt(TrainConfig, "val_every")] = TrainConfig.val_every,
+    background_share: Annotated[
+        float, o.opt(TrainConfig, "background_share")
+    ] = TrainConfig.background_share,
     skip_bad: Annotated[bool, o.opt(TrainConfig, "skip_bad")] = False,
     seed: Annotated[int, o.opt(TrainConfig, "seed")] = TrainConfig.seed,
 ) -> None:
@@ -101,6 +104,7 @@ def train(
         exist_ok=exist_ok,
         resume=resume,
         val_every=val_every,
+        background_share=background_share,
         skip_bad=skip_bad,
         seed=seed,
     )
@@ -117,6 +121,7 @@ def train(
                 pretrained=weights is not None,
                 hyp_file=hyp,
                 overrides=overrides,
+                background_share=background_share,
             )
             show.console.print(why)
             return chosen

@@ -9,6 +9,7 @@ cxcywh; a batch's targets are rows [image index, class, cx, cy, w, h].
 
 from __future__ import annotations
 
+import math
 import random
 from dataclasses import dataclass
 from pathlib import Path
@@ -86,6 +87,29 @@ def load_split(data_yaml: Path, split: str, skip_bad: bool = False, num_classes:
     return out
 
 
+def with_background_share(split: Split, share: float) -> Split:
+    """``split`` with each background image (no labels) listed r times, the least r that makes
+    them ``share`` of its images or more; ``split`` itself where they are that already, where it
+    has none, or where ``share`` is 0.
+
+    A run on every frame that ``vswarm label`` keeps sees a fraction of an epoch of thousands of
+    drone frames, and so a few dozen of a few hundred background images: too few to learn what
+    is not a drone. E.g. 13,700 drone frames and 515 background images, share 0.2: r = ceil(0.2
+    x 13,700 / (0.8 x 515)) = ceil(6.65) = 7, so 3,605 of 17,305 images (0.208)."""
+    backgrounds = [k for k, labels in enumerate(split.labels) if len(labels) == 0]
+    drones = len(split.images) - len(backgrounds)
+    if not backgrounds or len(backgrounds) >= share * len(split.images):
+        return split
+    # less 1e-9: a float's last bit (0.2 x 12 / 0.8 = 3.0000000000000004) must not add a repeat
+    repeats = math.ceil(share * drones / ((1 - share) * len(backgrounds)) - 1e-9)
+    extra = [k for k in backgrounds for _ in range(repeats - 1)]
+    return Split(
+        split.images + [split.images[k] for k in extra],
+        split.labels + [split.labels[k] for k in extra],
+        split.bad,
+    )
+
+
 def read_gray(path: Path) -> np.ndarray:
     image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
     if image is None:
@@ -101,18 +125,20 @@ class YoloDataset(torch.utils.data.Dataset):
         self.size = size
         self.augment = augment
         self.transform = photometric(augment) if augment else None
-        self.cache: dict[int, np.ndarray] | None = {} if cache else None
+        # by path: a background image listed r times (``with_background_share``) is kept once
+        self.cache: dict[Path, np.ndarray] | None = {} if cache else None
         self.epoch = 0
 
     def __len__(self) -> int:
         return len(self.split.images)
 
     def image(self, i: int) -> np.ndarray:
-        if self.cache is not None and i in self.cache:
-            return self.cache[i]
-        img = read_gray(self.split.images[i])
+        path = self.split.images[i]
+        if self.cache is not None and path in self.cache:
+            return self.cache[path]
+        img = read_gray(path)
         if self.cache is not None:
-            self.cache[i] = img
+            self.cache[path] = img
         return img
 
     def letterboxed(self, i: int, original: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

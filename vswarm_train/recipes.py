@@ -14,7 +14,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from .data import load_split
+from .data import load_split, with_background_share
 from .errors import SettingsError
 from .shipped import config_file
 from .train_config import Hyp
@@ -75,12 +75,17 @@ def run_hyperparameters(
     pretrained: bool,
     hyp_file: Path | None = None,
     overrides: dict[str, str] | None = None,
+    background_share: float = 0.0,
 ) -> tuple[Hyp, str]:
     """(hyperparameters, why): ``hyp_file`` where given, else the ``recipe``'s file (``auto``
-    counts the training images of ``data`` and asks whether the run starts from ``pretrained``
-    weights), then ``overrides`` (``Hyp.load``)."""
+    counts the training images of ``data`` an epoch shows, with the run's ``background_share``,
+    and asks whether the run starts from ``pretrained`` weights), then ``overrides``
+    (``Hyp.load``)."""
     if hyp_file is not None:
         return Hyp.load(hyp_file, overrides), f"hyperparameters from {hyp_file}"
-    images = len(load_split(Path(data), "train", skip_bad=True).images) if recipe == "auto" else 0
+    images = 0
+    if recipe == "auto":
+        split = load_split(Path(data), "train", skip_bad=True)
+        images = len(with_background_share(split, background_share).images)
     choice = choose_recipe(recipe, train_images=images, epochs=epochs, pretrained=pretrained)
     return Hyp.load(choice.path, overrides), choice.reason

@@ -31,7 +31,15 @@ from torch.utils.data.distributed import DistributedSampler
 from .budget import SAVE_SECONDS, TimeBudget, affordable_epochs, planned_epochs, probe_speed
 from .checkpoints import checkpoint_state, new_run_folder, restore, resume_state, save_checkpoint
 from .darknet import build_model, load_weights_into
-from .data import Split, YoloDataset, collate, load_split, seed_worker, to_input
+from .data import (
+    Split,
+    YoloDataset,
+    collate,
+    load_split,
+    seed_worker,
+    to_input,
+    with_background_share,
+)
 from .errors import SettingsError
 from .evaluate import evaluate
 from .faults import kill_point
@@ -179,12 +187,21 @@ def distributed_setup(requested: str) -> tuple[int, int, torch.device]:
 def load_splits(cfg: TrainConfig, classes: int, log: Callable[[str], None]) -> tuple[Split, Split]:
     """The training and validation splits, labels checked (each label file skipped with
     ``skip_bad`` is logged)."""
-    train_split = load_split(Path(cfg.data), "train", cfg.skip_bad, classes)
+    listed = load_split(Path(cfg.data), "train", cfg.skip_bad, classes)
     val_split = load_split(Path(cfg.data), "val", cfg.skip_bad, classes)
-    for problem in train_split.bad + val_split.bad:
+    for problem in listed.bad + val_split.bad:
         log(f"warning: skipped {problem}")
-    if not train_split.images:
+    if not listed.images:
         raise FormatError(f"{cfg.data}: the train split holds no images")
+    train_split = with_background_share(listed, cfg.background_share)
+    if train_split is not listed:
+        backgrounds = sum(len(labels) == 0 for labels in listed.labels)
+        shown = len(train_split.images) - len(listed.images) + backgrounds
+        log(
+            f"background share {cfg.background_share:g}: {backgrounds} background images of "
+            f"{len(listed.images)}, each {shown // backgrounds} times an epoch: {shown} of "
+            f"{len(train_split.images)} ({shown / len(train_split.images):.3f})"
+        )
     return train_split, val_split
 
 

@@ -76,12 +76,19 @@ class TrainConfig(RunOutput):
         None, "a run folder to continue from weights/last.pt, with its own settings (args.yaml)"
     )
     val_every: int = setting(1, "epochs between validations (the last epoch always validates)")
+    background_share: float = setting(
+        0.0,
+        "the least share of an epoch's images that are background images (empty label files, "
+        "`vswarm label --background`), each listed as often as that takes; 0: each once. 0.2 "
+        "on every labelled frame cut false positives threefold (README section 5)",
+    )
     skip_bad: bool = setting(False, "train on the rest when some label files are malformed")
     seed: int = setting(0, "random seed")
 
     def __post_init__(self) -> None:
         no_data = self.data is None and self.resume is None
         bad_time = self.time is not None and not self.time > 0
+        bad_share = not 0 <= self.background_share < 1
         check_settings(
             "training settings",
             self,
@@ -91,6 +98,11 @@ class TrainConfig(RunOutput):
             problems=[
                 *(["data must be given unless resuming"] if no_data else []),
                 *([f"time must be positive minutes, got {self.time}"] if bad_time else []),
+                *(
+                    [f"background_share must lie in [0, 1), got {self.background_share}"]
+                    if bad_share
+                    else []
+                ),
             ],
         )
 
