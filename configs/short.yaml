@@ -46,7 +46,9 @@ lr0: 0.002               # AdamW's step is about lr0 per weight, whatever the gr
                          # the training seed moves the mean, so the second split was not run)
 lrf: 0.05                # as the paper: cosine to 5 % of lr0 (cross-validated, fold seed 0
                          # only, 0.2: AP@0.5 0.786 +- 0.029, folds 0.807, 0.799, 0.753, paired
-                         # -0.027, -0.056, -0.023, recall at 0.5 0.728: a loss on every fold)
+                         # -0.027, -0.056, -0.023, recall at 0.5 0.728: a loss on every fold;
+                         # 0.01, stopped after two folds: 0.794, 0.816, paired -0.040, -0.039,
+                         # recall at 0.5 0.796, 0.741: a loss either way)
 momentum: 0.9            # AdamW beta1 (Ultralytics' AdamW choice)
 weight_decay: 0.0005     # as the paper (AdamW: decoupled, on convolution weights only)
 warmup_epochs: 1.0       # a short run cannot spend 3 epochs warming up ...
