@@ -80,7 +80,7 @@ class TrainConfig(RunOutput):
         0.0,
         "the least share of an epoch's images that are background images (empty label files, "
         "`vswarm label --background`), each listed as often as that takes; 0: each once. 0.2 "
-        "on every labelled frame cut false positives 2.6-fold on one fold (README section 2)",
+        "on every labelled frame: false positives 1.9-2.6 times fewer (README section 5)",
     )
     skip_bad: bool = setting(False, "train on the rest when some label files are malformed")
     seed: int = setting(0, "random seed")
