@@ -44,14 +44,20 @@ def require_shared(path: Path) -> Path:
     pytest.skip(f"{message} (set {REQUIRE_SHARED}=1 to make this a failure)")
 
 
+def yolo_folder(root: Path, lines: dict[str, str]) -> Path:
+    """data.yaml of black 64 x 48 frames ``images/f/<name>.png``, one per entry of ``lines``
+    (name: the text of its label file; "" a background image), train and val alike."""
+    for name, text in lines.items():
+        (root / "images" / "f").mkdir(parents=True, exist_ok=True)
+        (root / "labels" / "f").mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(root / "images" / "f" / f"{name}.png"), np.zeros((48, 64), np.uint8))
+        (root / "labels" / "f" / f"{name}.txt").write_text(text)
+    write_data_yaml(root / "data.yaml", root, ["images/f"], ["images/f"])
+    return root / "data.yaml"
+
+
 @pytest.fixture
 def three_drones_and_a_background(tmp_path) -> Path:
-    """data.yaml of four black 64 x 48 frames in ``images/f`` (train and val alike): 0-2 with a
-    box each, 3 a background image (an empty label file)."""
-    for sub in ("images", "labels"):
-        (tmp_path / sub / "f").mkdir(parents=True)
-    for k, text in enumerate(["0 0.5 0.5 0.2 0.2\n"] * 3 + [""]):
-        cv2.imwrite(str(tmp_path / "images" / "f" / f"{k}.png"), np.zeros((48, 64), np.uint8))
-        (tmp_path / "labels" / "f" / f"{k}.txt").write_text(text)
-    write_data_yaml(tmp_path / "data.yaml", tmp_path, ["images/f"], ["images/f"])
-    return tmp_path / "data.yaml"
+    """``yolo_folder`` of frames 0-2 with a box each and 3, a background image."""
+    box = "0 0.5 0.5 0.2 0.2\n"
+    return yolo_folder(tmp_path, {"0": box, "1": box, "2": box, "3": ""})

@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
+from tests.conftest import yolo_folder
 from vswarm_train.augment import AugmentConfig, mosaic, paste_drones
 from vswarm_train.data import (
     Split,
@@ -119,18 +120,8 @@ def test_mosaic_scale_jitter_changes_the_drone_sizes():
     assert widths[0.5].max() <= 61 and widths[0.5].max() > 50
 
 
-def _dataset(tmp_path, lines: dict[str, str]):
-    for name, text in lines.items():
-        (tmp_path / "images" / "f").mkdir(parents=True, exist_ok=True)
-        (tmp_path / "labels" / "f").mkdir(parents=True, exist_ok=True)
-        cv2.imwrite(str(tmp_path / "images" / "f" / f"{name}.png"), np.zeros((48, 64), np.uint8))
-        (tmp_path / "labels" / "f" / f"{name}.txt").write_text(text)
-    write_data_yaml(tmp_path / "data.yaml", tmp_path, ["images/f"], ["images/f"])
-    return tmp_path / "data.yaml"
-
-
 def test_bad_label_names_file_and_line(tmp_path):
-    data = _dataset(
+    data = yolo_folder(
         tmp_path, {"a": "0 0.5 0.5 0.1 0.1\n", "b": "0 0.5 0.5 0.1 0.1\n0 1.2 0.5 0.1 0.1\n"}
     )
     with pytest.raises(FormatError, match=r"b\.txt:2: box outside"):
@@ -140,7 +131,7 @@ def test_bad_label_names_file_and_line(tmp_path):
 
 
 def test_class_out_of_range_and_escape(tmp_path):
-    data = _dataset(tmp_path, {"a": "3 0.5 0.5 0.1 0.1\n"})
+    data = yolo_folder(tmp_path, {"a": "3 0.5 0.5 0.1 0.1\n"})
     with pytest.raises(FormatError, match=r"a\.txt:1: class 3"):
         load_split(data, "train")
     write_data_yaml(tmp_path / "evil.yaml", tmp_path, ["../../etc"], [])
@@ -149,7 +140,7 @@ def test_class_out_of_range_and_escape(tmp_path):
 
 
 def test_background_and_validation_letterbox(tmp_path):
-    data = _dataset(tmp_path, {"a": "", "b": "0 0.5 0.5 0.25 0.5\n"})
+    data = yolo_folder(tmp_path, {"a": "", "b": "0 0.5 0.5 0.25 0.5\n"})
     split = load_split(data, "val")
     ds = YoloDataset(split, 32, None)
     img, lab, _, shape = ds[1]
@@ -258,7 +249,7 @@ def test_background_share_leaves_a_split_that_needs_no_repeat(drones, background
 def test_a_repeated_background_is_read_and_cached_once(tmp_path, monkeypatch):
     """A background image listed twice (``with_background_share``) is read once with
     ``cache``: the cache is by path, not by index."""
-    data = _dataset(tmp_path, {"a": "", "b": "0 0.5 0.5 0.25 0.5\n"})
+    data = yolo_folder(tmp_path, {"a": "", "b": "0 0.5 0.5 0.25 0.5\n"})
     listed = load_split(data, "val")  # a background image, then a drone's
     split = Split(listed.images + listed.images[:1], listed.labels + listed.labels[:1], [])
     ds = YoloDataset(split, 32, None, cache=True)
