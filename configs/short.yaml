@@ -63,6 +63,7 @@ warmup_bias_lr: 0.1      # as the paper (under AdamW every bias, BatchNorm's too
                          # AP@0.5 0.767 +- 0.025, folds 0.777, 0.786, 0.738; recall at 0.5
                          # 0.512 +- 0.123; paired by fold 0.000, -0.043, -0.023: it stays)
 warmup_momentum: 0.9     # as the paper (AdamW keeps its betas; SGD only)
+heads_first: 0.0         # as the paper: every layer steps from the first update
 box: 3.54                # as the paper: 64.3 * k_bal, k_bal = 0.055 (cross-validated, fold
                          # seed 0 only, twice, 7.08: AP@0.5 0.790 +- 0.029, folds 0.799, 0.814,
                          # 0.758, paired +0.012, -0.043, -0.012, recall at 0.5 0.707 +- 0.037

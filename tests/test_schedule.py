@@ -19,6 +19,7 @@ from vswarm_train.schedule import (
     get_lr,
     get_momentum,
     group,
+    heads_only,
     make_optimizer,
     mosaic_at,
     set_schedule,
@@ -112,3 +113,23 @@ def test_learning_rate_of_an_iteration_hand_worked():
     set_schedule(opt, 0.5, 0, 10, hyp)
     assert [g["lr"] for g in opt.param_groups] == pytest.approx([0.005, 0.005, 0.055])
     assert group(opt, "biases")["momentum"] == pytest.approx(0.9185)
+
+
+def test_heads_first_is_a_share_of_the_run():
+    """heads_first 0.2 of 10 epochs: epochs 0 and 1 (0.0, 0.1 of the run) train the heads only,
+    epoch 2 (0.2, not under 0.2) everything; on a time budget (E = 1) the clock's share decides:
+    0.19 of it spent, heads only, 0.21 all. 0, the paper's, never holds the body."""
+    hyp = Hyp(heads_first=0.2)
+    assert [heads_only(e, 10, hyp) for e in range(4)] == [True, True, False, False]
+    assert (heads_only(0.19, 1.0, hyp), heads_only(0.21, 1.0, hyp)) == (True, False)
+    assert not heads_only(0, 10, Hyp())
+
+
+def test_body_parameters_leave_out_the_heads():
+    """YOLOv3-tiny has two heads (the 1x1 convolutions before [yolo] layers 16 and 23), each a
+    weight and a bias: the body holds every other parameter."""
+    model = build_model(CFG)
+    body = {id(p) for p in model.body_parameters()}
+    heads = [p for i in model.head_indices() for p in model.module_list[i].parameters()]
+    assert len(heads) == 4 and not any(id(p) in body for p in heads)
+    assert len(body) == len(list(model.parameters())) - 4

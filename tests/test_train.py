@@ -14,9 +14,10 @@ from vswarm_train.checkpoints import load_checkpoint
 from vswarm_train.darknet import build_model
 from vswarm_train.data import YoloDataset, collate, load_split, to_input
 from vswarm_train.evaluate import evaluate
-from vswarm_train.loss import compute_loss
+from vswarm_train.loss import YoloLoss, compute_loss
+from vswarm_train.schedule import make_optimizer
 from vswarm_train.synth import FlightConfig, write_dataset
-from vswarm_train.train import Hyp, TrainConfig, train
+from vswarm_train.train import Hyp, Plan, TrainConfig, train, train_one_epoch
 
 CFG = Path(__file__).resolve().parents[1] / "configs" / "yolov3-tiny.cfg"
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
@@ -306,3 +307,31 @@ def test_a_background_share_repeats_the_training_split_only(three_drones_and_a_b
 def test_a_background_share_outside_zero_to_one_is_refused(share):
     with pytest.raises(ValueError, match=rf"background_share must lie in \[0, 1\), got {share}"):
         TrainConfig(data=Path("d.yaml"), background_share=share)
+
+
+def test_heads_first_holds_the_body_still_then_lets_it_learn(tiny_data):
+    """heads_first 0.5 of a 2-epoch run: through epoch 0 (0 / 2 < 0.5) only the two heads'
+    convolutions step and every body parameter keeps its starting value exactly; in epoch 1
+    (1 / 2, not under 0.5) the body steps too. AdamW, an update every batch, a 1-batch warm-up
+    (the first step moves only the biases, the rest from the second on)."""
+    hyp = Hyp(heads_first=0.5, optimizer="adamw", lr0=0.002, nominal_batch=4, multiscale=False)
+    model = build_model(CFG)
+    loader = torch.utils.data.DataLoader(
+        YoloDataset(load_split(tiny_data, "train"), 128, hyp), batch_size=4, collate_fn=collate
+    )
+    assert len(loader) >= 2
+    plan = Plan(hyp, epochs=2, warmup=1, batch=4, size=128, device=torch.device("cpu"))
+    optimizer, loss_fn = make_optimizer(model, hyp), YoloLoss(model, hyp)
+    heads = [p for i in model.head_indices() for p in model.module_list[i].parameters()]
+
+    def values(params):
+        return [p.detach().clone() for p in params]
+
+    body0, heads0 = values(model.body_parameters()), values(heads)
+    done = train_one_epoch(model, loss_fn, optimizer, loader, 0, 0, plan)["iteration"]
+    body1 = values(model.body_parameters())
+    assert all(torch.equal(a, b) for a, b in zip(body0, body1, strict=True))
+    assert not any(torch.equal(a, b) for a, b in zip(heads0, values(heads), strict=True))
+    train_one_epoch(model, loss_fn, optimizer, loader, 1, done, plan)
+    moved = [not torch.equal(a, b) for a, b in zip(body1, model.body_parameters(), strict=True)]
+    assert sum(moved) > len(moved) / 2

@@ -167,6 +167,11 @@ class Darknet(nn.Module):
         """The linear convolutions right before each [yolo] layer."""
         return [i - 1 for i in self.yolo_indices]
 
+    def body_parameters(self) -> list[nn.Parameter]:
+        """Every parameter but the heads' (``head_indices``): what ``heads_first`` holds still."""
+        heads = {id(p) for i in self.head_indices() for p in self.module_list[i].parameters()}
+        return [p for p in self.parameters() if id(p) not in heads]
+
     @torch.no_grad()
     def initialise_heads(self) -> None:
         """Objectness bias -4.5; with one class, class weights 0 and bias 20 (probability 1).

@@ -49,6 +49,12 @@ class ScheduleConfig:
     nominal_batch: int = setting(
         64, "images: gradients accumulate to this many per optimiser step (paper: 64)"
     )
+    heads_first: float = setting(
+        0.0,
+        "share of the run at its start in which only the detection heads (the convolution "
+        "before each [yolo] layer) step, the rest held at the weights it started from: new "
+        "heads settle before their gradients reach pretrained features (paper: 0, none)",
+    )
     ema_decay: float = setting(0.9999, "EMA decay d(u) = ema_decay (1 - exp(-u / ramp))")
     ema_ramp: float = setting(
         2000.0, "updates: the EMA's ramp, at most ema_ramp_max_fraction of the run's updates"
@@ -73,7 +79,13 @@ class ScheduleConfig:
                 "warmup_bias_lr",
             ),
             "unit": ("lrf", "ema_ramp_max_fraction", "ema_window_max_fraction"),
-            "probability": ("momentum", "warmup_momentum", "warmup_max_fraction", "ema_decay"),
+            "probability": (
+                "momentum",
+                "warmup_momentum",
+                "warmup_max_fraction",
+                "heads_first",
+                "ema_decay",
+            ),
             "problems": [f"optimizer must be one of {OPTIMIZERS}"] if bad else [],
         }
 
@@ -97,6 +109,12 @@ def get_lr(group: str, warmed: float, epoch: float, epochs: float, cfg) -> float
         return lr
     start = cfg.warmup_bias_lr if group == "biases" else 0.0
     return start + warmed * (lr - start)
+
+
+def heads_only(epoch: float, epochs: float, cfg) -> bool:
+    """Whether only the heads step now (``heads_first``): while e / E, the run's share done
+    (per epoch, or on the clock for a time budget, as ``get_lr`` reads it), is under it."""
+    return epoch / epochs < cfg.heads_first
 
 
 def get_momentum(warmed: float, cfg) -> float:

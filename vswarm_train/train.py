@@ -60,6 +60,7 @@ from .schedule import (
     accumulation,
     ema_settings,
     group,
+    heads_only,
     make_optimizer,
     mosaic_at,
     set_schedule,
@@ -117,6 +118,7 @@ def train_one_epoch(
     core = model.module if hasattr(model, "module") else model
     hyp, device, scaler = plan.hyp, plan.device, plan.scaler
     sizes, size_rng, size = multiscale_sizes(plan.size), random.Random(epoch), plan.size
+    body = core.body_parameters() if hyp.heads_first else []
     totals, count, seen, waited = np.zeros(2), 0, 0, 0.0
     t0 = fetched = time.perf_counter()
     optimizer.zero_grad()
@@ -139,6 +141,9 @@ def train_one_epoch(
         (scaler.scale(scaled) if scaler else scaled).backward()
         iteration += 1
         if iteration % accumulate == 0:
+            if heads_only(*plan.position(epoch), hyp):
+                for p in body:  # SGD and AdamW skip a parameter with no gradient: no step or decay
+                    p.grad = None
             if scaler:
                 scaler.step(optimizer)
                 scaler.update()
