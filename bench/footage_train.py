@@ -68,14 +68,21 @@ def kept_frames(root: Path, clip: str, n: int) -> list[str]:
     return [f"auto/images/{clip}/frame_{i:06d}.png" for i in kept]
 
 
+def negative_halves() -> tuple[list[Path], list[Path]]:
+    """(the negative clips to train on as background, the others, scored): alternate ones of
+    the sorted list, so that each half has birds, airplanes and helicopters."""
+    videos = sorted(NEGATIVES.glob("*.mp4"))
+    return videos[::2], videos[1::2]
+
+
 def split_negatives(tmp: Path) -> tuple[list[Path], Path]:
     """(the negative clips to train on as background, a folder linking the others to score)."""
-    videos = sorted(NEGATIVES.glob("*.mp4"))
+    background, others = negative_halves()
     scored = tmp / "negatives"
     scored.mkdir()
-    for v in videos[1::2]:
+    for v in others:
         (scored / v.name).symlink_to(v)
-    return videos[::2], scored
+    return background, scored
 
 
 def run_fold(args, root: Path, data: Path, name: str, negatives: Path) -> dict:

@@ -64,6 +64,10 @@ warmup_bias_lr: 0.1      # as the paper (under AdamW every bias, BatchNorm's too
                          # 0.512 +- 0.123; paired by fold 0.000, -0.043, -0.023: it stays)
 warmup_momentum: 0.9     # as the paper (AdamW keeps its betas; SGD only)
 heads_first: 0.0         # as the paper: every layer steps from the first update
+                         # (cross-validated, fold seed 0 only, 0.2, the heads alone for the
+                         # first 2 epochs of 10: AP@0.5 0.776 +- 0.024, folds 0.790, 0.789,
+                         # 0.747, paired -0.044, -0.066, -0.029, recall at 0.5 0.707: a loss
+                         # on every fold)
 box: 3.54                # as the paper: 64.3 * k_bal, k_bal = 0.055 (cross-validated, fold
                          # seed 0 only, twice, 7.08: AP@0.5 0.790 +- 0.029, folds 0.799, 0.814,
                          # 0.758, paired +0.012, -0.043, -0.012, recall at 0.5 0.707 +- 0.037

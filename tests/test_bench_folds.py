@@ -1,6 +1,7 @@
 """bench/train_quality.py's cross-validation by clip: how the clips are dealt into folds, and
 when two runs' folds may be paired. Every lever the recipes keep is judged by these two rules,
-so they are tested like library code; and how bench/footage_train.py states a spread."""
+so they are tested like library code; how bench/footage_train.py states a spread, and where
+bench/negative_objects.py puts a false positive."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import sys
 from collections import Counter
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 BENCH = Path(__file__).resolve().parents[1] / "bench"
@@ -172,3 +174,43 @@ def test_footage_refuses_a_background_share_of_one():
     result = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert result.returncode == 2, result.stderr
     assert "--background-share must lie in [0, 1), got 1.0" in result.stderr
+
+
+@pytest.fixture(scope="module")
+def no(ft):
+    import negative_objects  # bench/, on the path while ft is
+
+    return negative_objects
+
+
+def test_negative_false_positives_by_place_hand_worked(no):
+    """Four frames of one negative clip, a bird boxed at x 100-110 in the first three and
+    unlabelled in the fourth. A lamp at x 0-10 in every frame (score 0.9): still, 4. A box at
+    x 105-115 on the bird in frames 0 and 1 (0.8): on the object, 2, though at one place in
+    half the frames (the object comes first). A box at x 300, 400, 500 in frames 0-2 (0.7),
+    each at its place once: elsewhere, 3; the same box over where the bird was, in frame 3,
+    is elsewhere too (no label there). At 0.75 the moving ones are gone: 4, 2, 0."""
+
+    def box(x, score):
+        return [x, 10, x + 10, 20, score]
+
+    frames = [
+        np.array([box(0, 0.9), box(105, 0.8), box(300, 0.7)]),
+        np.array([box(0, 0.9), box(105, 0.8), box(400, 0.7)]),
+        np.array([box(0, 0.9), box(500, 0.7)]),
+        np.array([box(0, 0.9), box(100, 0.7)]),
+    ]
+    bird = np.array([[100.0, 10, 110, 20]])
+    objects = [bird, bird, bird, np.zeros((0, 4))]
+    assert no.places(frames, objects, 0.5) == {"object": 2, "still": 4, "elsewhere": 4}
+    assert no.places(frames, objects, 0.75) == {"object": 2, "still": 4, "elsewhere": 0}
+
+
+def test_negative_object_boxes_read_one_based_corners(no, tmp_path):
+    """labels/<clip>.csv gives x, y 1-based (MATLAB's): x 11, y 21, w 5, h 4 is [10, 20,
+    15, 24] in 0-based pixels."""
+    (tmp_path / "labels").mkdir()
+    (tmp_path / "videos").mkdir()
+    (tmp_path / "labels" / "V_BIRD_001.csv").write_text("frame,x,y,w,h\n7,11,21,5,4\n")
+    boxes = no.object_boxes(tmp_path / "videos" / "V_BIRD_001.mp4")
+    assert list(boxes) == [7] and boxes[7].tolist() == [[10.0, 20.0, 15.0, 24.0]]

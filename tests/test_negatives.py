@@ -18,6 +18,7 @@ from vswarm_train.negatives import (
     negative_frames,
     negative_media,
     still_count,
+    still_flags,
 )
 
 CFG = Path(__file__).resolve().parents[1] / "configs" / "yolov3-tiny.cfg"
@@ -118,6 +119,9 @@ def test_still_false_positives_hand_worked():
         for k in range(4)
     ]
     assert still_count(frames, 0.5) == 2 and still_count(frames, 0.25) == 3
+    # which ones, frame by frame, of each frame's detections above 0.5 (lamp first, then bird)
+    flags = [f.tolist() for f in still_flags(frames, 0.5)]
+    assert flags == [[True, False], [True, False], [False], [False]]
     near = [np.array([_box(2 * (k % 2), 0.9)]) for k in range(4)]
     far = [np.array([_box(6 * (k % 2), 0.9)]) for k in range(4)]
     assert still_count(near, 0.5) == 4 and still_count(far, 0.5) == 4

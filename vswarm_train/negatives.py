@@ -170,21 +170,26 @@ def false_positives_per_frame(
 
 def still_count(frames: Sequence[np.ndarray], confidence: float) -> int:
     """Of one source's frames (each its (k, 5) detections [x1, y1, x2, y2, score]), the
-    detections above ``confidence`` that are still: a detection above it at the same place
+    detections above ``confidence`` that are still (``still_flags``)."""
+    return int(sum(f.sum() for f in still_flags(frames, confidence)))
+
+
+def still_flags(frames: Sequence[np.ndarray], confidence: float) -> list[np.ndarray]:
+    """Per frame of one source (each its (k, 5) detections [x1, y1, x2, y2, score]), which of
+    its detections above ``confidence`` are still: a detection above it at the same place
     (IoU >= STILL_IOU) in at least STILL_SHARE of the frames, its own included. None where
     the source has fewer than STILL_MIN_FRAMES frames."""
-    if len(frames) < STILL_MIN_FRAMES:
-        return 0
     kept = [f[f[:, 4] > confidence, :4] for f in frames]
+    sizes = [len(b) for b in kept]
+    if len(frames) < STILL_MIN_FRAMES or not sum(sizes):
+        return [np.zeros(n, bool) for n in sizes]
     boxes = np.concatenate(kept)
-    if not len(boxes):
-        return 0
-    frame_of = np.repeat(np.arange(len(kept)), [len(b) for b in kept])
+    frame_of = np.repeat(np.arange(len(kept)), sizes)
     overlaps = pairwise_iou(boxes, boxes) >= STILL_IOU  # (B, B)
     seen_in = np.zeros((len(boxes), len(kept)), bool)  # frames with a box at each one's place
     rows, cols = np.nonzero(overlaps)
     seen_in[rows, frame_of[cols]] = True
-    return int((seen_in.mean(1) >= STILL_SHARE).sum())
+    return np.split(seen_in.mean(1) >= STILL_SHARE, np.cumsum(sizes)[:-1])
 
 
 def score_negatives(predict, ecfg, report: dict, points, on_batch=None):
