@@ -133,6 +133,9 @@ scale: 0.5               # each mosaic tile's long side x U(0.5, 1.5): drones at
                          # -0.056, recall 0.722: each way a gain on the first split and a loss
                          # on the second, so 0.5 stays)
 multiscale: false        # one size: a short run has no updates to spare on sizes it never flies at
+                         # (cross-validated, fold seed 0 only, true, sizes 288-608 about 416:
+                         # stopped after two folds, AP@0.5 0.714, 0.812, paired -0.120, -0.043,
+                         # recall at 0.5 0.750, 0.806, paired -0.037, +0.019: a loss)
 optimizer: adamw         # Ultralytics' optimizer=auto also takes AdamW below 10,000 updates
 obj_target: one          # objectness learns 1 at every positive, not its box's GIoU: scores clear
                          # the flight stack's 0.5 while boxes are still rough
