@@ -51,6 +51,9 @@ lrf: 0.05                # as the paper: cosine to 5 % of lr0 (cross-validated, 
                          # recall at 0.5 0.796, 0.741: a loss either way)
 momentum: 0.9            # AdamW beta1 (Ultralytics' AdamW choice)
 weight_decay: 0.0005     # as the paper (AdamW: decoupled, on convolution weights only)
+                         # (cross-validated, fold seed 0 only, 0.05, AdamW's usual order:
+                         # AP@0.5 0.818 +- 0.044, folds 0.805, 0.867, 0.782, paired -0.029,
+                         # +0.012, +0.006, recall at 0.5 0.772: -0.004 in the mean, no gain)
 warmup_epochs: 1.0       # a short run cannot spend 3 epochs warming up ...
 warmup_iterations: 100   # ... nor 500 batches
 warmup_max_fraction: 0.1 # and at most a tenth of the run, as the paper's setting
