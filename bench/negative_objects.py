@@ -39,6 +39,7 @@ from vswarm_train.sizes import fit_long_side, flight_input
 from vswarm_train.thresholds import DEPLOY_CONF, DEPLOY_IOU, recommended_thresholds
 
 PLACES = ("object", "still", "elsewhere")
+HEADINGS = ("on the object", "still", "elsewhere")  # the table's, one per place
 
 
 def object_boxes(video: Path) -> dict[int, np.ndarray]:
@@ -113,7 +114,7 @@ def main() -> None:
     print(
         f"{args.weights}: {len(clips)} negative clips, {frames} frames, recommended {recommended}"
     )
-    print("| confidence | clip | frames | false positives a frame | on the object | still | else |")
+    print(f"| confidence | clip | frames | false positives a frame | {' | '.join(HEADINGS)} |")
     print("|---:|---|---:|---:|---:|---:|---:|")
     for c in confs:
         total = dict.fromkeys(PLACES, 0)
