@@ -71,16 +71,17 @@ def places(
 
 
 @torch.no_grad()
-def clip_detections(predict, video: Path, every: int, long_side: int, floor: float):
+def clip_detections(predict, video: Path, every: int, size: tuple[int, int], floor: float):
     """(per scored frame its (k, 5) detections above ``floor`` in frame pixels, its object
-    boxes) for every ``every``-th frame of ``video``, fed as the flight stack feeds them."""
+    boxes) for every ``every``-th frame of ``video``, fed as the flight stack feeds them:
+    stretched to ``size`` (width, height), the input ``predict`` was made for."""
+    width, height = size
     labelled = object_boxes(video)
     detections, objects = [], []
     for frame in VideoSource(video).frames():
         if frame.index % every:
             continue
         h, w = frame.image.shape
-        width, height = fit_long_side(long_side, w, h)
         x = to_input(torch.from_numpy(flight_input(frame.image, width, height))[None, None], "cpu")
         (d,) = postprocess(predict(x).float(), floor, DEPLOY_IOU, COCO_MAX_DETS)
         d = d[:, :5].numpy().copy()
@@ -108,7 +109,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         predict = make_predictor(args.weights, MODEL_CFG, width=width, height=height, tmp=Path(tmp))
         clips = {
-            v.stem: clip_detections(predict, v, args.every, args.img, min(confs)) for v in scored
+            v.stem: clip_detections(predict, v, args.every, (width, height), min(confs))
+            for v in scored
         }
     frames = sum(len(d) for d, _ in clips.values())
     print(
