@@ -113,7 +113,10 @@ close_mosaic: 5          # the last 5 epochs see whole frames, as validation and
                          # 0.716: a loss on every fold; 7, fold seed 0 only, against 5: 0.793
                          # +- 0.052, folds 0.795, 0.845, 0.740, paired -0.039, -0.011, -0.036,
                          # recall 0.759: a loss on every fold). A run of at most 5 epochs (a --time
-                         # run on many frames) never sees a mosaic.
+                         # run on many frames) never sees a mosaic (measured, bench/footage_train.py
+                         # --per-clip 0 --time 20 --fold 1 --background --background-every 3, 0:
+                         # mosaic for the whole 0.3 epochs: AP@0.5 0.786 against 0.812, within the
+                         # 0.047 that the training seed moves that path's fold 2).
 brightness: 0.36         # as the paper (cross-validated, fold seed 0 only, 0.6: AP@0.5
                          # 0.827 +- 0.038, folds 0.807, 0.871, 0.804, paired -0.027, +0.016,
                          # +0.028, recall at 0.5 0.778, paired +0.012: +0.005 in the mean,
@@ -122,7 +125,10 @@ flip_lr: 0.5             # as the paper
 blur: 0.0                # as the paper: none (cross-validated, 0.5: AP@0.5 0.826 +- 0.061
                          # and 0.821 +- 0.120, folds 0.805, 0.894, 0.778 and 0.941, 0.820,
                          # 0.701, paired -0.021, +0.069, +0.001 and +0.034, +0.016, -0.024;
-                         # recall at 0.5 0.799 and 0.793: within what the training seed moves)
+                         # recall at 0.5 0.799 and 0.793: within what the training seed moves;
+                         # fold seed 0 only, against close_mosaic 5, with brightness 0.6 too:
+                         # stopped after two folds, 0.774, 0.822, paired -0.060, -0.034, recall
+                         # at 0.5 -0.019, -0.037: a loss on both)
 scale: 0.5               # each mosaic tile's long side x U(0.5, 1.5): drones at more sizes than
                          # the footage has (measured on real clips, 0: AP@0.5 0.786, recall 0.576;
                          # cross-validated, this file, 0.75: fold seed 0 AP@0.5 0.836 +- 0.062,
