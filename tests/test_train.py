@@ -335,3 +335,33 @@ def test_heads_first_holds_the_body_still_then_lets_it_learn(tiny_data):
     train_one_epoch(model, loss_fn, optimizer, loader, 1, done, plan)
     moved = [not torch.equal(a, b) for a, b in zip(body1, model.body_parameters(), strict=True)]
     assert sum(moved) > len(moved) / 2
+
+
+def test_validation_scores_the_pixels_the_flight_stack_sees(tiny_data, tmp_path, monkeypatch):
+    """Training picks best.pt and the confidence `vswarm export` recommends (best F1) on its
+    validation, so that validation must see each frame as `vswarm eval` and the flight stack
+    do: stretched to the input of the long side (`sizes.fit_long_side`), bilinear
+    (`sizes.flight_input`), not letterboxed with INTER_AREA. tiny_data's 160x120 frames at
+    --img 128 are resized by 0.8 to 128x96 either way, so only the resampling differs (by up
+    to 18 grey levels here: enough to move low-confidence scores)."""
+    import numpy as np
+
+    from vswarm_train import train as train_module
+    from vswarm_train.data import read_gray
+    from vswarm_train.sizes import fit_long_side, flight_input
+
+    seen = []
+
+    def recording(model, loader, device, *args, **kwargs):
+        seen.extend(loader.dataset[i] for i in range(len(loader.dataset)))
+        return evaluate(model, loader, device, *args, **kwargs)
+
+    monkeypatch.setattr(train_module, "evaluate", recording)
+    train(_cfg(tiny_data, tmp_path, "flown", epochs=1), Hyp(warmup_iterations=2))
+    split = load_split(tiny_data, "val")
+    assert len(seen) == len(split.images) > 0
+    for (image, _, path, shape), expected in zip(seen, split.images, strict=True):
+        original = read_gray(expected)
+        width, height = fit_long_side(128, original.shape[1], original.shape[0])
+        assert path == str(expected) and tuple(shape) == original.shape
+        np.testing.assert_array_equal(image, flight_input(original, width, height))

@@ -20,7 +20,7 @@ import torch
 
 from .augment import AugmentConfig, mosaic, paste_drones, photometric
 from .formats import IMAGE_SUFFIXES, FormatError, read_data_yaml, read_yolo, resolve_inside
-from .sizes import PAD_VALUE, flight_input, into_padded, letterbox
+from .sizes import PAD_VALUE, fit_long_side, flight_input, into_padded, letterbox
 
 
 @dataclass
@@ -246,3 +246,18 @@ class PlainResize(torch.utils.data.Dataset):
     def input_to_original(self, height: int, width: int) -> tuple[float, float]:
         """(x, y) factors from input pixels to those of an original (height, width) image."""
         return width / self.width, height / self.height
+
+
+def as_flown(split: Split, long_side: int) -> PlainResize:
+    """``split`` as `vswarm eval --long-side` and the flight stack feed it: every image
+    stretched, bilinear, to the input whose long side is ``long_side`` at the aspect of the
+    split's first image (``sizes.fit_long_side``).
+
+    Training validates on this, since its best F1 is the confidence `vswarm export` writes
+    for flight: a letterbox resampled with INTER_AREA moves low-confidence scores enough to
+    move that point (one fold of the Halmstad clips: precision 0.84 letterboxed, 0.63 as
+    flown at the 0.12 it picked, where as flown the best F1 lies at 0.43)."""
+    if not split.images:
+        return PlainResize(split, long_side, long_side)
+    height, width = read_gray(split.images[0]).shape
+    return PlainResize(split, *fit_long_side(long_side, width, height))

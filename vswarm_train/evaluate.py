@@ -60,7 +60,8 @@ from .thresholds import (
 def evaluate(
     model: torch.nn.Module, loader, device, conf: float = EVAL_CONF, iou: float = EVAL_IOU
 ) -> Metrics:
-    """AP of ``model`` over a validation loader (letterboxed batches), in original pixels."""
+    """AP of ``model`` over a validation loader (``data.as_flown``'s batches), in original
+    pixels."""
     was_training = model.training
     model.eval()
     scores = evaluate_split(lambda x: model(x.to(device)), loader, conf, iou)

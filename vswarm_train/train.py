@@ -34,6 +34,7 @@ from .darknet import build_model, load_weights_into
 from .data import (
     Split,
     YoloDataset,
+    as_flown,
     collate,
     load_split,
     seed_worker,
@@ -241,7 +242,7 @@ def start_budget(cfg: TrainConfig, model, splits, device, started, log):
     rows = read_results(Path(cfg.resume) / "results.csv") if cfg.resume else []
     times = [float(r["time"]) for r in rows]
     budget = TimeBudget(cfg.time * 60, spent=sum(times), started=started)
-    probe_sets = (YoloDataset(train_split, cfg.img, None), YoloDataset(val_split, cfg.img, None))
+    probe_sets = (YoloDataset(train_split, cfg.img, None), as_flown(val_split, cfg.img))
     speed = probe_speed(model, YoloLoss(model, Hyp()), *probe_sets, cfg.batch, device)
     budget.reserve = speed.val_seconds + SAVE_SECONDS
     batches = math.ceil(len(train_split.images) / cfg.batch)
@@ -349,7 +350,7 @@ def train(
     )
     hyp = hyp(epochs) if callable(hyp) else hyp  # e.g. recipe auto, from the epochs affordable
     train_ds = YoloDataset(splits[0], cfg.img, hyp, cfg.cache)
-    val_ds = YoloDataset(splits[1], cfg.img, None, cfg.cache)
+    val_ds = as_flown(splits[1], cfg.img)  # scored as flown: it picks best.pt and the confidence
     if cfg.resume:
         run_dir: Path | None = Path(cfg.resume)
     else:  # only the main process of a distributed run writes

@@ -71,7 +71,7 @@ class TrainConfig(RunOutput):
     )
     device: str = setting("cpu", "cpu, cuda or cuda:N")
     workers: int = setting(2, "data-loading worker processes")
-    cache: bool = setting(False, "keep decoded images in RAM")
+    cache: bool = setting(False, "keep decoded training images in RAM")
     resume: Path | None = setting(
         None, "a run folder to continue from weights/last.pt, with its own settings (args.yaml)"
     )
