@@ -118,7 +118,8 @@ def read_gray(path: Path) -> np.ndarray:
 
 
 class YoloDataset(torch.utils.data.Dataset):
-    """Training samples (mosaic + jitter, s x s) or validation samples (letterboxed)."""
+    """Training samples (mosaic + jitter, s x s); with no ``augment``, each image letterboxed
+    (the speed probe's). Validation scores ``as_flown`` instead, as the flight stack feeds it."""
 
     def __init__(self, split: Split, size: int, augment: AugmentConfig | None, cache: bool = False):
         self.split = split
