@@ -18,7 +18,11 @@
 # Halmstad clips, 4 hand-boxed frames each, 3 folds balanced over distance bin and drone type),
 # this file as it is: AP@0.5 0.822 +- 0.041 (folds 0.834, 0.855, 0.776), precision / recall at
 # 0.5 0.880 +- 0.039 / 0.765 +- 0.037; with --fold-seed 1 0.825 +- 0.091 (0.920, 0.816,
-# 0.738), 0.868 +- 0.060 / 0.775 +- 0.066. With close_mosaic 3, as the file stood when lr0,
+# 0.738), 0.868 +- 0.060 / 0.775 +- 0.066. Those, and every cross-validated figure below, were
+# scored on a letterboxed validation resampled with INTER_AREA; since 2026-12-24 training scores
+# it as the flight stack feeds it (stretched, bilinear: data.as_flown). The same weights scored
+# so: fold seed 0 0.816 +- 0.074 (folds 0.808, 0.894, 0.746, paired -0.026, +0.039, -0.030),
+# recall at 0.5 0.769 +- 0.049. With close_mosaic 3, as the file stood when lr0,
 # box, scale and close_mosaic below were cross-validated against it: 0.805 +- 0.046 (folds
 # 0.787, 0.857, 0.770), precision / recall at 0.5 0.881 +- 0.046 / 0.747 +- 0.030; with
 # --fold-seed 1 0.812 +- 0.094 (0.907, 0.809, 0.720), 0.872 +- 0.068 / 0.753 +- 0.062. With
