@@ -177,8 +177,8 @@ def still_count(frames: Sequence[np.ndarray], confidence: float) -> int:
 def still_flags(frames: Sequence[np.ndarray], confidence: float) -> list[np.ndarray]:
     """Per frame of one source (each its (k, 5) detections [x1, y1, x2, y2, score]), which of
     its detections above ``confidence`` are still: a detection above it at the same place
-    (IoU >= STILL_IOU) in at least STILL_SHARE of the frames, its own included. None is
-    where the source has fewer than STILL_MIN_FRAMES frames."""
+    (IoU >= STILL_IOU) in at least STILL_SHARE of the frames, its own included. No
+    detection is still where the source has fewer than STILL_MIN_FRAMES frames."""
     kept = [f[f[:, 4] > confidence, :4] for f in frames]
     sizes = [len(b) for b in kept]
     if len(frames) < STILL_MIN_FRAMES or not sum(sizes):
