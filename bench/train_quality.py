@@ -171,8 +171,10 @@ PAIRED = (("ap50", "AP@0.5"), ("recall", "recall at 0.5"))  # the figures a leve
 def split_key(args, n_clips: int) -> dict:
     """What two cross-validations must share for their folds to be paired: the same clips
     dealt the same way, trained as long at the same size. The lever (recipe, --hyp-set, the
-    training seed) is what may differ."""
+    training seed) is what may differ. ``scored`` names the pixels validation scores: as the
+    flight stack feeds its model since 340c062, letterboxed before (files without the key)."""
     return {
+        "scored": "as flown",
         "clips": n_clips,
         "per_clip": args.per_clip,
         "folds": args.folds,

@@ -81,6 +81,12 @@ def test_a_baseline_pairs_only_with_a_run_of_its_own_split(tq, tmp_path):
         tq.read_baseline(base, other_seed, held_out)
     with pytest.raises(SystemExit, match=r"base\.json: fold 2 held out other clips"):
         tq.read_baseline(base, split, [["c0", "c2"], ["c1", "c4"]])
+    # A run from before training validated as flown (340c062) has no "scored" key: its
+    # folds are letterboxed figures, which differ from as-flown ones by up to 0.039 a fold.
+    letterboxed = {k: v for k, v in split.items() if k != "scored"}
+    old = write_run(tmp_path / "old.json", letterboxed, held_out, [0.80, 0.70])
+    with pytest.raises(SystemExit, match=r"old\.json: another split.*scored None there, as flown"):
+        tq.read_baseline(old, split, held_out)
     (tmp_path / "log.txt").write_text("fold 1/3: AP@0.5 0.8")
     with pytest.raises(SystemExit, match=r"log\.txt: not a train_quality\.py --json file"):
         tq.read_baseline(tmp_path / "log.txt", split, held_out)
