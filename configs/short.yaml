@@ -22,7 +22,9 @@
 # scored on a letterboxed validation resampled with INTER_AREA; since 2026-12-24 training scores
 # it as the flight stack feeds it (stretched, bilinear: data.as_flown). The same weights scored
 # so: fold seed 0 0.816 +- 0.074 (folds 0.808, 0.894, 0.746, paired -0.026, +0.039, -0.030),
-# recall at 0.5 0.769 +- 0.049. With close_mosaic 3, as the file stood when lr0,
+# recall at 0.5 0.769 +- 0.049; fold seed 1 0.814 +- 0.101 (0.915, 0.812, 0.714, paired -0.005,
+# -0.004, -0.024), recall 0.787 +- 0.052. A lever cross-validated since is paired against these.
+# With close_mosaic 3, as the file stood when lr0,
 # box, scale and close_mosaic below were cross-validated against it: 0.805 +- 0.046 (folds
 # 0.787, 0.857, 0.770), precision / recall at 0.5 0.881 +- 0.046 / 0.747 +- 0.030; with
 # --fold-seed 1 0.812 +- 0.094 (0.907, 0.809, 0.720), 0.872 +- 0.068 / 0.753 +- 0.062. With
