@@ -85,7 +85,10 @@ box: 3.54                # as the paper: 64.3 * k_bal, k_bal = 0.055 (cross-vali
                          # +0.007 in the mean, within what the training seed moves; both
                          # against close_mosaic 3)
 obj: 64.3                # as the paper
-anchor_iou: 0.2          # as the paper (measured on real clips, 0.1: AP@0.5 0.795, recall 0.658)
+anchor_iou: 0.2          # as the paper (measured on real clips, 0.1: AP@0.5 0.795, recall 0.658;
+                         # cross-validated, fold seed 0 only, 0.3, fewer anchors positive per
+                         # drone: stopped after two folds, AP@0.5 0.804, 0.814, paired -0.004,
+                         # -0.080, recall at 0.5 -0.093, -0.093: a loss on both)
 nominal_batch: 8         # an update every 8 images, not 64: eight times the updates per epoch
                          # (cross-validated against 16, the two splits at the top: AP@0.5
                          # paired by fold +0.049, -0.004, +0.016 and +0.039, +0.065, +0.008,
