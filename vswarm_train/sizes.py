@@ -15,12 +15,13 @@ PAD_VALUE = 114  # mosaic canvas and letterbox fill (the authors' grey)
 
 
 def resize_long_side(image: np.ndarray, size: int) -> np.ndarray:
-    """``image`` with its long side ``size``, aspect kept: INTER_AREA where it shrinks.
+    """``image`` with its long side ``size``, aspect kept: INTER_AREA where it shrinks,
+    bilinear where it grows.
 
     Training resamples so (letterbox, mosaic tiles; ``augment.paste_drones`` likewise) though
     the flight stack resamples bilinear (``flight_input``): training on bilinear pixels too
     lowered recall at 0.5 on all six folds of the Halmstad cross-validation (README, "How far
-    a figure carries"), so training keeps INTER_AREA's averages."""
+    a figure carries") and gained no AP on either split, so training keeps INTER_AREA."""
     h, w = image.shape[:2]
     scale = size / max(h, w)
     if scale == 1:
