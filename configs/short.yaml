@@ -49,7 +49,10 @@ lr0: 0.002               # AdamW's step is about lr0 per weight, whatever the gr
                          # 0.599 +- 0.071: no gain; 0.001, this file: AP@0.5 0.783 +- 0.044,
                          # folds 0.766, 0.833, 0.750, paired -0.021, -0.024, -0.020, recall at
                          # 0.5 0.694 +- 0.037 against 0.747: a loss on every fold, twice what
-                         # the training seed moves the mean, so the second split was not run)
+                         # the training seed moves the mean, so the second split was not run;
+                         # 0.003, against this file scored as flown: stopped after two folds,
+                         # 0.801, 0.880, paired -0.007, -0.014, recall at 0.5 +0.000, -0.009:
+                         # no gain)
 lrf: 0.05                # as the paper: cosine to 5 % of lr0 (cross-validated, fold seed 0
                          # only, 0.2: AP@0.5 0.786 +- 0.029, folds 0.807, 0.799, 0.753, paired
                          # -0.027, -0.056, -0.023, recall at 0.5 0.728: a loss on every fold;
