@@ -232,17 +232,16 @@ def make_plan(cfg: TrainConfig, hyp: Hyp, model, images, world, device, main, ep
     return Plan(hyp, whole, warmup, cfg.batch, cfg.img, device, world, ema, scaler, budget)
 
 
-def start_budget(cfg: TrainConfig, model, splits, device, started, log):
+def start_budget(cfg: TrainConfig, model, train_split, val_ds, device, started, log):
     """(the run's ``TimeBudget`` of ``cfg.time`` minutes from ``started``, the epochs it
     affords): a resumed run's time so far (its results.csv) is spent already; an epoch's cost
     is probed (``budget.probe_speed``: the training images unaugmented, as big as augmented
     ones, and a loss of the default settings, since the run's hyperparameters may wait for
     these epochs), or, resuming, the mean of the epochs run so far."""
-    train_split, val_split = splits
     rows = read_results(Path(cfg.resume) / "results.csv") if cfg.resume else []
     times = [float(r["time"]) for r in rows]
     budget = TimeBudget(cfg.time * 60, spent=sum(times), started=started)
-    probe_sets = (YoloDataset(train_split, cfg.img, None), as_flown(val_split, cfg.img))
+    probe_sets = (YoloDataset(train_split, cfg.img, None), val_ds)  # validation as it runs
     speed = probe_speed(model, YoloLoss(model, Hyp()), *probe_sets, cfg.batch, device)
     budget.reserve = speed.val_seconds + SAVE_SECONDS
     batches = math.ceil(len(train_split.images) / cfg.batch)
@@ -344,13 +343,15 @@ def train(
     torch.manual_seed(cfg.seed)
     resumed, hyp = resume_state(cfg, main, log) if cfg.resume else (None, hyp)
     model = load_model(cfg, resumed is not None, device, log)
-    splits = load_splits(cfg, model.yolo_layers[0].no - 5, log)
+    train_split, val_split = load_splits(cfg, model.yolo_layers[0].no - 5, log)
+    val_ds = as_flown(val_split, cfg.img)  # scored as flown: it picks best.pt and the confidence
     budget, epochs = (
-        start_budget(cfg, model, splits, device, started, log) if cfg.time else (None, cfg.epochs)
+        start_budget(cfg, model, train_split, val_ds, device, started, log)
+        if cfg.time
+        else (None, cfg.epochs)
     )
     hyp = hyp(epochs) if callable(hyp) else hyp  # e.g. recipe auto, from the epochs affordable
-    train_ds = YoloDataset(splits[0], cfg.img, hyp, cfg.cache)
-    val_ds = as_flown(splits[1], cfg.img)  # scored as flown: it picks best.pt and the confidence
+    train_ds = YoloDataset(train_split, cfg.img, hyp, cfg.cache)
     if cfg.resume:
         run_dir: Path | None = Path(cfg.resume)
     else:  # only the main process of a distributed run writes
