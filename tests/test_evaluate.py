@@ -212,3 +212,18 @@ def test_eval_at_a_long_side_takes_the_data_aspect(tmp_path):
     r = run_eval(_random_checkpoint(tmp_path / "w.pt"), data, CFG, cfg, **QUIET)
     assert r.metrics["input"] == "128x96"
     assert r.metrics["input_from"] == "long side 128 at the data's 320x240"
+
+
+def test_eval_at_a_long_side_names_a_first_image_it_cannot_read(tmp_path):
+    """The input's aspect comes from the split's first image (``data.frame_size``, as training's
+    validation sizes it): one it cannot decode is a one-line error naming that file."""
+    from vswarm_train.evaluate import EvalConfig, run_eval
+    from vswarm_train.formats import FormatError
+    from vswarm_train.synth import FlightConfig, write_dataset
+
+    data = write_dataset(tmp_path / "ds", 10, 2, FlightConfig(width=320, height=240))
+    first = sorted((tmp_path / "ds" / "images" / "val").rglob("*.png"))[0]
+    first.write_bytes(b"not a png")
+    cfg = EvalConfig(long_side=128, project=tmp_path / "ev", previews=0)
+    with pytest.raises(FormatError, match=f"^{first}: cannot decode the image$"):
+        run_eval(_random_checkpoint(tmp_path / "w.pt"), data, CFG, cfg, **QUIET)

@@ -260,5 +260,12 @@ def as_flown(split: Split, long_side: int) -> PlainResize:
     flown at the 0.12 it picked, where as flown the best F1 lies at 0.43)."""
     if not split.images:
         return PlainResize(split, long_side, long_side)
+    return PlainResize(split, *fit_long_side(long_side, *frame_size(split)))
+
+
+def frame_size(split: Split) -> tuple[int, int]:
+    """(width, height) of the split's first image: the aspect its input is fitted to wherever
+    a long side is named (``as_flown``, `vswarm eval --long-side`), as the flight stack fits
+    its camera's."""
     height, width = read_gray(split.images[0]).shape
-    return PlainResize(split, *fit_long_side(long_side, width, height))
+    return width, height

@@ -11,12 +11,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
 
-import cv2
 import numpy as np
 import torch
 
 from .boxes import BoxXYXY
-from .data import PlainResize, collate, load_split, to_input
+from .data import PlainResize, Split, collate, frame_size, load_split, to_input
 from .files import atomic_write_text
 from .formats import write_json
 from .metrics import (
@@ -195,15 +194,12 @@ class EvalConfig(RunOutput):
         )
 
 
-def sized_to_data(ecfg: EvalConfig, first_image: Path) -> tuple[EvalConfig, str | None]:
+def sized_to_data(ecfg: EvalConfig, split: Split) -> tuple[EvalConfig, str | None]:
     """``ecfg`` with its input fitted to the aspect of the split's first image where it names a
     long side (``sizes.with_input_of``), and how the size was found (None: as given)."""
     if ecfg.long_side is None:
         return ecfg, None
-    first = cv2.imread(str(first_image), cv2.IMREAD_GRAYSCALE)
-    if first is None:
-        raise EvalError(f"{first_image}: not an image OpenCV reads")
-    h, w = first.shape
+    w, h = frame_size(split)
     return with_input_of(ecfg, w, h), f"long side {ecfg.long_side} at the data's {w}x{h}"
 
 
@@ -240,7 +236,7 @@ def run_eval(
     split = load_split(Path(data), ecfg.split, num_classes=1)
     if not split.images:
         raise EvalError(f"{data}: the {ecfg.split} split has no images")
-    ecfg, sized_from = sized_to_data(ecfg, split.images[0])
+    ecfg, sized_from = sized_to_data(ecfg, split)
     _check_sweep(weights, ecfg)
     out = ecfg.run_dir()
 
