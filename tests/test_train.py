@@ -365,3 +365,30 @@ def test_validation_scores_the_pixels_the_flight_stack_sees(tiny_data, tmp_path,
         width, height = fit_long_side(128, original.shape[1], original.shape[0])
         assert path == str(expected) and tuple(shape) == original.shape
         np.testing.assert_array_equal(image, flight_input(original, width, height))
+
+
+def test_a_loss_gone_nan_names_the_epoch_as_the_log_counts_them(tiny_data, tmp_path, monkeypatch):
+    """Two epochs of two batches (8 images, batch 4); the loss turns NaN at the second epoch's
+    first batch. The log had printed "epoch 1/2" for the epoch before, so the error names
+    "epoch 2/2, batch 1/2" as the log and the progress bar count (from 1), not the loop's
+    0-based epoch 1 and iteration 2, and says what to try."""
+    import vswarm_train.loss as loss_module
+
+    calls = []
+
+    def nan_at_third(heads, layer_targets, cfg, giou_ratio, obj_balance):
+        parts = compute_loss(heads, layer_targets, cfg, giou_ratio, obj_balance)
+        calls.append(1)
+        if len(calls) == 3:
+            parts.total = parts.total * float("nan")
+        return parts
+
+    monkeypatch.setattr(loss_module, "compute_loss", nan_at_third)
+    lines = []
+    with pytest.raises(FloatingPointError) as e:
+        train(
+            _cfg(tiny_data, tmp_path, "nan", epochs=2), Hyp(warmup_iterations=2), log=lines.append
+        )
+    assert any(line.startswith("epoch 1/2 ") for line in lines)
+    assert str(e.value).startswith("epoch 2/2, batch 1/2: loss is nan")
+    assert "lr0" in str(e.value)

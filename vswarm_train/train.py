@@ -134,8 +134,9 @@ def train_one_epoch(
             heads = model(x)
         parts = loss_fn([h.float() for h in heads], targets.to(device), min(1.0, warmed))
         if not torch.isfinite(parts.total):
-            raise FloatingPointError(
-                f"epoch {epoch}, iteration {iteration}: loss is {float(parts.total)}"
+            raise FloatingPointError(  # counted from 1, as the log and the progress bar
+                f"epoch {epoch + 1}/{plan.epochs}, batch {count + 1}/{len(loader)}: loss is "
+                f"{float(parts.total)}; try a lower lr0 (--hyp-set lr0=...)"
             )
         # DDP averages gradients over processes: scale by the global share of the nominal batch.
         scaled = parts.total * len(images) * plan.world / hyp.nominal_batch
