@@ -23,7 +23,11 @@
 # it as the flight stack feeds it (stretched, bilinear: data.as_flown). The same weights scored
 # so: fold seed 0 0.816 +- 0.074 (folds 0.808, 0.894, 0.746, paired -0.026, +0.039, -0.030),
 # recall at 0.5 0.769 +- 0.049; fold seed 1 0.814 +- 0.101 (0.915, 0.812, 0.714, paired -0.005,
-# -0.004, -0.024), recall 0.787 +- 0.052. A lever cross-validated since is paired against these.
+# -0.004, -0.024), recall 0.787 +- 0.052. A lever cross-validated since is paired against these,
+# each on the machine it ran on: on another 2-core machine the same code and command gave fold
+# seed 0 0.814 +- 0.018 (folds 0.817, 0.831, 0.795), recall 0.772 +- 0.046, the mean as before
+# but folds moved by up to 0.063 (floating point differs by machine); the levers cross-
+# validated there (2026-12-24: box_loss and optimizer below) are paired against these.
 # With close_mosaic 3, as the file stood when lr0,
 # box, scale and close_mosaic below were cross-validated against it: 0.805 +- 0.046 (folds
 # 0.787, 0.857, 0.770), precision / recall at 0.5 0.881 +- 0.046 / 0.747 +- 0.030; with
@@ -158,6 +162,8 @@ multiscale: false        # one size: a short run has no updates to spare on size
                          # stopped after two folds, AP@0.5 0.714, 0.812, paired -0.120, -0.043,
                          # recall at 0.5 0.750, 0.806, paired -0.037, +0.019: a loss)
 optimizer: adamw         # Ultralytics' optimizer=auto also takes AdamW below 10,000 updates
+                         # (cross-validated, fold seed 0, sgd at the paper's lr0 0.01 and
+                         # momentum 0.937: the loss went NaN in the first fold's third epoch)
 obj_target: one          # objectness learns 1 at every positive, not its box's GIoU: scores clear
                          # the flight stack's 0.5 while boxes are still rough
                          # (measured, giou: AP@0.5 0.921, recall 0.463)
@@ -190,4 +196,7 @@ copy_paste: 2            # two drones pasted into each sample, cut out of other 
                          # measured on real clips, 0: AP@0.5 0.920, recall
                          # 0.741; from scratch, 0: AP@0.5 0.195, recall 0.032; measured, 0:
                          # AP@0.5 0.934, recall 0.901)
-box_loss: giou           # as the paper
+box_loss: giou           # as the paper (cross-validated, fold seed 0 only, ciou, 1 - CIoU:
+                         # AP@0.5 0.820 +- 0.034, folds 0.820, 0.854, 0.786, paired +0.003,
+                         # +0.023, -0.008, recall at 0.5 0.781, paired +0.009: within what the
+                         # training seed moves)
