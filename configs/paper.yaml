@@ -11,6 +11,7 @@ warmup_max_fraction: 0.1 # ... but at most this share of the run: short runs on 
 warmup_bias_lr: 0.1      # the bias group starts here, the others at 0
 warmup_momentum: 0.9     # momentum rises from this to `momentum`
 heads_first: 0.0         # share of the run at its start in which only the heads step (paper: none)
+heads_from_weights: false # the heads start random (objectness bias -4.5), not from the COCO file's
 box: 3.54                # box loss gain = 64.3 * k_bal, k_bal = 0.055
 obj: 64.3                # objectness loss gain
 anchor_iou: 0.2          # width-height IoU above which a target is positive on an anchor

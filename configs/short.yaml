@@ -26,8 +26,10 @@
 # -0.004, -0.024), recall 0.787 +- 0.052. A lever cross-validated since is paired against these,
 # each on the machine it ran on: on another 2-core machine the same code and command gave fold
 # seed 0 0.814 +- 0.018 (folds 0.817, 0.831, 0.795), recall 0.772 +- 0.046, the mean as before
-# but folds moved by up to 0.063 (floating point differs by machine); the levers cross-
-# validated there (2026-12-24: box_loss and optimizer below) are paired against these.
+# but folds moved by up to 0.063 (floating point differs by machine), and fold seed 1 0.820 +-
+# 0.090 (0.911, 0.817, 0.731), recall 0.784 +- 0.060; the levers cross-validated there
+# (2026-12-24: heads_from_weights, box_loss and optimizer below) are paired against these,
+# with heads_from_weights false, as this file stood then.
 # With close_mosaic 3, as the file stood when lr0,
 # box, scale and close_mosaic below were cross-validated against it: 0.805 +- 0.046 (folds
 # 0.787, 0.857, 0.770), precision / recall at 0.5 0.881 +- 0.046 / 0.747 +- 0.030; with
@@ -84,6 +86,18 @@ heads_first: 0.0         # as the paper: every layer steps from the first update
                          # first 2 epochs of 10: AP@0.5 0.776 +- 0.024, folds 0.790, 0.789,
                          # 0.747, paired -0.044, -0.066, -0.029, recall at 0.5 0.707: a loss
                          # on every fold)
+heads_from_weights: true # the heads start from the COCO file's box and objectness filters,
+                         # not random: from the first update they draw boxes and score objects
+                         # (cross-validated, the recipe with false: fold seed 0 AP@0.5 0.850 +-
+                         # 0.036, folds 0.868, 0.873, 0.809, paired +0.050, +0.042, +0.014,
+                         # recall at 0.5 0.830 +- 0.030 against 0.772, paired +0.028, +0.093,
+                         # +0.056; fold seed 1 0.835 +- 0.085, folds 0.914, 0.845, 0.745,
+                         # paired +0.004, +0.028, +0.014, recall 0.827 +- 0.051 against 0.784:
+                         # a gain on all six folds, the means +0.036 and +0.015, beyond what the
+                         # training seed moves them, 0.011 and 0.009; both against the recipe
+                         # re-measured on the machine these ran on, at the top: 0.814 and 0.820;
+                         # fold seed 0 trained anew, --seed 1: 0.843 +- 0.052, folds 0.828,
+                         # 0.901, 0.801, paired +0.011, +0.070, +0.006, recall 0.840)
 box: 3.54                # as the paper: 64.3 * k_bal, k_bal = 0.055 (cross-validated, fold
                          # seed 0 only, twice, 7.08: AP@0.5 0.790 +- 0.029, folds 0.799, 0.814,
                          # 0.758, paired +0.012, -0.043, -0.012, recall at 0.5 0.707 +- 0.037

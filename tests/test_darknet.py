@@ -13,6 +13,7 @@ from vswarm_train.darknet import (
     build_model,
     cfg_text,
     load_darknet_weights,
+    load_head_rows,
     parse_cfg,
     parse_cfg_text,
     read_weights,
@@ -55,8 +56,9 @@ def test_weights_round_trip_is_exact(tmp_path):
 
 
 def coco_like_weights(path: Path) -> Darknet:
-    """An 80-class yolov3-tiny (heads of 255 = 3 x (5 + 80) filters) with random weights,
-    written by our Darknet writer as the COCO ``yolov3-tiny.weights`` is laid out; returns it."""
+    """An 80-class yolov3-tiny (heads of 255 = 3 x (5 + 80) filters) with random weights and
+    head biases, written by our Darknet writer as the COCO ``yolov3-tiny.weights`` is laid out;
+    returns it."""
     text = CFG.read_text().replace("classes=1", "classes=80").replace("filters=18", "filters=255")
     (path.parent / "coco.cfg").write_text(text)
     torch.manual_seed(5)
@@ -66,6 +68,8 @@ def coco_like_weights(path: Path) -> Darknet:
             if isinstance(module, torch.nn.BatchNorm2d):
                 module.running_mean.uniform_(-1, 1)
                 module.running_var.uniform_(0.5, 2)
+        for i in model.head_indices():
+            model.module_list[i].Conv2d.bias.uniform_(-1, 1)
     save_darknet_weights(model, path)
     return model
 
@@ -88,6 +92,34 @@ def test_coco_weights_transfer_skips_the_heads(tmp_path):
             assert torch.equal(tensor, theirs[key]), key
     bias = m.module_list[15].Conv2d.bias.view(3, 6)
     assert torch.all(bias[:, 4] == -4.5) and torch.all(bias[:, 5] == 20.0)
+
+
+def test_head_rows_start_the_heads_from_the_files_box_and_objectness_filters(tmp_path):
+    """The 80-class file's heads have 85 filters an anchor (tx, ty, tw, th, obj, 80 classes),
+    ours 6 (the same five, one class): channel a * 6 + k takes the file's a * 85 + k for k < 5,
+    weights and bias, e.g. head 15's channel 8 (anchor 1, tw) the file's 87; each class
+    channel a * 6 + 5 stays zero weights, bias 20. A file of the cfg's own heads and our .pt
+    have nothing to start from."""
+    coco = coco_like_weights(tmp_path / "coco.weights")
+    m = build_model(CFG)
+    load_darknet_weights(m, tmp_path / "coco.weights")
+    said = load_head_rows(m, tmp_path / "coco.weights")
+    assert said == (
+        "heads 15 (85 filters an anchor in the file), 22 (85 filters an anchor in the file): "
+        "box and objectness filters from the file, class filters initialised"
+    )
+    for i in (15, 22):
+        ours, theirs = m.module_list[i].Conv2d, coco.module_list[i].Conv2d
+        for a in range(3):
+            for k in range(5):
+                assert torch.equal(ours.weight[a * 6 + k], theirs.weight[a * 85 + k]), (i, a, k)
+                assert ours.bias[a * 6 + k] == theirs.bias[a * 85 + k], (i, a, k)
+            assert torch.all(ours.weight[a * 6 + 5] == 0) and ours.bias[a * 6 + 5] == 20.0
+    assert torch.equal(m.module_list[15].Conv2d.bias[8], coco.module_list[15].Conv2d.bias[87])
+    save_darknet_weights(m, tmp_path / "one.weights")
+    assert load_head_rows(build_model(CFG), tmp_path / "one.weights") is None
+    torch.save({"model": m.state_dict()}, tmp_path / "ours.pt")
+    assert load_head_rows(build_model(CFG), tmp_path / "ours.pt") is None
 
 
 def test_the_real_coco_weights_transfer_skips_the_heads():

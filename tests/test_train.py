@@ -392,3 +392,35 @@ def test_a_loss_gone_nan_names_the_epoch_as_the_log_counts_them(tiny_data, tmp_p
     assert any(line.startswith("epoch 1/2 ") for line in lines)
     assert str(e.value).startswith("epoch 2/2, batch 1/2: loss is nan")
     assert "lr0" in str(e.value)
+
+
+@pytest.mark.parametrize("from_weights", [True, False])
+def test_heads_from_weights_starts_the_heads_from_the_coco_files(
+    tiny_data, tmp_path, monkeypatch, from_weights
+):
+    """From an 80-class Darknet file: with heads_from_weights the first batch meets head 15
+    whose anchor-0 box and objectness filters are the file's (channels 0-4 = the file's 0-4,
+    test_darknet has the layout) and the log says so; without, they start as initialised
+    (objectness bias -4.5)."""
+    import vswarm_train.train as train_module
+    from tests.test_darknet import coco_like_weights
+
+    coco = coco_like_weights(tmp_path / "coco.weights")
+    seen = []
+    original = train_module.train_one_epoch
+
+    def first_state(model, *args, **kw):
+        if not seen:
+            seen.append(model.module_list[15].Conv2d.bias.detach().clone())
+        return original(model, *args, **kw)
+
+    monkeypatch.setattr(train_module, "train_one_epoch", first_state)
+    lines = []
+    cfg = _cfg(tiny_data, tmp_path, "heads", epochs=1, weights=tmp_path / "coco.weights")
+    train(cfg, Hyp(heads_from_weights=from_weights), log=lines.append)
+    theirs = coco.module_list[15].Conv2d.bias.detach()[:5]
+    said = [line for line in lines if "box and objectness filters from the file" in line]
+    if from_weights:
+        assert torch.equal(seen[0][:5], theirs) and len(said) == 1
+    else:
+        assert seen[0][4] == -4.5 and not said

@@ -210,18 +210,12 @@ def load_darknet_weights(model: Darknet, path: Path) -> TransferReport:
     """Fill ``model`` from a Darknet ``.weights`` file; convolutions whose shape differs in the
     file (the heads of an 80-class file in a 1-class model) are skipped, by shape, not streamed
     into the wrong layers. Returns what was loaded and skipped."""
-    wf = read_weights(path)
-    specs = conv_specs(model)
-    layout = plan_layout(specs, len(wf.values), path)
     report = TransferReport()
-    offset = 0
     with torch.no_grad():
-        for spec, stored in zip(specs, layout, strict=True):
+        for spec, stored, chunk in file_convolutions(model, path):
             if stored is None:
                 report.absent.append(spec.index)
                 continue
-            chunk = wf.values[offset : offset + stored.floats]
-            offset += stored.floats
             if stored != spec:
                 report.source_out_channels[spec.index] = stored.out_channels
                 report.skipped.append(spec.index)
@@ -237,6 +231,59 @@ def load_darknet_weights(model: Darknet, path: Path) -> TransferReport:
     if report.skipped:
         model.initialise_heads()
     return report
+
+
+def file_convolutions(model: Darknet, path: Path):
+    """Per convolution of ``model``, in order: (its spec, the file's spec for it or None where
+    the file ends before it, the file's floats for it or None), as ``plan_layout`` reads
+    ``path``."""
+    wf = read_weights(path)
+    specs = conv_specs(model)
+    offset = 0
+    for spec, stored in zip(specs, plan_layout(specs, len(wf.values), path), strict=True):
+        if stored is None:
+            yield spec, None, None
+            continue
+        yield spec, stored, wf.values[offset : offset + stored.floats]
+        offset += stored.floats
+
+
+def load_head_rows(model: Darknet, path: Path) -> str | None:
+    """Start each head (the convolution before a [yolo] layer) that the Darknet file ``path``
+    holds for another class count (the COCO file's 255 = 3 anchors x (5 + 80) filters) from
+    the file's box and objectness filters: per anchor, tx, ty, tw, th and obj, weights and
+    bias, into channels a * (5 + C) + k, k < 5 (reference §2's layout); the class filters stay
+    as ``initialise_heads`` set them (probability 1). Filter a goes to anchor a of the cfg's
+    mask, whatever anchor the file was trained for: the COCO file's stride-16 head was trained
+    with mask 1,2,3 (ultralytics/yolov3#421), ours has the paper's 0,1,2, so its tw, th start
+    that head's boxes at 10/23, 23/37 and 37/81 of the file's sizes (small drones, small boxes:
+    measured so, README section 5). Returns one line saying what it filled; None where nothing
+    was (a ``.pt`` checkpoint, whose heads ``load_weights_into`` loads whole or refuses)."""
+    if Path(path).suffix == ".pt":
+        return None
+    yolo_of = dict(zip(model.head_indices(), model.yolo_layers, strict=True))
+    filled = []
+    with torch.no_grad():
+        for spec, stored, chunk in file_convolutions(model, path):
+            if stored is None or stored == spec or spec.index not in yolo_of:
+                continue
+            na = yolo_of[spec.index].na
+            theirs, ours = stored.out_channels // na, spec.out_channels // na
+            if stored.out_channels % na or theirs < 5:
+                continue
+            n = stored.out_channels
+            bias = torch.from_numpy(chunk[:n].copy()).view(na, theirs)
+            weight = torch.from_numpy(chunk[n:].copy()).view(na, theirs, -1)
+            conv = model.module_list[spec.index].Conv2d
+            conv.bias.view(na, ours)[:, :5].copy_(bias[:, :5])
+            conv.weight.view(na, ours, -1)[:, :5].copy_(weight[:, :5])
+            filled.append(f"{spec.index} ({theirs} filters an anchor in the file)")
+    if not filled:
+        return None
+    return (
+        f"heads {', '.join(filled)}: box and objectness filters from the file, class filters "
+        "initialised"
+    )
 
 
 def _darknet_order(module: nn.Sequential) -> list[torch.Tensor]:

@@ -55,6 +55,12 @@ class ScheduleConfig:
         "before each [yolo] layer) step, the rest held at the weights it started from: new "
         "heads settle before their gradients reach pretrained features (paper: 0, none)",
     )
+    heads_from_weights: bool = setting(
+        False,
+        "with --weights whose heads answer for other classes (the COCO file's 80): each "
+        "anchor's box and objectness filters start from the file's, not random (paper: false, "
+        "random with objectness bias -4.5)",
+    )
     ema_decay: float = setting(0.9999, "EMA decay d(u) = ema_decay (1 - exp(-u / ramp))")
     ema_ramp: float = setting(
         2000.0, "updates: the EMA's ramp, at most ema_ramp_max_fraction of the run's updates"

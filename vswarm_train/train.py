@@ -30,7 +30,7 @@ from torch.utils.data.distributed import DistributedSampler
 
 from .budget import SAVE_SECONDS, TimeBudget, affordable_epochs, planned_epochs, probe_speed
 from .checkpoints import checkpoint_state, new_run_folder, restore, resume_state, save_checkpoint
-from .darknet import build_model, load_weights_into
+from .darknet import build_model, load_head_rows, load_weights_into
 from .data import (
     Split,
     YoloDataset,
@@ -352,6 +352,10 @@ def train(
         else (None, cfg.epochs)
     )
     hyp = hyp(epochs) if callable(hyp) else hyp  # e.g. recipe auto, from the epochs affordable
+    if hyp.heads_from_weights and cfg.weights and resumed is None:  # the recipe's, known only now
+        filled = load_head_rows(model, Path(cfg.weights))
+        what = filled or "no head of another class count to start from (heads_from_weights)"
+        log(f"weights: {cfg.weights}: {what}")
     train_ds = YoloDataset(train_split, cfg.img, hyp, cfg.cache)
     if cfg.resume:
         run_dir: Path | None = Path(cfg.resume)
