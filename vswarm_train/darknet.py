@@ -256,9 +256,10 @@ def load_head_rows(model: Darknet, path: Path) -> str | None:
     as ``initialise_heads`` set them (probability 1). Filter a goes to anchor a of the cfg's
     mask, whatever anchor the file was trained for: the COCO file's stride-16 head was trained
     with mask 1,2,3 (ultralytics/yolov3#421), ours has the paper's 0,1,2, so its tw, th start
-    that head's boxes at 10/23, 23/37 and 37/81 of the file's sizes (small drones, small boxes:
-    measured so, README section 5). Returns one line saying what it filled; None where nothing
-    was (a ``.pt`` checkpoint, whose heads ``load_weights_into`` loads whole or refuses)."""
+    that head's boxes at 10/23, 23/37 and 37/81 of the file's sizes; the short recipe's gain
+    (README section 5) was measured so. Returns one line saying what it filled; None where
+    nothing was (a ``.pt`` checkpoint, whose heads ``load_weights_into`` loads whole or
+    refuses)."""
     if Path(path).suffix == ".pt":
         return None
     yolo_of = dict(zip(model.head_indices(), model.yolo_layers, strict=True))

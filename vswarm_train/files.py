@@ -70,14 +70,25 @@ _TEMPORARY_FOLDER = re.compile(r"^\.tmp-.+-(?P<pid>\d+)$")
 
 
 def process_alive(pid: int) -> bool:
-    """Whether a process of that id runs on this machine (signal 0 tests without sending)."""
+    """Whether a process of that id runs on this machine (signal 0 tests without sending). A
+    zombie, exited but not yet reaped, answers signal 0 and is not alive: a killed `vswarm
+    label`'s workers stay zombies until init reaps them, and their temporaries are litter."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    except PermissionError:  # someone else's process: alive
-        return True
-    return True
+    except PermissionError:  # someone else's process: alive unless a zombie
+        pass
+    return not _zombie(pid)
+
+
+def _zombie(pid: int) -> bool:
+    """Whether ``pid`` has exited and waits to be reaped (Linux's /proc; elsewhere False)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):  # no /proc, or gone meanwhile (then the next run cleans up)
+        return False
+    return state == "Z"
 
 
 def stale_temporaries(folder: Path) -> list[Path]:

@@ -7,6 +7,7 @@ import csv
 import os
 import signal
 import subprocess
+import time
 from pathlib import Path
 
 import pytest
@@ -47,6 +48,24 @@ def test_temporaries_of_dead_processes_are_found_by_their_pid(tmp_path, dead_pid
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
         [f".last.pt.{live}.abcd.tmp", f".tmp-flight-b-{live}", "data.yaml", "notes.tmp"]
     )
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc (Linux)")
+def test_a_zombie_is_a_process_that_is_gone(tmp_path):
+    """A process that has exited but is not yet reaped (a zombie: a killed `vswarm label`'s
+    worker until init reaps it, which under load can take longer than the command run again
+    takes to start) still answers signal 0; its temporaries are litter all the same, or the
+    run again keeps them (tests/faults/test_kill.py saw this under the full suite)."""
+    zombie = subprocess.Popen(["true"])
+    deadline = time.monotonic() + 10
+    while Path(f"/proc/{zombie.pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z":
+        assert time.monotonic() < deadline, "the child never exited"
+        time.sleep(0.01)
+    try:
+        (tmp_path / f".tmp-flight-a-{zombie.pid}").mkdir()
+        assert stale_temporaries(tmp_path) == [tmp_path / f".tmp-flight-a-{zombie.pid}"]
+    finally:
+        zombie.wait()
 
 
 def _flight(root: Path, name: str, parts: int | None = None) -> None:
