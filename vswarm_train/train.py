@@ -136,7 +136,7 @@ def train_one_epoch(
         if not torch.isfinite(parts.total):
             raise FloatingPointError(  # counted from 1, as the log and the progress bar
                 f"epoch {epoch + 1}/{plan.epochs}, batch {count + 1}/{len(loader)}: loss is "
-                f"{float(parts.total)}; try a lower lr0 (--hyp-set lr0=...)"
+                f"{float(parts.total.detach())}; try a lower lr0 (--hyp-set lr0=...)"
             )
         # DDP averages gradients over processes: scale by the global share of the nominal batch.
         scaled = parts.total * len(images) * plan.world / hyp.nominal_batch
