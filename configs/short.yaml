@@ -97,7 +97,11 @@ heads_from_weights: true # the heads start from the COCO file's box and objectne
                          # training seed moves them, 0.011 and 0.009; both against the recipe
                          # re-measured on the machine these ran on, at the top: 0.814 and 0.820;
                          # fold seed 0 trained anew, --seed 1: 0.843 +- 0.052, folds 0.828,
-                         # 0.901, 0.801, paired +0.011, +0.070, +0.006, recall 0.840)
+                         # 0.901, 0.801, paired +0.011, +0.070, +0.006, recall 0.840; with the
+                         # stride-16 head's tw, th biases shifted by log of the anchor ratio, as
+                         # COCO trained it with mask 1,2,3 (screened by a patch, fold seed 0):
+                         # 0.821 +- 0.062, folds 0.838, 0.873, 0.752, -0.030, 0.000, -0.057
+                         # against the filters as they are, which it keeps)
 box: 3.54                # as the paper: 64.3 * k_bal, k_bal = 0.055 (cross-validated, fold
                          # seed 0 only, twice, 7.08: AP@0.5 0.790 +- 0.029, folds 0.799, 0.814,
                          # 0.758, paired +0.012, -0.043, -0.012, recall at 0.5 0.707 +- 0.037
