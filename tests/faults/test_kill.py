@@ -20,6 +20,7 @@ import pytest
 import torch
 import yaml
 
+from vswarm_train.files import process_alive
 from vswarm_train.formats import read_data_yaml
 from vswarm_train.label.dataset import LAYOUT_FOLDERS, flight_paths
 from vswarm_train.synth import FlightConfig, write_dataset, write_flight
@@ -152,14 +153,6 @@ def _children(pid: int) -> list[int]:
     return found
 
 
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except FileNotFoundError:
-        return False
-    return state != "Z"
-
-
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="reads /proc (Linux)")
 def test_label_killed_with_its_workers_then_run_again(tmp_path, flights, reference):
     """`kill -9` of a `vswarm label --jobs 2` while its workers label: the workers die with
@@ -179,9 +172,9 @@ def test_label_killed_with_its_workers_then_run_again(tmp_path, flights, referen
     parent.kill()
     parent.wait()
     deadline = time.monotonic() + 10
-    while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+    while any(process_alive(w) for w in workers) and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert not any(_alive(w) for w in workers)
+    assert not any(process_alive(w) for w in workers)
     again = vswarm(args, tmp_path)
     assert again.returncode == 0, again.stderr
     assert litter(out) == [] and dataset_state(out) == reference
