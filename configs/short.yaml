@@ -79,7 +79,10 @@ warmup_bias_lr: 0.1      # as the paper (under AdamW every bias, BatchNorm's too
                          # this far an update at the warm-up's start)
                          # (cross-validated, fold seed 0 only, 0.0 as Ultralytics' AdamW:
                          # AP@0.5 0.767 +- 0.025, folds 0.777, 0.786, 0.738; recall at 0.5
-                         # 0.512 +- 0.123; paired by fold 0.000, -0.043, -0.023: it stays)
+                         # 0.512 +- 0.123; paired by fold 0.000, -0.043, -0.023: it stays;
+                         # 0.01 with heads_from_weights, so that the heads' biases start near
+                         # the file's: 0.832 +- 0.030, folds 0.827, 0.864, 0.804, paired
+                         # -0.041, -0.009, -0.005, recall at 0.5 0.824: a loss on every fold)
 warmup_momentum: 0.9     # as the paper (AdamW keeps its betas; SGD only)
 heads_first: 0.0         # as the paper: every layer steps from the first update
                          # (cross-validated, fold seed 0 only, 0.2, the heads alone for the
@@ -211,6 +214,12 @@ copy_paste: 2            # two drones pasted into each sample, cut out of other 
                          # file: 0.817 +- 0.020, folds 0.795, 0.826, 0.832, paired -0.039,
                          # -0.030, +0.056, recall at 0.5 0.799 +- 0.037 against 0.765, by fold
                          # +0.019, -0.028, +0.111: -0.004 in the mean, no gain, so 2 stays;
+                         # with heads_from_weights, the close_mosaic epochs pasting none
+                         # (screened by a patch): fold seed 0 0.866 +- 0.048, folds 0.843,
+                         # 0.922, 0.834, paired -0.025, +0.049, +0.025, recall at 0.5 0.818,
+                         # paired -0.012; fold seed 1 0.830 +- 0.102, folds 0.917, 0.856,
+                         # 0.718, paired +0.003, +0.010, -0.027, recall 0.802, paired -0.025:
+                         # +0.006 over the six folds, recall lower on five: no gain;
                          # measured on real clips, 0: AP@0.5 0.920, recall
                          # 0.741; from scratch, 0: AP@0.5 0.195, recall 0.032; measured, 0:
                          # AP@0.5 0.934, recall 0.901)
