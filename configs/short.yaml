@@ -104,7 +104,11 @@ heads_from_weights: true # the heads start from the COCO file's box and objectne
                          # stride-16 head's tw, th biases shifted by log of the anchor ratio, as
                          # COCO trained it with mask 1,2,3 (screened by a patch, fold seed 0):
                          # 0.821 +- 0.062, folds 0.838, 0.873, 0.752, -0.030, 0.000, -0.057
-                         # against the filters as they are, which it keeps)
+                         # against the filters as they are, which it keeps; the objectness
+                         # filters alone, the box filters left random (a patch, fold seed 0):
+                         # 0.830 +- 0.013, folds 0.839, 0.836, 0.815, against both -0.029,
+                         # -0.037, +0.006, against neither +0.022, +0.005, +0.020, recall at
+                         # 0.5 0.812: the objectness filters give about half the gain)
 box: 3.54                # as the paper: 64.3 * k_bal, k_bal = 0.055 (cross-validated, fold
                          # seed 0 only, twice, 7.08: AP@0.5 0.790 +- 0.029, folds 0.799, 0.814,
                          # 0.758, paired +0.012, -0.043, -0.012, recall at 0.5 0.707 +- 0.037
