@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from vswarm_train.checkpoints import load_checkpoint
-from vswarm_train.files import remove_stale_temporaries, stale_temporaries
+from vswarm_train.files import _zombie, remove_stale_temporaries, stale_temporaries
 from vswarm_train.formats import FormatError, read_data_yaml, write_data_yaml
 from vswarm_train.label.dataset import flight_paths, recover_dataset
 from vswarm_train.synth import FlightConfig, write_dataset
@@ -58,7 +58,7 @@ def test_a_zombie_is_a_process_that_is_gone(tmp_path):
     run again keeps them (tests/faults/test_kill.py saw this under the full suite)."""
     zombie = subprocess.Popen(["true"])
     deadline = time.monotonic() + 10
-    while Path(f"/proc/{zombie.pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z":
+    while not _zombie(zombie.pid):
         assert time.monotonic() < deadline, "the child never exited"
         time.sleep(0.01)
     try:
