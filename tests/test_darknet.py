@@ -14,6 +14,7 @@ from vswarm_train.darknet import (
     cfg_text,
     load_darknet_weights,
     load_head_rows,
+    load_weights_into,
     parse_cfg,
     parse_cfg_text,
     read_weights,
@@ -102,8 +103,7 @@ def test_head_rows_start_the_heads_from_the_files_box_and_objectness_filters(tmp
     have nothing to start from."""
     coco = coco_like_weights(tmp_path / "coco.weights")
     m = build_model(CFG)
-    load_darknet_weights(m, tmp_path / "coco.weights")
-    said = load_head_rows(m, tmp_path / "coco.weights")
+    said = load_head_rows(m, load_darknet_weights(m, tmp_path / "coco.weights"))
     assert said == (
         "heads 15 (85 filters an anchor in the file), 22 (85 filters an anchor in the file): "
         "box and objectness filters from the file, class filters initialised"
@@ -117,9 +117,11 @@ def test_head_rows_start_the_heads_from_the_files_box_and_objectness_filters(tmp
             assert torch.all(ours.weight[a * 6 + 5] == 0) and ours.bias[a * 6 + 5] == 20.0
     assert torch.equal(m.module_list[15].Conv2d.bias[8], coco.module_list[15].Conv2d.bias[87])
     save_darknet_weights(m, tmp_path / "one.weights")
-    assert load_head_rows(build_model(CFG), tmp_path / "one.weights") is None
+    one = build_model(CFG)
+    assert load_head_rows(one, load_darknet_weights(one, tmp_path / "one.weights")) is None
     torch.save({"model": m.state_dict()}, tmp_path / "ours.pt")
-    assert load_head_rows(build_model(CFG), tmp_path / "ours.pt") is None
+    ours = build_model(CFG)
+    assert load_head_rows(ours, load_weights_into(ours, tmp_path / "ours.pt")) is None
 
 
 def test_the_real_coco_weights_transfer_skips_the_heads():
@@ -168,15 +170,14 @@ def test_wrong_size_is_refused(tmp_path):
 def test_load_weights_into_reads_checkpoints_and_darknet_files(tmp_path):
     """Our .pt (EMA preferred over 'model') fills every tensor; the COCO .weights says which
     heads it skipped; a missing file is named."""
-    from vswarm_train.darknet import load_weights_into
-
     torch.manual_seed(3)
     src, other = build_model(CFG), build_model(CFG)
     torch.save({"ema": src.state_dict(), "model": other.state_dict()}, tmp_path / "c.pt")
     dst = build_model(CFG)
-    assert load_weights_into(dst, tmp_path / "c.pt") == "all 70 tensors"
+    assert load_weights_into(dst, tmp_path / "c.pt").summary() == "all 70 tensors"
     assert torch.equal(dst.module_list[0].Conv2d.weight, src.module_list[0].Conv2d.weight)
     coco_like_weights(tmp_path / "coco.weights")
-    assert "skipped by shape: 15" in load_weights_into(build_model(CFG), tmp_path / "coco.weights")
+    report = load_weights_into(build_model(CFG), tmp_path / "coco.weights")
+    assert "skipped by shape: 15" in report.summary()
     with pytest.raises(FormatError, match=r"nope\.pt: weights file not found"):
         load_weights_into(dst, tmp_path / "nope.pt")

@@ -401,11 +401,21 @@ def test_heads_from_weights_starts_the_heads_from_the_coco_files(
     """From an 80-class Darknet file: with heads_from_weights the first batch meets head 15
     whose anchor-0 box and objectness filters are the file's (channels 0-4 = the file's 0-4,
     test_darknet has the layout) and the log says so; without, they start as initialised
-    (objectness bias -4.5)."""
+    (objectness bias -4.5). Either way the 35 MB file is read once: the heads come from
+    what loading the rest kept of it."""
+    import vswarm_train.darknet as darknet_module
     import vswarm_train.train as train_module
     from tests.test_darknet import coco_like_weights
 
     coco = coco_like_weights(tmp_path / "coco.weights")
+    reads = []
+    read_weights = darknet_module.read_weights
+
+    def counted(path):
+        reads.append(path)
+        return read_weights(path)
+
+    monkeypatch.setattr(darknet_module, "read_weights", counted)
     seen = []
     original = train_module.train_one_epoch
 
@@ -424,3 +434,4 @@ def test_heads_from_weights_starts_the_heads_from_the_coco_files(
         assert torch.equal(seen[0][:5], theirs) and len(said) == 1
     else:
         assert seen[0][4] == -4.5 and not said
+    assert reads == [tmp_path / "coco.weights"]

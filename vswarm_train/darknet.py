@@ -123,14 +123,21 @@ def write_weights(path: Path, arrays: list[np.ndarray], seen: int = 0) -> None:
 
 @dataclass
 class TransferReport:
-    """Which convolutions a ``.weights`` file filled, and which it skipped (shape mismatch)."""
+    """What a weights file filled: from our ``.pt``, every tensor (``tensors``); from a Darknet
+    file, the convolutions of the cfg's shape, not those of another (the heads of another
+    class count: skipped, their floats kept for ``load_head_rows``) nor those past its end."""
 
     source_out_channels: dict[int, int] = field(default_factory=dict)  # head index -> file's
     loaded: list[int] = field(default_factory=list)
     skipped: list[int] = field(default_factory=list)
     absent: list[int] = field(default_factory=list)  # past the end of a truncated file
+    # index -> the file's floats of each skipped convolution (bias, then weight: no BN)
+    skipped_floats: dict[int, np.ndarray] = field(default_factory=dict, repr=False)
+    tensors: int = 0  # from a .pt checkpoint: all of them
 
     def summary(self) -> str:
+        if self.tensors:
+            return f"all {self.tensors} tensors"
         parts = [f"loaded {len(self.loaded)} convolutions"]
         if self.skipped:
             shapes = ", ".join(
@@ -219,6 +226,8 @@ def load_darknet_weights(model: Darknet, path: Path) -> TransferReport:
             if stored != spec:
                 report.source_out_channels[spec.index] = stored.out_channels
                 report.skipped.append(spec.index)
+                # a copy: a view would keep the whole file's floats alive with the report
+                report.skipped_floats[spec.index] = chunk.copy()
                 continue
             module = model.module_list[spec.index]
             tensors = _darknet_order(module)
@@ -248,37 +257,37 @@ def file_convolutions(model: Darknet, path: Path):
         offset += stored.floats
 
 
-def load_head_rows(model: Darknet, path: Path) -> str | None:
-    """Start each head (the convolution before a [yolo] layer) that the Darknet file ``path``
-    holds for another class count (the COCO file's 255 = 3 anchors x (5 + 80) filters) from
-    the file's box and objectness filters: per anchor, tx, ty, tw, th and obj, weights and
-    bias, into channels a * (5 + C) + k, k < 5 (reference §2's layout); the class filters stay
-    as ``initialise_heads`` set them (probability 1). Filter a goes to anchor a of the cfg's
-    mask, whatever anchor the file was trained for: the COCO file's stride-16 head was trained
-    with mask 1,2,3 (ultralytics/yolov3#421), ours has the paper's 0,1,2, so its tw, th start
-    that head's boxes at 10/23, 23/37 and 37/81 of the file's sizes; the short recipe's gain
-    (README section 5) was measured so. Returns one line saying what it filled; None where
-    nothing was (a ``.pt`` checkpoint, whose heads ``load_weights_into`` loads whole or
-    refuses)."""
-    if Path(path).suffix == ".pt":
-        return None
+def load_head_rows(model: Darknet, report: TransferReport) -> str | None:
+    """Start each head (the convolution before a [yolo] layer) that a Darknet file held for
+    another class count (the COCO file's 255 = 3 anchors x (5 + 80) filters; ``report``, from
+    ``load_darknet_weights``, kept its floats) from the file's box and objectness filters: per
+    anchor, tx, ty, tw, th and obj, weights and bias, into channels a * (5 + C) + k, k < 5
+    (reference §2's layout); the class filters stay as ``initialise_heads`` set them
+    (probability 1). Filter a goes to anchor a of the cfg's mask, whatever anchor the file was
+    trained for: the COCO file's stride-16 head was trained with mask 1,2,3
+    (ultralytics/yolov3#421), ours has the paper's 0,1,2, so its tw, th start that head's boxes
+    at 10/23, 23/37 and 37/81 of the file's sizes; the short recipe's gain (README section 5)
+    was measured so. Returns one line saying what it filled; None where nothing was (a ``.pt``
+    checkpoint, whose heads ``load_weights_into`` loads whole or refuses; a file of the cfg's
+    own heads)."""
     yolo_of = dict(zip(model.head_indices(), model.yolo_layers, strict=True))
     filled = []
     with torch.no_grad():
-        for spec, stored, chunk in file_convolutions(model, path):
-            if stored is None or stored == spec or spec.index not in yolo_of:
+        for index in report.skipped:
+            if index not in yolo_of:
                 continue
-            na = yolo_of[spec.index].na
-            theirs, ours = stored.out_channels // na, spec.out_channels // na
-            if stored.out_channels % na or theirs < 5:
+            na = yolo_of[index].na
+            n = report.source_out_channels[index]
+            conv = model.module_list[index].Conv2d
+            theirs, ours = n // na, conv.out_channels // na
+            if n % na or theirs < 5:
                 continue
-            n = stored.out_channels
-            bias = torch.from_numpy(chunk[:n].copy()).view(na, theirs)
-            weight = torch.from_numpy(chunk[n:].copy()).view(na, theirs, -1)
-            conv = model.module_list[spec.index].Conv2d
+            chunk = report.skipped_floats[index]
+            bias = torch.from_numpy(chunk[:n]).view(na, theirs)
+            weight = torch.from_numpy(chunk[n:]).view(na, theirs, -1)
             conv.bias.view(na, ours)[:, :5].copy_(bias[:, :5])
             conv.weight.view(na, ours, -1)[:, :5].copy_(weight[:, :5])
-            filled.append(f"{spec.index} ({theirs} filters an anchor in the file)")
+            filled.append(f"{index} ({theirs} filters an anchor in the file)")
     if not filled:
         return None
     return (
@@ -328,7 +337,7 @@ def load_tensor_file(path: Path) -> Any:
         ) from e
 
 
-def load_weights_into(model: Darknet, weights: Path, cfg_name: str = "the cfg") -> str:
+def load_weights_into(model: Darknet, weights: Path, cfg_name: str = "the cfg") -> TransferReport:
     """Fill ``model`` from our ``.pt`` (EMA weights when present, float32) or any other file as
     Darknet ``.weights`` (``.weights``, ``.conv.15``...); returns what was loaded.
 
@@ -338,7 +347,7 @@ def load_weights_into(model: Darknet, weights: Path, cfg_name: str = "the cfg") 
     if not weights.exists():
         raise FormatError(f"{weights}: weights file not found")
     if weights.suffix != ".pt":
-        return load_darknet_weights(model, weights).summary()
+        return load_darknet_weights(model, weights)
     state = load_tensor_file(weights)
     sd = (state.get("ema") or state.get("model")) if isinstance(state, dict) else None
     if not isinstance(sd, dict):
@@ -356,7 +365,7 @@ def load_weights_into(model: Darknet, weights: Path, cfg_name: str = "the cfg") 
     if extra:
         raise FormatError(f"{weights}: does not match {cfg_name}: unexpected {extra[0]}")
     model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in sd.items()})
-    return f"all {len(sd)} tensors"
+    return TransferReport(tensors=len(sd))
 
 
 def load_model(weights: Path, cfg: Path) -> Darknet:

@@ -30,7 +30,7 @@ from torch.utils.data.distributed import DistributedSampler
 
 from .budget import SAVE_SECONDS, TimeBudget, affordable_epochs, planned_epochs, probe_speed
 from .checkpoints import checkpoint_state, new_run_folder, restore, resume_state, save_checkpoint
-from .darknet import build_model, load_head_rows, load_weights_into
+from .darknet import TransferReport, build_model, load_head_rows, load_weights_into
 from .data import (
     Split,
     YoloDataset,
@@ -212,13 +212,17 @@ def load_splits(cfg: TrainConfig, classes: int, log: Callable[[str], None]) -> t
     return train_split, val_split
 
 
-def load_model(cfg: TrainConfig, resuming: bool, device: torch.device, log) -> nn.Module:
+def load_model(
+    cfg: TrainConfig, resuming: bool, device: torch.device, log
+) -> tuple[nn.Module, TransferReport | None]:
     """The network of ``cfg.cfg`` on ``device``, from ``cfg.weights`` unless resuming (the
-    checkpoint then fills it)."""
+    checkpoint then fills it), and what the weights filled (None where none did)."""
     model = build_model(cfg.cfg).to(device)
-    if cfg.weights and not resuming:
-        log(f"weights: {cfg.weights}: {load_weights_into(model, Path(cfg.weights), str(cfg.cfg))}")
-    return model
+    if not cfg.weights or resuming:
+        return model, None
+    report = load_weights_into(model, Path(cfg.weights), str(cfg.cfg))
+    log(f"weights: {cfg.weights}: {report.summary()}")
+    return model, report
 
 
 def make_plan(cfg: TrainConfig, hyp: Hyp, model, images, world, device, main, epochs, budget):
@@ -343,7 +347,7 @@ def train(
         raise SettingsError("`time` runs one process; under torchrun give `epochs`")
     torch.manual_seed(cfg.seed)
     resumed, hyp = resume_state(cfg, main, log) if cfg.resume else (None, hyp)
-    model = load_model(cfg, resumed is not None, device, log)
+    model, transfer = load_model(cfg, resumed is not None, device, log)
     train_split, val_split = load_splits(cfg, model.yolo_layers[0].no - 5, log)
     val_ds = as_flown(val_split, cfg.img)  # scored as flown: it picks best.pt and the confidence
     budget, epochs = (
@@ -352,8 +356,8 @@ def train(
         else (None, cfg.epochs)
     )
     hyp = hyp(epochs) if callable(hyp) else hyp  # e.g. recipe auto, from the epochs affordable
-    if hyp.heads_from_weights and cfg.weights and resumed is None:  # the recipe's, known only now
-        filled = load_head_rows(model, Path(cfg.weights))
+    if hyp.heads_from_weights and transfer:  # the recipe's, known only now
+        filled = load_head_rows(model, transfer)
         what = filled or "no head of another class count to start from (heads_from_weights)"
         log(f"weights: {cfg.weights}: {what}")
     train_ds = YoloDataset(train_split, cfg.img, hyp, cfg.cache)
