@@ -191,7 +191,10 @@ optimizer: adamw         # Ultralytics' optimizer=auto also takes AdamW below 10
                          # momentum 0.937: the loss went NaN in the first fold's third epoch)
 obj_target: one          # objectness learns 1 at every positive, not its box's GIoU: scores clear
                          # the flight stack's 0.5 while boxes are still rough
-                         # (measured, giou: AP@0.5 0.921, recall 0.463)
+                         # (measured, giou: AP@0.5 0.921, recall 0.463; cross-validated, fold
+                         # seed 0 only, giou with heads_from_weights: AP@0.5 0.827 +- 0.030,
+                         # folds 0.843, 0.845, 0.792, paired -0.025, -0.028, -0.017, recall at
+                         # 0.5 0.552 against 0.830: a loss on every fold)
 obj_fine: 1.0            # as the paper (measured, 4 as Ultralytics: AP@0.5 0.939, recall 0.901;
                          # on real clips: 0.609, 0.557)
 obj_ignore: 1.0          # as the paper: every prediction not assigned a drone learns "background"
