@@ -22,6 +22,9 @@ within 0.02 a frame, with the recall at that confidence. ``--background`` also t
 other half's every ``--background-every``-th frame (default 10) as background images (empty
 label files); ``--background-share S``: `vswarm train --background-share`, each of them
 shown as often an epoch as makes them S of its images (``data.with_background_share``).
+``--decoys`` also writes those clips' hand boxes of the bird, airplane or helicopter as
+decoys/ beside their background images (``data.decoy_path``), which the recipe's ``decoys``
+pastes into every sample with no label (``--hyp-set decoys=N`` for another count).
 """
 
 from __future__ import annotations
@@ -32,13 +35,14 @@ import tempfile
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 from results import record  # bench/, beside this file
 from train_quality import MORE, REAL, assign_folds, clip_frames, clip_rows
 
 from vswarm_train.boxes import BoxXYXY
 from vswarm_train.evaluate import EvalConfig, run_eval
-from vswarm_train.formats import write_data_yaml
+from vswarm_train.formats import write_data_yaml, write_yolo
 from vswarm_train.label.autolabel import calibrate_sources, label_dataset
 from vswarm_train.label.config import LabelConfig
 from vswarm_train.label.parallel import default_jobs
@@ -83,6 +87,31 @@ def split_negatives(tmp: Path) -> tuple[list[Path], Path]:
     for v in others:
         (scored / v.name).symlink_to(v)
     return background, scored
+
+
+def write_decoys(dataset: Path, videos: list[Path]) -> int:
+    """Each background image of ``videos`` in ``dataset`` (``vswarm label --background``:
+    images/<clip>/frame_<index>.png) gets a decoys file of the clip's hand boxes in that frame
+    (``labels/<clip>.csv``: frame, x, y (1-based), w, h), clipped to the frame; returns how
+    many boxes were written."""
+    written = 0
+    for video in videos:
+        hand: dict[int, list[BoxXYXY]] = {}
+        with (video.parents[1] / "labels" / f"{video.stem}.csv").open(newline="") as f:
+            for r in csv.DictReader(f):
+                x, y, w, h = (float(r[k]) for k in "xywh")
+                hand.setdefault(int(r["frame"]), []).append(
+                    BoxXYXY(x - 1, y - 1, x - 1 + w, y - 1 + h)
+                )
+        for image in sorted((dataset / "images" / video.stem).glob("frame_*.png")):
+            boxes = hand.get(int(image.stem.removeprefix("frame_")), [])
+            if boxes:
+                height, width = cv2.imread(str(image), cv2.IMREAD_GRAYSCALE).shape
+                out = dataset / "decoys" / video.stem / f"{image.stem}.txt"
+                out.parent.mkdir(parents=True, exist_ok=True)
+                write_yolo(out, [b.clip(width, height) for b in boxes], width, height)
+                written += len(boxes)
+    return written
 
 
 def run_fold(args, root: Path, data: Path, name: str, negatives: Path) -> dict:
@@ -181,6 +210,11 @@ def main() -> None:
         default=TrainConfig.background_share,
         help="vswarm train --background-share",
     )
+    parser.add_argument(
+        "--decoys",
+        action="store_true",
+        help="with --background: the background clips' hand boxes as decoys (data.decoy_path)",
+    )
     parser.add_argument("--runs", type=Path, default=None, help="keep the runs in this folder")
     parser.add_argument(
         "--hyp-set", nargs="*", default=[], metavar="KEY=VALUE", help="e.g. close_mosaic=0"
@@ -195,6 +229,8 @@ def main() -> None:
     args = parser.parse_args()
     if not 0 <= args.background_share < 1:
         parser.error(f"--background-share must lie in [0, 1), got {args.background_share}")
+    if args.decoys and not args.background:
+        parser.error("--decoys boxes the --background images: give both")
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         rows = clip_rows()[: args.clips]
@@ -211,6 +247,9 @@ def main() -> None:
                 jobs=args.jobs,
             )
             extra = [f"auto/images/{v.stem}" for v in background]
+            if args.decoys:
+                boxes = write_decoys(root / "auto", background)
+                print(f"decoys: {boxes} hand boxes of {len(background)} negative clips", flush=True)
         results: dict[int, list[dict]] = {n: [] for n in args.per_clip}
         for k in range(args.folds) if args.fold is None else [args.fold - 1]:
             trained = [r for r in rows if folds[r["clip"]] != k]
@@ -282,6 +321,7 @@ def summarise(args, n: int, results: list[dict]) -> None:
         f"{args.folds} folds by clip (fold seed "
         f"{args.fold_seed}), --time {args.time:g} at {args.img} px, batch {args.batch}, from "
         f"COCO{background if args.background else ''}"
+        f"{', their hand boxes as decoys' if args.decoys else ''}"
         f"{'' if args.size_map else ', no size map'}"
         f"{''.join(f', {item}' for item in args.hyp_set)}"
         f"{'' if args.fold is None else f', fold {args.fold} only'}"

@@ -35,4 +35,5 @@ obj_ignore: 1.0          # a negative whose box overlaps a drone by more than th
 near_cells: 0.0          # a target is also positive in the neighbouring cell across an edge its
                          # centre lies within this many cells of (paper: 0, its own cell only)
 copy_paste: 0            # drones pasted into each sample from other training images (paper: none)
+decoys: 0                # objects that are not drones pasted in with no label, from decoys/ (paper: none)
 box_loss: giou           # box loss: giou (paper: 1 - GIoU) or ciou (1 - CIoU: also the centre distance)

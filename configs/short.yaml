@@ -230,6 +230,18 @@ copy_paste: 2            # two drones pasted into each sample, cut out of other 
                          # measured on real clips, 0: AP@0.5 0.920, recall
                          # 0.741; from scratch, 0: AP@0.5 0.195, recall 0.032; measured, 0:
                          # AP@0.5 0.934, recall 0.901)
+decoys: 2                # two objects that are not drones pasted into each sample with no box,
+                         # where the dataset's decoys/ boxes them (the birds and aircraft of
+                         # footage without a drone); inert without (screened by a patch:
+                         # bench/footage_train.py --per-clip 0 --time 20 --background
+                         # --background-every 3, the five background clips' hand boxes, three
+                         # folds: at the least confidence with at most 0.02 false positives a
+                         # negative frame, 0.86, 0.90, 0.88 against 0.99, 0.98, 0.99, recall
+                         # 0.546, 0.435, 0.435 against 0.065, 0.259, 0.056, a gain on every fold;
+                         # false positives a frame at 0.5 0.86, 1.24, 1.11 against 1.94, 2.23,
+                         # 2.49, at 0.9 0.00, 0.02, 0.00 against 0.60, 0.54, 0.86; AP@0.5 0.812,
+                         # 0.827, 0.796 against 0.804, 0.881, 0.762, within the spread; recall
+                         # at 0.5 0.778, 0.824, 0.759 against 0.861, 0.889, 0.833)
 box_loss: giou           # as the paper (cross-validated, fold seed 0 only, ciou, 1 - CIoU:
                          # AP@0.5 0.820 +- 0.034, folds 0.820, 0.854, 0.786, paired +0.003,
                          # +0.023, -0.008, recall at 0.5 0.781, paired +0.009: within what the

@@ -186,6 +186,50 @@ def test_training_samples_get_pasted_drones_the_same_each_time(tmp_path):
         assert (first[0] > 200).sum() > (plain[i][0] > 200).sum()
 
 
+def _with_decoy(root: Path, decoys: str = "0 0.15625 0.166667 0.21875 0.208333\n") -> Split:
+    """``_drone_frames`` 'a' and 'b', and a black background image 'z' (an empty label file)
+    holding a 10 x 6 px object of 120 at rows 5-10, columns 5-14, which its decoys file boxes
+    14 x 10 px: centre (10, 8), so 0.15625, 0.166667, 0.21875, 0.208333 of 64 x 48."""
+    _drone_frames(root, "ab")
+    frame = np.zeros((48, 64), np.uint8)
+    frame[5:11, 5:15] = 120
+    cv2.imwrite(str(root / "images" / "f" / "z.png"), frame)
+    (root / "labels" / "f" / "z.txt").write_text("")
+    (root / "decoys" / "f").mkdir(parents=True)
+    (root / "decoys" / "f" / "z.txt").write_text(decoys)
+    return load_split(root / "data.yaml", "train")
+
+
+def test_decoys_are_pasted_with_no_label_and_leave_the_rest_of_the_sample(tmp_path):
+    """The split of ``_with_decoy`` lists 'z' and its box as decoys, its labels empty. Whole
+    frames at 64 px with decoys 1: a drone frame's sample keeps its one label, and differs from
+    the sample without decoys in exactly the object's 60 px, now 120 (its box's other pixels
+    are black as its border, so drone_mask weighs them 0; it lands where no box lies, at its
+    size: 64 / 64 x 1, no scale); the same (epoch, index) draws it again."""
+    split = _with_decoy(tmp_path)
+    assert [p.name for p, _ in split.decoys] == ["z.png"] and len(split.labels[2]) == 0
+    assert split.decoys[0][1].tolist() == [pytest.approx([0, 0.15625, 0.166667, 0.21875, 0.208333])]
+    whole = {"mosaic": False, "flip_lr": 0, "brightness": 0}
+    plain = YoloDataset(split, 64, AugmentConfig(**whole))
+    decoyed = YoloDataset(split, 64, AugmentConfig(**whole, decoys=1))
+    for epoch in range(3):
+        plain.set_epoch(epoch), decoyed.set_epoch(epoch)
+        for i in (0, 1):
+            (before, labels, *_), (after, same, *_) = plain[i], decoyed[i]
+            changed = before != after
+            assert changed.sum() == 60 and set(after[changed].tolist()) == {120}
+            assert np.array_equal(labels, same) and len(same) == 1
+            assert np.array_equal(decoyed[i][0], after)
+
+
+def test_a_malformed_decoys_file_is_named_or_skipped(tmp_path):
+    with pytest.raises(FormatError, match=r"decoys/f/z\.txt:1: expected the 5 columns"):
+        _with_decoy(tmp_path, "0 0.5 0.5\n")
+    split = load_split(tmp_path / "data.yaml", "train", skip_bad=True)
+    assert [p.name for p in split.images] == ["a.png", "b.png"] and not split.decoys
+    assert len(split.bad) == 1 and "decoys/f/z.txt:1" in split.bad[0]
+
+
 def test_blur_softens_the_drone_and_keeps_its_light_and_box(tmp_path):
     """The drone of ``_drone_frames`` as a whole frame at 64 px (a training sample pads 16 rows
     below: the drone stays at rows 21-26, columns 27-36). Unblurred its pixels are 0 or 250; with

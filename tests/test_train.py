@@ -435,3 +435,25 @@ def test_heads_from_weights_starts_the_heads_from_the_coco_files(
     else:
         assert seen[0][4] == -4.5 and not said
     assert reads == [tmp_path / "coco.weights"]
+
+
+def test_a_run_says_how_many_decoys_it_pastes(tmp_path):
+    """A dataset whose first training image has a decoys file of two boxes: a run with decoys 1
+    says so (2 boxes in 1 image, 1 pasted a sample); with the paper's 0 it says nothing."""
+    data = write_dataset(
+        tmp_path / "d", 6, 3, FlightConfig(width=160, height=120, min_range=1.5, max_range=3)
+    )
+    first = sorted((tmp_path / "d" / "images" / "train").iterdir())[0]
+    decoys = tmp_path / "d" / "decoys" / "train" / f"{first.stem}.txt"
+    decoys.parent.mkdir(parents=True)
+    decoys.write_text("0 0.2 0.2 0.1 0.1\n0 0.8 0.2 0.1 0.1\n")
+    said = {}
+    for n in (1, 0):
+        lines = []
+        train(_cfg(data, tmp_path, f"decoys{n}", epochs=1), Hyp(decoys=n), log=lines.append)
+        said[n] = [line for line in lines if line.startswith("decoys:")]
+    assert said[1] == [
+        "decoys: 2 boxes of what is not a drone in 1 training images, 1 pasted into each sample "
+        "with no label"
+    ]
+    assert said[0] == []

@@ -55,6 +55,13 @@ class AugmentConfig:
         "drones pasted into each sample, each cut out of a random training image and put where "
         "it covers no other box: each drone against other clips' backgrounds (paper: none)",
     )
+    decoys: int = setting(
+        0,
+        "objects that are not drones (birds, aircraft) pasted into each sample with no label, "
+        "each cut out of a training image by its decoys file (decoys/ beside labels/, "
+        "data.decoy_path), as copy_paste pastes drones; none where the dataset has no decoys "
+        "(paper: none)",
+    )
     multiscale: bool = setting(
         True, "each optimiser step draws a size: multiples of 32 in [S / 1.5, 1.5 S] (paper)"
     )
@@ -62,7 +69,7 @@ class AugmentConfig:
     def rules(self) -> dict:
         """This concern's range checks, as ``check_settings`` takes them."""
         return {
-            "non_negative": ("brightness", "close_mosaic", "copy_paste"),
+            "non_negative": ("brightness", "close_mosaic", "copy_paste", "decoys"),
             "probability": ("flip_lr", "scale", "blur"),
         }
 
@@ -172,7 +179,7 @@ def paste_drones(
     box of ``image``, old or pasted (``tries`` draws, else left out), its drone's pixels
     (``drone_mask``) blended in. Boxes narrower or lower than ``MIN_BOX_PX`` once resized, and
     boxes with no pixel fully drone, are left out. Returns a new image; ``image`` is left as it
-    is.
+    is. ``YoloDataset.paste_decoys`` pastes what is not a drone so, and drops the boxes.
     """
     out, h, w = image.copy(), *image.shape
     boxes = [BoxXYXY.from_yolo(*lab[1:5], w, h) for lab in labels]  # pixel corners

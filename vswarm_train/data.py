@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import random
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -30,16 +30,36 @@ class Split:
     images: list[Path]
     labels: list[np.ndarray]  # per image (n, 5) float32 [class, cx, cy, w, h]
     bad: list[str]  # "file:line: problem" for every label file skipped with skip_bad
+    # the images with a decoys file (``decoy_path``) and its boxes, (n, 5) as labels
+    decoys: list[tuple[Path, np.ndarray]] = field(default_factory=list)
 
 
-def label_path(image: Path) -> Path:
-    """``.../images/x/y.png`` -> ``.../labels/x/y.txt`` (the last ``images`` in the path)."""
+def beside(image: Path, folder: str) -> Path:
+    """``.../images/x/y.png`` -> ``.../<folder>/x/y.txt`` (the last ``images`` in the path)."""
     parts = list(image.parts)
     for i in range(len(parts) - 1, -1, -1):
         if parts[i] == "images":
-            parts[i] = "labels"
+            parts[i] = folder
             break
     return Path(*parts).with_suffix(".txt")
+
+
+def label_path(image: Path) -> Path:
+    """``.../images/x/y.png`` -> ``.../labels/x/y.txt``: the image's drones."""
+    return beside(image, "labels")
+
+
+def decoy_path(image: Path) -> Path:
+    """``.../images/x/y.png`` -> ``.../decoys/x/y.txt``: YOLO rows boxing what in the image is
+    not a drone (a bird, an airplane, a helicopter) and that training pastes into samples with
+    no label (``AugmentConfig.decoys``); the class column is not read. Most images have none;
+    a background image (an empty label file) of footage of the sky without a drone may."""
+    return beside(image, "decoys")
+
+
+def as_rows(labels) -> np.ndarray:
+    """``read_yolo``'s labels as (n, 5) float32 rows [class, cx, cy, w, h]."""
+    return np.array([[r.class_id, r.cx, r.cy, r.w, r.h] for r in labels], np.float32).reshape(-1, 5)
 
 
 def load_split(data_yaml: Path, split: str, skip_bad: bool = False, num_classes: int = 1) -> Split:
@@ -48,7 +68,7 @@ def load_split(data_yaml: Path, split: str, skip_bad: bool = False, num_classes:
     Entries are folders (searched recursively) or ``.txt`` lists of image paths, relative to
     the YAML's ``path``, which they may not leave. A malformed label line, a box outside [0, 1]
     or a class id >= ``num_classes`` raises FormatError naming the file and line, or with
-    ``skip_bad`` drops that image and records why.
+    ``skip_bad`` drops that image and records why; so does a malformed decoys file.
     """
     doc = read_data_yaml(data_yaml)
     root = Path(doc.get("path") or data_yaml.parent)
@@ -75,15 +95,16 @@ def load_split(data_yaml: Path, split: str, skip_bad: bool = False, num_classes:
             for k, r in enumerate(rows, start=1):
                 if r.class_id >= num_classes:
                     raise FormatError(f"{path}:{k}: class {r.class_id} >= {num_classes} classes")
+            decoys = read_yolo(decoy_path(image))
         except FormatError as e:
             if not skip_bad:
                 raise
             out.bad.append(str(e))
             continue
         out.images.append(image)
-        out.labels.append(
-            np.array([[r.class_id, r.cx, r.cy, r.w, r.h] for r in rows], np.float32).reshape(-1, 5)
-        )
+        out.labels.append(as_rows(rows))
+        if decoys:
+            out.decoys.append((image, as_rows(decoys)))
     return out
 
 
@@ -107,6 +128,7 @@ def with_background_share(split: Split, share: float) -> Split:
         split.images + [split.images[k] for k in extra],
         split.labels + [split.labels[k] for k in extra],
         split.bad,
+        split.decoys,
     )
 
 
@@ -134,7 +156,9 @@ class YoloDataset(torch.utils.data.Dataset):
         return len(self.split.images)
 
     def image(self, i: int) -> np.ndarray:
-        path = self.split.images[i]
+        return self.read(self.split.images[i])
+
+    def read(self, path: Path) -> np.ndarray:
         if self.cache is not None and path in self.cache:
             return self.cache[path]
         img = read_gray(path)
@@ -183,6 +207,8 @@ class YoloDataset(torch.utils.data.Dataset):
                 (self.image(k), self.split.labels[k]) for k in picks if len(self.split.labels[k])
             ]
             img, lab = paste_drones(img, lab, donors, self.size, rng, self.augment)
+        if self.augment.decoys and self.split.decoys:
+            img = self.paste_decoys(img, lab, i)
         self.transform.set_random_seed(rng.randrange(1 << 31))
         out = self.transform(image=img, bboxes=lab[:, 1:], classes=lab[:, 0])
         boxes = np.asarray(out["bboxes"], np.float32).reshape(-1, 4)
@@ -193,6 +219,21 @@ class YoloDataset(torch.utils.data.Dataset):
             str(self.split.images[i]),
             original.shape,
         )
+
+    def paste_decoys(self, image: np.ndarray, labels: np.ndarray, i: int) -> np.ndarray:
+        """``image`` with ``augment.decoys`` boxes of the split's decoys pasted in as drones are
+        (``paste_drones``: over no drone, blended by their own pixels) and given no label: what
+        is not a drone, against the backgrounds drones are seen on. Drawn from a stream of its
+        own, so that every other draw of the sample is the same with decoys as without."""
+        rng = random.Random((self.epoch * 1_000_003 + i) ^ DECOY_STREAM)
+        decoys = self.split.decoys
+        picks = [decoys[rng.randrange(len(decoys))] for _ in range(self.augment.decoys)]
+        donors = [(self.read(path), boxes) for path, boxes in picks]
+        pasted, _ = paste_drones(image, labels, donors, self.size, rng, self.augment)
+        return pasted  # their boxes dropped: a decoy is background to learn
+
+
+DECOY_STREAM = 0xDEC0  # xor-ed into a sample's seed for the decoys' draws
 
 
 def collate(batch):

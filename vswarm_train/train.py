@@ -360,6 +360,12 @@ def train(
         filled = load_head_rows(model, transfer)
         what = filled or "no head of another class count to start from (heads_from_weights)"
         log(f"weights: {cfg.weights}: {what}")
+    if hyp.decoys and train_split.decoys:
+        boxes = sum(len(b) for _, b in train_split.decoys)
+        log(
+            f"decoys: {boxes} boxes of what is not a drone in {len(train_split.decoys)} training "
+            f"images, {hyp.decoys} pasted into each sample with no label"
+        )
     train_ds = YoloDataset(train_split, cfg.img, hyp, cfg.cache)
     if cfg.resume:
         run_dir: Path | None = Path(cfg.resume)
