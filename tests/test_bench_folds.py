@@ -140,8 +140,8 @@ def ft(tq):
 
 def footage_args(fold: int | None) -> argparse.Namespace:
     return argparse.Namespace(
-        background=False, background_every=10, background_share=0.0, folds=3, fold_seed=0,
-        time=20.0, img=512, batch=8, size_map=True, hyp_set=[], fold=fold,
+        background=False, background_every=10, background_share=0.0, decoys=False, folds=3,
+        fold_seed=0, time=20.0, img=512, batch=8, size_map=True, hyp_set=[], fold=fold,
     )  # fmt: skip
 
 
@@ -173,6 +173,43 @@ def test_footage_summary_names_the_background_share(ft, capsys, monkeypatch):
     args.background_share = 0.2
     ft.summarise(args, 0, [footage_fold(0.8)])
     assert "in 3 as background (share 0.2), fold 1" in capsys.readouterr().out
+
+
+def test_footage_decoys_are_the_background_frames_hand_boxes(ft, tmp_path):
+    """A negative clip V whose labels/V.csv boxes frame 0 at x, y = 11, 21 (1-based), 20 x 10
+    px, and frame 3 twice; its background images in the dataset are frames 0, 3 and 6 of 100 x
+    50 px. Frame 0's decoys file: corners (10, 20)-(30, 30), so cx 0.2, cy 0.5, w 0.2, h 0.2;
+    frame 3's holds two lines; frame 6, unboxed, gets none. The summary says decoys."""
+    import cv2
+
+    (tmp_path / "labels").mkdir()
+    (tmp_path / "labels" / "V.csv").write_text(
+        "frame,x,y,w,h\n0,11,21,20,10\n3,1,1,5,5\n3,51,1,5,5\n"
+    )
+    images = tmp_path / "ds" / "images" / "V"
+    images.mkdir(parents=True)
+    for k in (0, 3, 6):
+        cv2.imwrite(str(images / f"frame_{k:06d}.png"), np.zeros((50, 100), np.uint8))
+    assert ft.write_decoys(tmp_path / "ds", [tmp_path / "videos" / "V.mp4"]) == 3
+    decoys = tmp_path / "ds" / "decoys" / "V"
+    assert (decoys / "frame_000000.txt").read_text() == "0 0.200000 0.500000 0.200000 0.200000\n"
+    assert len((decoys / "frame_000003.txt").read_text().splitlines()) == 2
+    assert sorted(p.name for p in decoys.iterdir()) == ["frame_000000.txt", "frame_000003.txt"]
+
+
+def test_footage_summary_names_the_decoys(ft, capsys, monkeypatch):
+    monkeypatch.delenv("VSWARM_BENCH_RESULTS", raising=False)
+    args = footage_args(1)
+    args.background, args.background_every, args.decoys = True, 3, True
+    ft.summarise(args, 0, [footage_fold(0.8)])
+    assert "in 3 as background, their hand boxes as decoys, fold 1" in capsys.readouterr().out
+
+
+def test_footage_refuses_decoys_without_background():
+    cmd = [sys.executable, str(BENCH / "footage_train.py"), "--decoys"]
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2, result.stderr
+    assert "--decoys boxes the --background images: give both" in result.stderr
 
 
 def test_footage_refuses_a_background_share_of_one():

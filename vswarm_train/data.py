@@ -139,6 +139,9 @@ def read_gray(path: Path) -> np.ndarray:
     return image
 
 
+DECOY_STREAM = 0xDEC0  # xor-ed into a sample's seed for the decoys' draws
+
+
 class YoloDataset(torch.utils.data.Dataset):
     """Training samples (mosaic + jitter, s x s); with no ``augment``, each image letterboxed
     (the speed probe's). Validation scores ``as_flown`` instead, as the flight stack feeds it."""
@@ -231,9 +234,6 @@ class YoloDataset(torch.utils.data.Dataset):
         donors = [(self.read(path), boxes) for path, boxes in picks]
         pasted, _ = paste_drones(image, labels, donors, self.size, rng, self.augment)
         return pasted  # their boxes dropped: a decoy is background to learn
-
-
-DECOY_STREAM = 0xDEC0  # xor-ed into a sample's seed for the decoys' draws
 
 
 def collate(batch):
