@@ -241,7 +241,9 @@ decoys: 2                # two objects that are not drones pasted into each samp
                          # false positives a frame at 0.5 0.86, 1.24, 1.11 against 1.94, 2.23,
                          # 2.49, at 0.9 0.00, 0.02, 0.00 against 0.60, 0.54, 0.86; AP@0.5 0.812,
                          # 0.827, 0.796 against 0.804, 0.881, 0.762, within the spread; recall
-                         # at 0.5 0.778, 0.824, 0.759 against 0.861, 0.889, 0.833)
+                         # at 0.5 0.778, 0.824, 0.759 against 0.861, 0.889, 0.833; through
+                         # --decoys and this value, fold 1 only: AP@0.5 0.851, recall 0.417
+                         # from 0.88, where the false positives are within 0.02 a frame)
 box_loss: giou           # as the paper (cross-validated, fold seed 0 only, ciou, 1 - CIoU:
                          # AP@0.5 0.820 +- 0.034, folds 0.820, 0.854, 0.786, paired +0.003,
                          # +0.023, -0.008, recall at 0.5 0.781, paired +0.009: within what the
