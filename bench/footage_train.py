@@ -89,27 +89,32 @@ def split_negatives(tmp: Path) -> tuple[list[Path], Path]:
     return background, scored
 
 
+def object_boxes(video: Path) -> dict[int, np.ndarray]:
+    """Frame index -> the (m, 4) boxes [x1, y1, x2, y2], 0-based pixels, of the objects that
+    the negative clip ``video``'s labels box in it (``labels/<clip>.csv``: frame, x, y
+    (1-based, MATLAB's), w, h; one row per object, a bird clip's frame holds up to 7)."""
+    rows: dict[int, list[list[float]]] = {}
+    with (video.parents[1] / "labels" / f"{video.stem}.csv").open(newline="") as f:
+        for r in csv.DictReader(f):
+            x, y, w, h = (float(r[k]) for k in "xywh")
+            rows.setdefault(int(r["frame"]), []).append([x - 1, y - 1, x - 1 + w, y - 1 + h])
+    return {frame: np.array(boxes) for frame, boxes in rows.items()}
+
+
 def write_decoys(dataset: Path, videos: list[Path]) -> int:
     """Each background image of ``videos`` in ``dataset`` (``vswarm label --background``:
     images/<clip>/frame_<index>.png) gets a decoys file of the clip's hand boxes in that frame
-    (``labels/<clip>.csv``: frame, x, y (1-based), w, h), clipped to the frame; returns how
-    many boxes were written."""
+    (``object_boxes``), clipped to the frame; returns how many boxes were written."""
     written = 0
     for video in videos:
-        hand: dict[int, list[BoxXYXY]] = {}
-        with (video.parents[1] / "labels" / f"{video.stem}.csv").open(newline="") as f:
-            for r in csv.DictReader(f):
-                x, y, w, h = (float(r[k]) for k in "xywh")
-                hand.setdefault(int(r["frame"]), []).append(
-                    BoxXYXY(x - 1, y - 1, x - 1 + w, y - 1 + h)
-                )
+        hand = object_boxes(video)
         for image in sorted((dataset / "images" / video.stem).glob("frame_*.png")):
             boxes = hand.get(int(image.stem.removeprefix("frame_")), [])
-            if boxes:
+            if len(boxes):
                 height, width = cv2.imread(str(image), cv2.IMREAD_GRAYSCALE).shape
                 out = dataset / "decoys" / video.stem / f"{image.stem}.txt"
                 out.parent.mkdir(parents=True, exist_ok=True)
-                write_yolo(out, [b.clip(width, height) for b in boxes], width, height)
+                write_yolo(out, [BoxXYXY(*b).clip(width, height) for b in boxes], width, height)
                 written += len(boxes)
     return written
 

@@ -19,13 +19,12 @@ lamp, a roof's edge) that the tracker confirms frame after frame.
 from __future__ import annotations
 
 import argparse
-import csv
 import tempfile
 from pathlib import Path
 
 import numpy as np
 import torch
-from footage_train import NEGATIVES, negative_halves  # bench/, beside this file
+from footage_train import NEGATIVES, negative_halves, object_boxes  # bench/, beside this file
 
 from vswarm_train.boxes import pairwise_iou
 from vswarm_train.data import to_input
@@ -40,18 +39,6 @@ from vswarm_train.thresholds import DEPLOY_CONF, DEPLOY_IOU, recommended_thresho
 
 PLACES = ("object", "still", "elsewhere")
 HEADINGS = ("on the object", "still", "elsewhere")  # the table's, one per place
-
-
-def object_boxes(video: Path) -> dict[int, np.ndarray]:
-    """Frame index -> the labelled object's (1, 4) box [x1, y1, x2, y2] in 0-based pixels."""
-    path = video.parents[1] / "labels" / f"{video.stem}.csv"
-    with path.open(newline="") as f:
-        rows = list(csv.DictReader(f))
-    boxes = {}
-    for r in rows:
-        x, y, w, h = (float(r[k]) for k in ("x", "y", "w", "h"))
-        boxes[int(r["frame"])] = np.array([[x - 1, y - 1, x - 1 + w, y - 1 + h]])
-    return boxes
 
 
 def places(

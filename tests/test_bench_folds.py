@@ -251,9 +251,12 @@ def test_negative_false_positives_by_place_hand_worked(no):
 
 def test_negative_object_boxes_read_one_based_corners(no, tmp_path):
     """labels/<clip>.csv gives x, y 1-based (MATLAB's): x 11, y 21, w 5, h 4 is [10, 20,
-    15, 24] in 0-based pixels."""
+    15, 24] in 0-based pixels. A frame of two birds has two rows, and keeps both."""
     (tmp_path / "labels").mkdir()
     (tmp_path / "videos").mkdir()
-    (tmp_path / "labels" / "V_BIRD_001.csv").write_text("frame,x,y,w,h\n7,11,21,5,4\n")
+    (tmp_path / "labels" / "V_BIRD_001.csv").write_text(
+        "frame,x,y,w,h\n7,11,21,5,4\n8,1,1,2,2\n8,51,1,2,2\n"
+    )
     boxes = no.object_boxes(tmp_path / "videos" / "V_BIRD_001.mp4")
-    assert list(boxes) == [7] and boxes[7].tolist() == [[10.0, 20.0, 15.0, 24.0]]
+    assert list(boxes) == [7, 8] and boxes[7].tolist() == [[10.0, 20.0, 15.0, 24.0]]
+    assert boxes[8].tolist() == [[0.0, 0.0, 2.0, 2.0], [50.0, 0.0, 52.0, 2.0]]
