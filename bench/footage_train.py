@@ -6,6 +6,7 @@ boxes, cross-validated by clip (the folds of train_quality.py).
     .venv/bin/python bench/footage_train.py [--per-clip 4 16 64 | 0] [--time 10] [--folds 3]
         [--label-select M] [--fold-seed 0] [--fold K] [--img 512] [--batch 8] [--jobs N]
         [--background] [--background-every 10] [--background-share 0] [--runs DIR]
+        [--decoys | --decoys-from DIR [--decoy-conf 0.25]]
         [--hyp-set KEY=VALUE ...]
 
 Per fold, the training clips are labelled once, with ``--select`` the largest N (or
@@ -25,6 +26,9 @@ shown as often an epoch as makes them S of its images (``data.with_background_sh
 ``--decoys`` also writes those clips' hand boxes of the bird, airplane or helicopter as
 decoys/ beside their background images (``data.decoy_path``), which the recipe's ``decoys``
 pastes into every sample with no label (``--hyp-set decoys=N`` for another count).
+``--decoys-from DIR`` writes them without a hand: per fold, `vswarm decoys` with the best.pt of
+that fold in an earlier run of this bench (``--runs DIR``: DIR/n<N>_fold<k>/weights/best.pt),
+its detections at ``--decoy-conf`` or more on the background images (``decoys.mine_decoys``).
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ from results import record  # bench/, beside this file
 from train_quality import MORE, REAL, assign_folds, clip_frames, clip_rows
 
 from vswarm_train.boxes import BoxXYXY
+from vswarm_train.decoys import MINE_CONF, background_images, mine_decoys
 from vswarm_train.evaluate import EvalConfig, run_eval
 from vswarm_train.formats import write_data_yaml, write_yolo
 from vswarm_train.label.autolabel import calibrate_sources, label_dataset
@@ -50,6 +55,7 @@ from vswarm_train.label.select import select_spread
 from vswarm_train.label.size_map import SizeMap
 from vswarm_train.options import key_values
 from vswarm_train.recipes import run_hyperparameters
+from vswarm_train.runtime import make_predictor
 from vswarm_train.train import TrainConfig, train
 
 COCO = REAL.parents[1] / "weights" / "yolov3-tiny.weights"
@@ -117,6 +123,16 @@ def write_decoys(dataset: Path, videos: list[Path]) -> int:
                 write_yolo(out, [BoxXYXY(*b).clip(width, height) for b in boxes], width, height)
                 written += len(boxes)
     return written
+
+
+def mine_fold_decoys(args, root: Path, background: list[Path], name: str) -> None:
+    """The background images' decoys files, mined by run ``name`` of ``args.decoys_from``
+    (replacing those of another fold)."""
+    weights = args.decoys_from / name / "weights" / "best.pt"
+    predict = make_predictor(weights, TrainConfig.cfg, width=args.img, height=args.img, tmp=root)
+    images = background_images([root / "auto" / "images" / v.stem for v in background])
+    summary = mine_decoys(images, predict, args.img, args.decoy_conf, overwrite=True)
+    print(f"{name}: {summary.line()}, by {weights} at {args.decoy_conf}", flush=True)
 
 
 def run_fold(args, root: Path, data: Path, name: str, negatives: Path) -> dict:
@@ -220,6 +236,16 @@ def main() -> None:
         action="store_true",
         help="with --background: the background clips' hand boxes as decoys (data.decoy_path)",
     )
+    parser.add_argument(
+        "--decoys-from",
+        type=Path,
+        default=None,
+        help="with --background: decoys mined by DIR/n<N>_fold<k>/weights/best.pt (an earlier "
+        "--runs DIR of this bench) from the background images",
+    )
+    parser.add_argument(
+        "--decoy-conf", type=float, default=MINE_CONF, help="--decoys-from's confidence"
+    )
     parser.add_argument("--runs", type=Path, default=None, help="keep the runs in this folder")
     parser.add_argument(
         "--hyp-set", nargs="*", default=[], metavar="KEY=VALUE", help="e.g. close_mosaic=0"
@@ -234,8 +260,10 @@ def main() -> None:
     args = parser.parse_args()
     if not 0 <= args.background_share < 1:
         parser.error(f"--background-share must lie in [0, 1), got {args.background_share}")
-    if args.decoys and not args.background:
-        parser.error("--decoys boxes the --background images: give both")
+    if (args.decoys or args.decoys_from) and not args.background:
+        parser.error("--decoys and --decoys-from box the --background images: give them with it")
+    if args.decoys and args.decoys_from:
+        parser.error("--decoys (hand boxes) or --decoys-from (mined), not both")
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         rows = clip_rows()[: args.clips]
@@ -283,6 +311,8 @@ def main() -> None:
                 train_list.write_text("\n".join(images) + "\n")
                 data = root / f"n{n}_fold{k}.yaml"
                 write_data_yaml(data, root.resolve(), [train_list.name, *extra], val)
+                if args.decoys_from:
+                    mine_fold_decoys(args, root, background, f"n{n}_fold{k}")
                 r = run_fold(args, root, data, f"n{n}_fold{k}", scored)
                 results[n].append(r)
                 print(

@@ -1,0 +1,110 @@
+"""Decoys mined from a detector (``vswarm decoys``): what a trained detector takes for a drone
+on a dataset's background images, written as their decoys files (``data.decoy_path``).
+
+A background image (an empty label file: ``vswarm label --background``, footage of the sky with
+no drone) holds no drone, so every detection on it is something that is not one: the bird, the
+airplane or the street lamp that the flight stack would take for a neighbour. Training pastes
+those boxes into its samples with no label (``AugmentConfig.decoys``), as it would hand boxes
+of them; the detector's own detections need no hand. Only background images are mined: on an
+image with drones a detection may be a drone.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .boxes import BoxXYXY
+from .data import decoy_path, label_path, read_gray
+from .detect import detect_frames
+from .errors import OutputExistsError
+from .formats import IMAGE_SUFFIXES, FormatError, read_yolo, write_yolo
+from .sizes import fit_long_side
+
+MINE_CONF = 0.25  # what counts as taken for a drone; README section 2 gives the measurement
+MINE_IOU = 0.6  # NMS IoU, the deployment one
+MINE_BATCH = 8
+
+
+@dataclass
+class MineSummary:
+    images: int = 0  # background images read
+    with_decoys: int = 0  # of those, the ones given a decoys file
+    boxes: int = 0  # decoy boxes written
+    skipped: int = 0  # unreadable images, skipped with a warning
+
+    def line(self) -> str:
+        return (
+            f"decoys: {self.boxes} boxes that the detector takes for a drone in "
+            f"{self.with_decoys} of {self.images} background images"
+            + (f" ({self.skipped} unreadable, skipped)" if self.skipped else "")
+        )
+
+
+def background_images(folders: Sequence[Path]) -> list[Path]:
+    """The images under ``folders`` (recursively, sorted) whose label file exists and is
+    empty: the dataset's background images."""
+    found = []
+    for folder in folders:
+        folder = Path(folder)
+        if not folder.is_dir():
+            raise FormatError(f"{folder}: not a folder of a dataset's images")
+        for image in sorted(p for p in folder.rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES):
+            labels = label_path(image)
+            if labels.is_file() and not read_yolo(labels):
+                found.append(image)
+    return found
+
+
+def mine_decoys(
+    images: Sequence[Path],
+    predict,
+    long_side: int,
+    conf: float = MINE_CONF,
+    overwrite: bool = False,
+    warn: Callable[[str], None] = print,
+) -> MineSummary:
+    """Run ``predict`` (``runtime.make_predictor``) on each of ``images`` at an input of
+    ``long_side`` (the aspect kept) and write its detections at ``conf`` or more as the
+    image's decoys file; an image with none gets no file. An existing decoys file raises
+    OutputExistsError before anything is written, unless ``overwrite``, which first removes
+    those of ``images``."""
+    existing = [decoy_path(p) for p in images if decoy_path(p).exists()]
+    if existing and not overwrite:
+        raise OutputExistsError(
+            f"{existing[0]}: {len(existing)} decoys files exist; --overwrite replaces them"
+        )
+    for path in existing:
+        path.unlink()
+    summary = MineSummary()
+    frames: list[tuple[Path, np.ndarray]] = []
+    for image in images:
+        try:
+            frames.append((image, read_gray(image)))
+        except FormatError as e:
+            warn(f"{e}: skipped")
+            summary.skipped += 1
+        if len(frames) == MINE_BATCH:
+            _write(frames, predict, long_side, conf, summary)
+            frames = []
+    _write(frames, predict, long_side, conf, summary)
+    return summary
+
+
+def _write(frames, predict, long_side: int, conf: float, summary: MineSummary) -> None:
+    # one forward pass per frame size, since a batch has one input size
+    by_shape: dict[tuple[int, int], list[tuple[Path, np.ndarray]]] = {}
+    for image, frame in frames:
+        by_shape.setdefault(frame.shape, []).append((image, frame))
+    for (h, w), group in by_shape.items():
+        width, height = fit_long_side(long_side, w, h)
+        dets = detect_frames(predict, [f for _, f in group], width, height, conf, MINE_IOU)
+        for (image, _), d in zip(group, dets, strict=True):
+            summary.images += 1
+            if len(d):
+                write_yolo(decoy_path(image), [BoxXYXY(*b[:4]) for b in d.tolist()], w, h)
+                summary.with_decoys += 1
+                summary.boxes += len(d)
