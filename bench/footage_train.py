@@ -26,9 +26,10 @@ shown as often an epoch as makes them S of its images (``data.with_background_sh
 ``--decoys`` also writes those clips' hand boxes of the bird, airplane or helicopter as
 decoys/ beside their background images (``data.decoy_path``), which the recipe's ``decoys``
 pastes into every sample with no label (``--hyp-set decoys=N`` for another count).
-``--decoys-from DIR`` writes them without a hand: per fold, `vswarm decoys` with the best.pt of
-that fold in an earlier run of this bench (``--runs DIR``: DIR/n<N>_fold<k>/weights/best.pt),
-its detections at ``--decoy-conf`` or more on the background images (``decoys.mine_decoys``).
+``--decoys-from DIR`` writes them without a hand: per fold, `vswarm dataset decoys` with the
+best.pt of that fold in an earlier run of this bench (``--runs DIR``:
+DIR/n<N>_fold<k>/weights/best.pt), its detections at ``--decoy-conf`` or more on the background
+images (``decoys.mine_folders``).
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ from results import record  # bench/, beside this file
 from train_quality import MORE, REAL, assign_folds, clip_frames, clip_rows
 
 from vswarm_train.boxes import BoxXYXY
-from vswarm_train.decoys import MINE_CONF, background_images, mine_decoys
+from vswarm_train.decoys import MINE_CONF, mine_folders
 from vswarm_train.evaluate import EvalConfig, run_eval
 from vswarm_train.formats import write_data_yaml, write_yolo
 from vswarm_train.label.autolabel import calibrate_sources, label_dataset
@@ -55,7 +56,6 @@ from vswarm_train.label.select import select_spread
 from vswarm_train.label.size_map import SizeMap
 from vswarm_train.options import key_values
 from vswarm_train.recipes import run_hyperparameters
-from vswarm_train.runtime import make_predictor
 from vswarm_train.train import TrainConfig, train
 
 COCO = REAL.parents[1] / "weights" / "yolov3-tiny.weights"
@@ -129,9 +129,8 @@ def mine_fold_decoys(args, root: Path, background: list[Path], name: str) -> Non
     """The background images' decoys files, mined by run ``name`` of ``args.decoys_from``
     (replacing those of another fold)."""
     weights = args.decoys_from / name / "weights" / "best.pt"
-    predict = make_predictor(weights, TrainConfig.cfg, width=args.img, height=args.img, tmp=root)
-    images = background_images([root / "auto" / "images" / v.stem for v in background])
-    summary = mine_decoys(images, predict, args.img, args.decoy_conf, overwrite=True)
+    folders = [root / "auto" / "images" / v.stem for v in background]
+    summary = mine_folders(folders, weights, TrainConfig.cfg, args.img, args.decoy_conf, True)
     print(f"{name}: {summary.line()}, by {weights} at {args.decoy_conf}", flush=True)
 
 
@@ -351,12 +350,15 @@ def summarise(args, n: int, results: list[dict]) -> None:
     background = f", one negative frame in {args.background_every} as background" + (
         f" (share {args.background_share:g})" if args.background_share else ""
     )
+    decoys = ", their hand boxes as decoys" if args.decoys else ""
+    if args.decoys_from:
+        decoys = f", decoys mined at {args.decoy_conf:g} by the runs in {args.decoys_from}"
     setting = (
         f"real footage, vswarm label {f'--select {n}' if n != ALL else '(every frame)'}, "
         f"{args.folds} folds by clip (fold seed "
         f"{args.fold_seed}), --time {args.time:g} at {args.img} px, batch {args.batch}, from "
         f"COCO{background if args.background else ''}"
-        f"{', their hand boxes as decoys' if args.decoys else ''}"
+        f"{decoys}"
         f"{'' if args.size_map else ', no size map'}"
         f"{''.join(f', {item}' for item in args.hyp_set)}"
         f"{'' if args.fold is None else f', fold {args.fold} only'}"

@@ -140,7 +140,8 @@ def ft(tq):
 
 def footage_args(fold: int | None) -> argparse.Namespace:
     return argparse.Namespace(
-        background=False, background_every=10, background_share=0.0, decoys=False, folds=3,
+        background=False, background_every=10, background_share=0.0, decoys=False,
+        decoys_from=None, decoy_conf=0.25, folds=3,
         fold_seed=0, time=20.0, img=512, batch=8, size_map=True, hyp_set=[], fold=fold,
     )  # fmt: skip
 
@@ -203,13 +204,19 @@ def test_footage_summary_names_the_decoys(ft, capsys, monkeypatch):
     args.background, args.background_every, args.decoys = True, 3, True
     ft.summarise(args, 0, [footage_fold(0.8)])
     assert "in 3 as background, their hand boxes as decoys, fold 1" in capsys.readouterr().out
+    args.decoys, args.decoys_from = False, Path("/runs/first")
+    ft.summarise(args, 0, [footage_fold(0.8)])
+    out = capsys.readouterr().out
+    assert "in 3 as background, decoys mined at 0.25 by the runs in /runs/first, fold 1" in out
 
 
 def test_footage_refuses_decoys_without_background():
     cmd = [sys.executable, str(BENCH / "footage_train.py"), "--decoys"]
     result = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert result.returncode == 2, result.stderr
-    assert "--decoys boxes the --background images: give both" in result.stderr
+    assert "--decoys and --decoys-from box the --background images: give them with it" in (
+        result.stderr
+    )
 
 
 def test_footage_refuses_a_background_share_of_one():

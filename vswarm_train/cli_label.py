@@ -1,5 +1,5 @@
 """The footage side of the ``vswarm`` command line: ``synth``, ``label`` (run, settings,
-calibrate) and ``dataset compare``; ``cli`` adds them to the app. Each command parses its
+calibrate) and ``dataset`` (compare, decoys); ``cli`` adds them to the app. Each command parses its
 options, calls one library function and prints what it returns (``terminal``).
 """
 
@@ -12,19 +12,24 @@ import typer
 
 from . import options as o
 from . import terminal as show
+from .decoys import MINE_CONF, MINE_LONG_SIDE, mine_folders
 from .label.autolabel import calibrate_sources, label_dataset
 from .label.compare import compare_labels, load_labels
 from .label.config import LabelConfig, labelled_fps
 from .label.parallel import default_jobs
 from .label.size_map import SizeMap
 from .synth import FlightConfig, write_dataset, write_flights
+from .train_config import TrainConfig
 
 label_app = typer.Typer(
     cls=o.DefaultCommandGroup,
     help="Autolabel footage into a YOLO dataset (vswarm label SOURCE... --out DATASET); calibrate.",
     no_args_is_help=True,
 )
-dataset_app = typer.Typer(help="Inspect and compare label sets.", no_args_is_help=True)
+dataset_app = typer.Typer(
+    help="Compare label sets; mine decoys for a dataset's background images.",
+    no_args_is_help=True,
+)
 
 
 def synth(
@@ -193,3 +198,35 @@ def dataset_compare(
         show.console.print(
             "worst labels (frame, IoU): " + ", ".join(f"{s} {v:.2f}" for s, v in c.worst)
         )
+
+
+@dataset_app.command("decoys")
+def dataset_decoys(
+    folders: Annotated[
+        list[Path], typer.Argument(help="Image folders of a dataset (its images/<clip>).")
+    ],
+    weights: o.WeightsOpt,
+    cfg: o.ModelCfgOpt = TrainConfig.cfg,
+    conf: Annotated[
+        float, typer.Option(help="Confidence from which a detection is taken for a drone.")
+    ] = MINE_CONF,
+    long_side: Annotated[int, typer.Option(help="px, the input's long side.")] = MINE_LONG_SIDE,
+    device: o.DeviceOpt = "cpu",
+    overwrite: Annotated[bool, typer.Option(help="Replace existing decoys files.")] = False,
+) -> None:
+    """Write what WEIGHTS take for a drone on the background images (empty label files) under
+    FOLDERS as their decoys files (decoys/ beside labels/), which training pastes into its
+    samples with no label (the recipe's decoys)."""
+    with show.progress_bars() as progress:
+        summary = mine_folders(
+            folders,
+            weights,
+            cfg,
+            long_side,
+            conf,
+            overwrite,
+            device,
+            warn=show.warn,
+            on_progress=show.Bars(progress, unit="images"),
+        )
+    show.console.print(summary.line(), soft_wrap=True)

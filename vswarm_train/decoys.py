@@ -11,6 +11,7 @@ image with drones a detection may be a drone.
 
 from __future__ import annotations
 
+import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,11 +23,13 @@ from .data import decoy_path, label_path, read_gray
 from .detect import detect_frames
 from .errors import OutputExistsError
 from .formats import IMAGE_SUFFIXES, FormatError, read_yolo, write_yolo
+from .runtime import make_predictor
 from .sizes import fit_long_side
 
 MINE_CONF = 0.25  # what counts as taken for a drone; README section 2 gives the measurement
 MINE_IOU = 0.6  # NMS IoU, the deployment one
 MINE_BATCH = 8
+MINE_LONG_SIDE = 512  # px, the input's long side: the recipes' training size
 
 
 @dataclass
@@ -59,19 +62,45 @@ def background_images(folders: Sequence[Path]) -> list[Path]:
     return found
 
 
+def mine_folders(
+    folders: Sequence[Path],
+    weights: Path,
+    cfg: Path,
+    long_side: int = MINE_LONG_SIDE,
+    conf: float = MINE_CONF,
+    overwrite: bool = False,
+    device: str = "cpu",
+    warn: Callable[[str], None] = print,
+    on_progress: Callable[[str, int, int], None] | None = None,
+) -> MineSummary:
+    """``vswarm dataset decoys``: ``mine_decoys`` with ``weights`` on the background images
+    under ``folders``; raises FormatError where they hold none."""
+    images = background_images(folders)
+    if not images:
+        raise FormatError(
+            f"{folders[0]}: no background image (an image whose label file is empty) to mine"
+        )
+    with tempfile.TemporaryDirectory() as tmp:
+        predict = make_predictor(
+            weights, cfg, width=long_side, height=long_side, tmp=Path(tmp), device=device
+        )
+        return mine_decoys(images, predict, long_side, conf, overwrite, warn, on_progress)
+
+
 def mine_decoys(
     images: Sequence[Path],
     predict,
-    long_side: int,
+    long_side: int = MINE_LONG_SIDE,
     conf: float = MINE_CONF,
     overwrite: bool = False,
     warn: Callable[[str], None] = print,
+    on_progress: Callable[[str, int, int], None] | None = None,
 ) -> MineSummary:
     """Run ``predict`` (``runtime.make_predictor``) on each of ``images`` at an input of
     ``long_side`` (the aspect kept) and write its detections at ``conf`` or more as the
     image's decoys file; an image with none gets no file. An existing decoys file raises
     OutputExistsError before anything is written, unless ``overwrite``, which first removes
-    those of ``images``."""
+    those of ``images``. ``on_progress("decoys", done, total)`` after each batch."""
     existing = [decoy_path(p) for p in images if decoy_path(p).exists()]
     if existing and not overwrite:
         raise OutputExistsError(
@@ -90,7 +119,11 @@ def mine_decoys(
         if len(frames) == MINE_BATCH:
             _write(frames, predict, long_side, conf, summary)
             frames = []
+            if on_progress:
+                on_progress("decoys", summary.images + summary.skipped, len(images))
     _write(frames, predict, long_side, conf, summary)
+    if on_progress:
+        on_progress("decoys", len(images), len(images))
     return summary
 
 
