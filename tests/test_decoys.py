@@ -64,6 +64,8 @@ def test_a_detection_becomes_a_decoy_row(tmp_path):
 
 
 def test_existing_decoys_stay_unless_overwrite(tmp_path):
+    """Refused, nothing is written; with overwrite each is replaced, and one whose image the
+    detector now finds nothing in is removed."""
     images = dataset(tmp_path)
     kept = tmp_path / "decoys" / "c" / "b.txt"
     kept.parent.mkdir(parents=True)
@@ -74,6 +76,9 @@ def test_existing_decoys_stay_unless_overwrite(tmp_path):
     assert not (tmp_path / "decoys" / "c" / "a.txt").exists()  # nothing written
     mine_decoys(background_images([images]), one_box, long_side=64, overwrite=True)
     assert kept.read_text() == "0 0.500000 0.500000 0.250000 0.250000\n"
+    # mined again by a detector that finds nothing (the 0.2 row alone): the old decoys go
+    mine_decoys(background_images([images]), lambda x: one_box(x)[:, 1:], 64, overwrite=True)
+    assert list((tmp_path / "decoys" / "c").iterdir()) == []
 
 
 def test_an_unreadable_image_is_skipped_and_counted(tmp_path):

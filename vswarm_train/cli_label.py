@@ -1,6 +1,6 @@
 """The footage side of the ``vswarm`` command line: ``synth``, ``label`` (run, settings,
-calibrate) and ``dataset`` (compare, decoys); ``cli`` adds them to the app. Each command parses its
-options, calls one library function and prints what it returns (``terminal``).
+calibrate) and ``dataset`` (compare, decoys); ``cli`` adds them to the app. Each command
+parses its options, calls one library function and prints what it returns (``terminal``).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import typer
 
 from . import options as o
 from . import terminal as show
-from .decoys import MINE_CONF, MINE_LONG_SIDE, mine_folders
+from .decoys import MINE_CONF, mine_folders
 from .label.autolabel import calibrate_sources, label_dataset
 from .label.compare import compare_labels, load_labels
 from .label.config import LabelConfig, labelled_fps
@@ -210,7 +210,9 @@ def dataset_decoys(
     conf: Annotated[
         float, typer.Option(help="Confidence from which a detection is taken for a drone.")
     ] = MINE_CONF,
-    long_side: Annotated[int, typer.Option(help="px, the input's long side.")] = MINE_LONG_SIDE,
+    long_side: Annotated[
+        int, typer.Option(help="px, the input's long side (vswarm train's --img).")
+    ] = TrainConfig.img,
     device: o.DeviceOpt = "cpu",
     overwrite: Annotated[bool, typer.Option(help="Replace existing decoys files.")] = False,
 ) -> None:

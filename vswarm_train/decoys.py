@@ -1,5 +1,5 @@
-"""Decoys mined from a detector (``vswarm decoys``): what a trained detector takes for a drone
-on a dataset's background images, written as their decoys files (``data.decoy_path``).
+"""Decoys mined from a detector (``vswarm dataset decoys``): what a trained detector takes for a
+drone on a dataset's background images, written as their decoys files (``data.decoy_path``).
 
 A background image (an empty label file: ``vswarm label --background``, footage of the sky with
 no drone) holds no drone, so every detection on it is something that is not one: the bird, the
@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import tempfile
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -26,10 +26,11 @@ from .formats import IMAGE_SUFFIXES, FormatError, read_yolo, write_yolo
 from .runtime import make_predictor
 from .sizes import fit_long_side
 
-MINE_CONF = 0.25  # what counts as taken for a drone; README section 2 gives the measurement
+# What counts as taken for a drone: under the flight stack's 0.5, so that what the detector
+# half takes for one is taught too (README section 2 measured decoys mined at it)
+MINE_CONF = 0.25
 MINE_IOU = 0.6  # NMS IoU, the deployment one
 MINE_BATCH = 8
-MINE_LONG_SIDE = 512  # px, the input's long side: the recipes' training size
 
 
 @dataclass
@@ -38,6 +39,7 @@ class MineSummary:
     with_decoys: int = 0  # of those, the ones given a decoys file
     boxes: int = 0  # decoy boxes written
     skipped: int = 0  # unreadable images, skipped with a warning
+    written: set[Path] = field(default_factory=set, repr=False)  # the decoys files written
 
     def line(self) -> str:
         return (
@@ -66,7 +68,7 @@ def mine_folders(
     folders: Sequence[Path],
     weights: Path,
     cfg: Path,
-    long_side: int = MINE_LONG_SIDE,
+    long_side: int,
     conf: float = MINE_CONF,
     overwrite: bool = False,
     device: str = "cpu",
@@ -90,7 +92,7 @@ def mine_folders(
 def mine_decoys(
     images: Sequence[Path],
     predict,
-    long_side: int = MINE_LONG_SIDE,
+    long_side: int,
     conf: float = MINE_CONF,
     overwrite: bool = False,
     warn: Callable[[str], None] = print,
@@ -98,16 +100,16 @@ def mine_decoys(
 ) -> MineSummary:
     """Run ``predict`` (``runtime.make_predictor``) on each of ``images`` at an input of
     ``long_side`` (the aspect kept) and write its detections at ``conf`` or more as the
-    image's decoys file; an image with none gets no file. An existing decoys file raises
-    OutputExistsError before anything is written, unless ``overwrite``, which first removes
-    those of ``images``. ``on_progress("decoys", done, total)`` after each batch."""
+    image's decoys file (atomically); an image with none gets no file. An existing decoys file
+    raises OutputExistsError before anything is written, unless ``overwrite``: then each is
+    replaced, and removed once the run is through where its image gets none (a run stopped
+    half-way leaves the old ones of the images it did not reach).
+    ``on_progress("decoys", done, total)`` after each batch."""
     existing = [decoy_path(p) for p in images if decoy_path(p).exists()]
     if existing and not overwrite:
         raise OutputExistsError(
             f"{existing[0]}: {len(existing)} decoys files exist; --overwrite replaces them"
         )
-    for path in existing:
-        path.unlink()
     summary = MineSummary()
     frames: list[tuple[Path, np.ndarray]] = []
     for image in images:
@@ -122,6 +124,9 @@ def mine_decoys(
             if on_progress:
                 on_progress("decoys", summary.images + summary.skipped, len(images))
     _write(frames, predict, long_side, conf, summary)
+    for path in existing:
+        if path not in summary.written:
+            path.unlink()
     if on_progress:
         on_progress("decoys", len(images), len(images))
     return summary
@@ -139,5 +144,6 @@ def _write(frames, predict, long_side: int, conf: float, summary: MineSummary) -
             summary.images += 1
             if len(d):
                 write_yolo(decoy_path(image), [BoxXYXY(*b[:4]) for b in d.tolist()], w, h)
+                summary.written.add(decoy_path(image))
                 summary.with_decoys += 1
                 summary.boxes += len(d)
