@@ -25,11 +25,11 @@ from .errors import OutputExistsError
 from .formats import IMAGE_SUFFIXES, FormatError, read_yolo, write_yolo
 from .runtime import make_predictor
 from .sizes import fit_long_side
+from .thresholds import DEPLOY_IOU
 
 # What counts as taken for a drone: under the flight stack's 0.5, so that what the detector
 # half takes for one is taught too (README section 2 measured decoys mined at it)
 MINE_CONF = 0.25
-MINE_IOU = 0.6  # NMS IoU, the deployment one
 MINE_BATCH = 8
 
 
@@ -139,7 +139,7 @@ def _write(frames, predict, long_side: int, conf: float, summary: MineSummary) -
         by_shape.setdefault(frame.shape, []).append((image, frame))
     for (h, w), group in by_shape.items():
         width, height = fit_long_side(long_side, w, h)
-        dets = detect_frames(predict, [f for _, f in group], width, height, conf, MINE_IOU)
+        dets = detect_frames(predict, [f for _, f in group], width, height, conf, DEPLOY_IOU)
         for (image, _), d in zip(group, dets, strict=True):
             summary.images += 1
             if len(d):
