@@ -62,6 +62,11 @@ def as_rows(labels) -> np.ndarray:
     return np.array([[r.class_id, r.cx, r.cy, r.w, r.h] for r in labels], np.float32).reshape(-1, 5)
 
 
+def images_under(folder: Path) -> list[Path]:
+    """The images under ``folder``, recursively, sorted by path."""
+    return sorted(p for p in Path(folder).rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES)
+
+
 def load_split(data_yaml: Path, split: str, skip_bad: bool = False, num_classes: int = 1) -> Split:
     """The images and validated labels of ``split`` ('train', 'val' or 'test').
 
@@ -78,7 +83,7 @@ def load_split(data_yaml: Path, split: str, skip_bad: bool = False, num_classes:
     for entry in doc[split]:
         target = resolve_inside(root, entry, data_yaml)
         if target.is_dir():
-            images += sorted(p for p in target.rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES)
+            images += images_under(target)
         elif target.suffix == ".txt" and target.exists():
             for line in target.read_text().splitlines():
                 if line.strip():

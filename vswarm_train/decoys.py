@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 
 from .boxes import BoxXYXY
-from .data import decoy_path, label_path, read_gray
+from .data import decoy_path, images_under, label_path, read_gray
 from .detect import detect_frames
 from .errors import OutputExistsError
-from .formats import IMAGE_SUFFIXES, FormatError, read_yolo, write_yolo
+from .formats import FormatError, read_yolo, write_yolo
 from .runtime import make_predictor
 from .sizes import fit_long_side
 from .thresholds import DEPLOY_IOU
@@ -57,7 +57,7 @@ def background_images(folders: Sequence[Path]) -> list[Path]:
         folder = Path(folder)
         if not folder.is_dir():
             raise FormatError(f"{folder}: not a folder of a dataset's images")
-        for image in sorted(p for p in folder.rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES):
+        for image in images_under(folder):
             labels = label_path(image)
             if labels.is_file() and not read_yolo(labels):
                 found.append(image)
