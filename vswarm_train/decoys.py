@@ -36,10 +36,14 @@ MINE_BATCH = 8
 @dataclass
 class MineSummary:
     images: int = 0  # background images read
-    with_decoys: int = 0  # of those, the ones given a decoys file
     boxes: int = 0  # decoy boxes written
     skipped: int = 0  # unreadable images, skipped with a warning
     written: set[Path] = field(default_factory=set, repr=False)  # the decoys files written
+
+    @property
+    def with_decoys(self) -> int:
+        """The background images given a decoys file."""
+        return len(self.written)
 
     def line(self) -> str:
         return (
@@ -145,5 +149,4 @@ def _write(frames, predict, long_side: int, conf: float, summary: MineSummary) -
             if len(d):
                 write_yolo(decoy_path(image), [BoxXYXY(*b[:4]) for b in d.tolist()], w, h)
                 summary.written.add(decoy_path(image))
-                summary.with_decoys += 1
                 summary.boxes += len(d)
