@@ -457,3 +457,38 @@ def test_a_run_says_how_many_decoys_it_pastes(tmp_path):
         "with no label"
     ]
     assert said[0] == []
+
+
+def test_a_run_with_background_images_and_no_decoys_names_the_command_that_boxes_them(tmp_path):
+    """A synthetic dataset with its frames with no drone removed says nothing of decoys. With
+    the label files of two of its three training images emptied, and a background share of 0.8
+    that lists each of them ceil(0.8 * 1 / (0.2 * 2)) = 2 times, a run that would paste decoys
+    but finds no decoys file counts the two images once each and names `vswarm dataset
+    decoys`; the paper's decoys 0 says nothing."""
+    root = tmp_path / "d"
+    data = write_dataset(
+        root, 6, 3, FlightConfig(width=160, height=120, min_range=1.5, max_range=3)
+    )
+    for label in (root / "labels").rglob("*.txt"):
+        if not label.read_text().strip():  # a frame the drone left
+            label.unlink()
+            (root / "images" / label.parent.name / f"{label.stem}.png").unlink()
+    said = {}
+    for name, n in (("drones", 1), ("background", 1), ("paper", 0)):
+        if name == "background":
+            labels = sorted((root / "labels" / "train").iterdir())
+            assert len(labels) == 3
+            for label in labels[:2]:
+                label.write_text("")
+        lines = []
+        cfg = _cfg(data, tmp_path, name, epochs=1, background_share=0.8)
+        train(cfg, Hyp(decoys=n), log=lines.append)
+        said[name] = [line for line in lines if line.startswith("decoys:")]
+        if name == "background":
+            assert any("2 background images of 3, each 2 times" in line for line in lines)
+    assert said["background"] == [
+        "decoys: none for the 2 background images; after this run, `vswarm dataset decoys` with "
+        "its best.pt boxes what it takes for a drone in them, for the next run to paste in "
+        "(README, section 2)"
+    ]
+    assert said["drones"] == [] and said["paper"] == []

@@ -287,6 +287,28 @@ def epoch_loader(train_ds: YoloDataset, cfg: TrainConfig, plan: Plan, epoch: int
     return torch.utils.data.DataLoader(train_ds, shuffle=True, generator=generator, **args)
 
 
+def decoys_line(split: Split, per_sample: int) -> str | None:
+    """What a run that pastes ``per_sample`` decoys says of them: how many it has, or, where
+    the split has background images but no decoys files, the command that boxes them with this
+    run's detector; None: nothing to say."""
+    if split.decoys:
+        boxes = sum(len(b) for _, b in split.decoys)
+        return (
+            f"decoys: {boxes} boxes of what is not a drone in {len(split.decoys)} training "
+            f"images, {per_sample} pasted into each sample with no label"
+        )
+    # by path: a background image listed r times (``with_background_share``) is one image
+    pairs = zip(split.images, split.labels, strict=True)
+    backgrounds = {image for image, labels in pairs if len(labels) == 0}
+    if not backgrounds:
+        return None
+    return (
+        f"decoys: none for the {len(backgrounds)} background images; after this run, `vswarm "
+        "dataset decoys` with its best.pt boxes what it takes for a drone in them, for the next "
+        "run to paste in (README, section 2)"
+    )
+
+
 def loader_args(cfg: TrainConfig, world: int) -> dict:
     return {
         "batch_size": cfg.batch // world,
@@ -360,12 +382,8 @@ def train(
         filled = load_head_rows(model, transfer)
         what = filled or "no head of another class count to start from (heads_from_weights)"
         log(f"weights: {cfg.weights}: {what}")
-    if hyp.decoys and train_split.decoys:
-        boxes = sum(len(b) for _, b in train_split.decoys)
-        log(
-            f"decoys: {boxes} boxes of what is not a drone in {len(train_split.decoys)} training "
-            f"images, {hyp.decoys} pasted into each sample with no label"
-        )
+    if hyp.decoys and (said := decoys_line(train_split, hyp.decoys)):
+        log(said)
     train_ds = YoloDataset(train_split, cfg.img, hyp, cfg.cache)
     if cfg.resume:
         run_dir: Path | None = Path(cfg.resume)
